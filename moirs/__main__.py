@@ -1,0 +1,3 @@
+from moirs.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,68 @@
+"""The ``moirs`` console script.
+
+Every sub-command is a module that exposes two functions::
+
+    def add_arguments(parser: argparse.ArgumentParser) -> None: ...
+    def run(args: argparse.Namespace) -> int: ...
+
+Modules are imported lazily, only for the command that runs, so that a light
+command such as ``moirs urdf`` does not pay for importing Zenoh or OMPL.
+A bad argument exits with status 2 and a one-line error on stderr, as argparse
+does; a :class:`common.exceptions.MoirsError` raised by ``run`` does the same.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+__all__ = ["COMMANDS", "main"]
+
+#: command name -> (module path, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "urdf": ("moirs.commands.urdf", "URDF of a sequence"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        # One line, status 2, as design.md §5 asks for every command.
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _command_from_argv(argv: Sequence[str]) -> str | None:
+    for token in argv:
+        if not token.startswith("-"):
+            return token
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = _Parser(prog="moirs", description=__doc__.splitlines()[0] if __doc__ else None)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name, (module_path, help_text) in COMMANDS.items():
+        cmd_parser = sub.add_parser(name, help=help_text, description=help_text)
+        if only is None or name == only:
+            module = importlib.import_module(module_path)
+            module.add_arguments(cmd_parser)
+            cmd_parser.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from common.exceptions import MoirsError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    name = _command_from_argv(argv)
+    parser = build_parser(only=name if name in COMMANDS else None)
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except MoirsError as exc:
+        print(f"moirs {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
