@@ -41,6 +41,7 @@ __all__ = [
 
 DEFAULT_PATH = Path(__file__).with_name("catalogue") / "default.yaml"
 ENV_VAR = "MOIRS_CATALOGUE"
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 SHAPES = ("box", "cylinder", "sphere")
 ROLES = ("actuator", "casing_in", "casing_out", "twist", "link")
 
@@ -329,7 +330,9 @@ def _unit_type(key: Any, raw: Mapping[str, Any], parts: Mapping[str, Part]) -> U
 
 def _read(path: Path) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(path.read_text())
+        # The C loader, where the wheel has it, keeps `moirs urdf`'s cold start short.
+        data = yaml.load(path.read_text(), Loader=_LOADER)  # noqa: S506 - a safe loader
+
     except OSError as exc:
         raise CatalogueError(f"catalogue file {str(path)!r}: {exc.strerror}") from exc
     except yaml.YAMLError as exc:

@@ -6,23 +6,21 @@ import argparse
 import sys
 from pathlib import Path
 
-from moirs.commands._common import load_sequence
+from moirs.commands._common import add_model_arguments, load_sequence
 
 __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("sequence", help="e.g. 'H1-L3(pivot=90,port=45)-L1'")
+    add_model_arguments(parser)
     parser.add_argument("-o", "--output", type=Path, help="write here instead of stdout")
     parser.add_argument("--name", default="arm", help="robot name suffix: mod<n>_NAME")
-    parser.add_argument("--catalogue", action="append", default=[], metavar="FILE",
-                        help="extra catalogue data file (repeatable)")
 
 
 def run(args: argparse.Namespace) -> int:
     from common.urdf import sequence_to_urdf
 
-    sequence, catalogue = load_sequence(args.sequence, args.catalogue)
+    sequence, catalogue = load_sequence(args.sequence, args.catalogue, rules=not args.no_rules)
     try:
         text = sequence_to_urdf(sequence, name=args.name, catalogue=catalogue)
     except ValueError as exc:

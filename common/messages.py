@@ -1,0 +1,392 @@
+"""The JSON messages of design.md §3, one frozen dataclass per message.
+
+Each message class names its schema (``common/schemas/{SCHEMA}.json``); :meth:`Message.from_json`
+validates a received payload against it and raises :class:`~common.exceptions.MessageError`
+naming the bad value. Field names are a public contract: fields may be added, never renamed.
+Fields a receiver does not know are kept in ``extra`` and sent on unchanged, so an older
+service passes newer fields through.
+
+Lists arrive as tuples, so that a message stays immutable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Self
+
+from common import keys
+from common.exceptions import MessageError
+from common.validation import decode_json, encode_json, schema_of, validate
+
+__all__ = [
+    "ERROR_KINDS",
+    "JSON_ENCODING",
+    "MESSAGE_TYPES",
+    "STATES",
+    "ErrorReply",
+    "Goal",
+    "JointState",
+    "LivelinessChange",
+    "Message",
+    "ModelInfo",
+    "Module",
+    "Obstacle",
+    "PlanRequest",
+    "Plug",
+    "Pose",
+    "Record",
+    "Scene",
+    "Sequence",
+    "Status",
+    "Stop",
+    "Trajectory",
+    "TrajectoryPoint",
+    "Unplug",
+    "message_type_for_key",
+]
+
+JSON_ENCODING = "application/json"
+ERROR_KINDS = (
+    "bad_request",
+    "unreachable",
+    "start_in_collision",
+    "goal_in_collision",
+    "timeout",
+    "no_model",
+    "stale_model",
+    "internal",
+)
+STATES = ("idle", "executing", "stopping", "fault")
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Record):
+        return value.to_dict()
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def _frozen(value: Any) -> Any:
+    return tuple(_frozen(v) for v in value) if isinstance(value, list) else value
+
+
+@dataclass(frozen=True)
+class Record:
+    """A JSON object with known fields; unknown ones are kept in ``extra``.
+
+    ``NESTED`` maps a field to the record type of its value (or of its list's items).
+    A field whose value is None is left out of the JSON.
+    """
+
+    NESTED: ClassVar[Mapping[str, type[Record]]] = {}
+    extra: Mapping[str, Any] = field(default_factory=dict, kw_only=True)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = dict(self.extra)
+        for f in dataclasses.fields(self):
+            if f.name == "extra":
+                continue
+            value = getattr(self, f.name)
+            if value is not None:
+                out[f.name] = _plain(value)
+        return out
+
+    @classmethod
+    def _from_valid(cls, obj: Mapping[str, Any]) -> Self:
+        """Build from an already validated object."""
+        names = {f.name for f in dataclasses.fields(cls)} - {"extra"}
+        kwargs: dict[str, Any] = {}
+        for name in names & obj.keys():
+            value = obj[name]
+            nested = cls.NESTED.get(name)
+            if nested is not None:
+                if isinstance(value, list):
+                    value = tuple(nested._from_valid(v) for v in value)
+                else:
+                    value = nested._from_valid(value)
+            else:
+                value = _frozen(value)
+            kwargs[name] = value
+        extra = {k: v for k, v in obj.items() if k not in names}
+        return cls(**kwargs, extra=extra)
+
+
+@dataclass(frozen=True)
+class Message(Record):
+    """A top-level message with a JSON Schema (``SCHEMA`` names the file)."""
+
+    SCHEMA: ClassVar[str] = ""
+
+    @classmethod
+    def title(cls) -> str:
+        return str(schema_of(cls.SCHEMA)["title"])
+
+    @classmethod
+    def version(cls) -> int:
+        return int(schema_of(cls.SCHEMA)["version"])
+
+    def check(self) -> None:
+        """Cross-field checks JSON Schema cannot express; raise :class:`MessageError`."""
+
+    def to_json(self) -> bytes:
+        """UTF-8 JSON; validated, so that a service never sends what it would reject."""
+        obj = self.to_dict()
+        validate(self.SCHEMA, obj)
+        self.check()
+        return encode_json(obj, self.title())
+
+    @classmethod
+    def from_dict(cls, obj: Any) -> Self:
+        validate(cls.SCHEMA, obj)
+        message = cls._from_valid(obj)
+        message.check()
+        return message
+
+    @classmethod
+    def from_json(cls, payload: bytes | bytearray | memoryview | str) -> Self:
+        return cls.from_dict(decode_json(payload, cls.title()))
+
+
+def _same_length(title: str, reference: str, n: int, **arrays: tuple[Any, ...]) -> None:
+    for name, values in arrays.items():
+        if len(values) != n:
+            raise MessageError(
+                f"{title}: {name} has {len(values)} values, expected {n} (one per {reference})"
+            )
+
+
+@dataclass(frozen=True)
+class Module(Record):
+    position: int
+    node_id: int
+    kind: str
+    unit: int
+    pivot: float
+    port: float
+    serial: str
+
+
+@dataclass(frozen=True)
+class Sequence(Message):
+    SCHEMA: ClassVar[str] = "sequence"
+    NESTED: ClassVar[Mapping[str, type[Record]]] = {"modules": Module}
+    sequence: str
+    model_id: str
+    modules: tuple[Module, ...] = ()
+
+    def check(self) -> None:
+        positions = [m.position for m in self.modules]
+        if positions != list(range(1, len(positions) + 1)):
+            raise MessageError(
+                f"{self.title()}: module positions {positions} must be 1, 2, ... in order"
+            )
+
+
+@dataclass(frozen=True)
+class ModelInfo(Message):
+    """``limits`` and ``static_torque_margins`` per joint, ``masses`` in kg per body."""
+
+    SCHEMA: ClassVar[str] = "model_info"
+    model_id: str
+    dof: int
+    joint_names: tuple[str, ...]
+    sequence: str | None = None
+    limits: tuple[Mapping[str, Any], ...] | None = None
+    masses: tuple[float, ...] | None = None
+    static_torque_margins: tuple[Any, ...] | None = None
+
+    def check(self) -> None:
+        _same_length(self.title(), "degree of freedom", self.dof, joint_names=self.joint_names)
+
+
+@dataclass(frozen=True)
+class Pose(Record):
+    """Position in metres; orientation a unit quaternion ``(x, y, z, w)``."""
+
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Obstacle(Record):
+    """A box (``size``), a cylinder (``radius``, ``length`` along z) or a sphere (``radius``)."""
+
+    NESTED: ClassVar[Mapping[str, type[Record]]] = {"pose": Pose}
+    name: str
+    shape: str
+    pose: Pose
+    size: tuple[float, float, float] | None = None
+    radius: float | None = None
+    length: float | None = None
+
+
+@dataclass(frozen=True)
+class Scene(Message):
+    SCHEMA: ClassVar[str] = "scene"
+    NESTED: ClassVar[Mapping[str, type[Record]]] = {"obstacles": Obstacle}
+    obstacles: tuple[Obstacle, ...] = ()
+    frame: str | None = None
+
+    def check(self) -> None:
+        names = [o.name for o in self.obstacles]
+        twice = sorted({n for n in names if names.count(n) > 1})
+        if twice:
+            raise MessageError(f"{self.title()}: obstacle names {twice} are not unique")
+
+
+@dataclass(frozen=True)
+class Goal(Record):
+    """Exactly one of ``joints`` (rad) or ``position`` (tool position, metres)."""
+
+    joints: tuple[float, ...] | None = None
+    position: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class PlanRequest(Message):
+    SCHEMA: ClassVar[str] = "plan_request"
+    NESTED: ClassVar[Mapping[str, type[Record]]] = {"goal": Goal}
+    goal: Goal
+    start: tuple[float, ...] | None = None
+    seed: tuple[float, ...] | None = None
+    payload: float | None = None
+    execute: bool | None = None
+    options: Mapping[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class TrajectoryPoint(Record):
+    """``t`` in seconds from the start; ``q`` rad, ``v`` rad/s, ``a`` rad/s²."""
+
+    t: float
+    q: tuple[float, ...]
+    v: tuple[float, ...]
+    a: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Trajectory(Message):
+    SCHEMA: ClassVar[str] = "trajectory"
+    NESTED: ClassVar[Mapping[str, type[Record]]] = {"points": TrajectoryPoint}
+    model_id: str
+    joint_names: tuple[str, ...]
+    points: tuple[TrajectoryPoint, ...]
+    stats: Mapping[str, Any] | None = None
+
+    def check(self) -> None:
+        n = len(self.joint_names)
+        previous_t = -1.0
+        for i, p in enumerate(self.points):
+            _same_length(f"{self.title()}: point {i}", "joint name", n, q=p.q, v=p.v, a=p.a)
+            if p.t < previous_t:
+                raise MessageError(
+                    f"{self.title()}: point {i} has t={p.t} s, before the previous "
+                    f"t={previous_t} s (times must not decrease)"
+                )
+            previous_t = p.t
+
+
+@dataclass(frozen=True)
+class ErrorReply(Message):
+    """Sent as ``{"error": {"kind": ..., "message": ...}}``; ``kind`` is one of ``KINDS``."""
+
+    SCHEMA: ClassVar[str] = "error_reply"
+    KINDS: ClassVar[tuple[str, ...]] = ERROR_KINDS
+    kind: str
+    message: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"error": {**self.extra, "kind": self.kind, "message": self.message}}
+
+    @classmethod
+    def _from_valid(cls, obj: Mapping[str, Any]) -> Self:
+        error = dict(obj["error"])
+        return cls(kind=error.pop("kind"), message=error.pop("message"), extra=error)
+
+
+@dataclass(frozen=True)
+class JointState(Message):
+    """``stamp_ns`` since the UNIX epoch; position rad, velocity rad/s, effort N·m."""
+
+    SCHEMA: ClassVar[str] = "joint_state"
+    stamp_ns: int
+    name: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+    def check(self) -> None:
+        # velocity and effort may be empty when a bus does not report them, as in ROS.
+        n = len(self.name)
+        _same_length(self.title(), "name", n, position=self.position)
+        for label, values in (("velocity", self.velocity), ("effort", self.effort)):
+            if values:
+                _same_length(self.title(), "name", n, **{label: values})
+
+
+@dataclass(frozen=True)
+class Status(Message):
+    """``model_id`` is empty while no model is loaded."""
+
+    SCHEMA: ClassVar[str] = "status"
+    STATES: ClassVar[tuple[str, ...]] = STATES
+    state: str
+    reason: str = ""
+    model_id: str = ""
+
+
+@dataclass(frozen=True)
+class Plug(Message):
+    SCHEMA: ClassVar[str] = "plug"
+    unit: str
+
+
+@dataclass(frozen=True)
+class Unplug(Message):
+    SCHEMA: ClassVar[str] = "unplug"
+    position: int
+
+
+@dataclass(frozen=True)
+class Stop(Message):
+    SCHEMA: ClassVar[str] = "stop"
+    reason: str | None = None
+
+
+@dataclass(frozen=True)
+class LivelinessChange(Message):
+    """What the recorder logs, on the token's own key, when a liveliness token comes or goes."""
+
+    SCHEMA: ClassVar[str] = "liveliness"
+    key: str
+    alive: bool
+
+
+#: key suffix (after ``moirs/{robot}/``) -> the message type put on it
+MESSAGE_TYPES: Mapping[str, type[Message]] = {
+    "discovery/sequence": Sequence,
+    "model/info": ModelInfo,
+    "scene": Scene,
+    "bus/trajectory": Trajectory,
+    "bus/stop": Stop,
+    "bus/joint_states": JointState,
+    "bus/status": Status,
+    "sim/plug": Plug,
+    "sim/unplug": Unplug,
+}
+
+
+def message_type_for_key(key: str) -> type[Message] | None:
+    """The message type put on a concrete moirs key, or None (XML, CAN, unknown keys)."""
+    parts = keys.split(key)
+    if parts is None:
+        return None
+    suffix = parts[1]
+    if suffix.startswith("alive/") or suffix.startswith("modules/"):
+        return LivelinessChange
+    return MESSAGE_TYPES.get(suffix)

@@ -1,0 +1,372 @@
+"""One shape for every moirs service.
+
+A service is a module with ``main(conf: zenoh.Config, args) -> None``::
+
+    def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
+        with zenoh.open(conf) as session, Service(session, args.robot, "modelgen") as svc:
+            svc.subscribe(keys.discovery_sequence(args.robot), on_sequence, Sequence)
+            svc.wait()
+
+and a three-line ``cli.py``::
+
+    from common.service import service_cli
+    from services.modelgen import service
+    add_arguments, run = service_cli(service.main, service.add_arguments)
+
+:class:`Service` declares the liveliness token ``moirs/{robot}/alive/{name}``, turns SIGINT
+and SIGTERM into a clean stop, and wraps every callback so that an exception or a bad payload
+is logged as a rejection (or answered with an :class:`~common.messages.ErrorReply`) and the
+service goes on. :class:`LatestValues` is the "put on change, queryable for the latest" idiom
+of discovery, modelgen and the scene.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable, Mapping
+from types import FrameType, TracebackType
+from typing import Any, TypeVar
+
+import zenoh
+
+from common import keys
+from common.exceptions import MessageError, MoirsError
+from common.messages import JSON_ENCODING, ErrorReply, Message
+from common.zenoh_conf import add_zenoh_arguments, zenoh_config_from_args
+
+__all__ = [
+    "LatestValues",
+    "Outgoing",
+    "ReplyError",
+    "Service",
+    "encode_payload",
+    "put",
+    "request",
+    "service_cli",
+]
+
+log = logging.getLogger("moirs.service")
+
+M = TypeVar("M", bound=Message)
+#: what a service sends: a message (JSON), or raw ``(payload, encoding)``, e.g. URDF as
+#: ``(xml_text, "application/xml")``
+Outgoing = Message | tuple[bytes | str, str]
+
+
+class ReplyError(MoirsError):
+    """A queryable answered with an :class:`ErrorReply`, or nobody answered."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(f"{kind}: {message}")
+        self.kind = kind
+        self.message = message
+
+
+def encode_payload(payload: Outgoing) -> tuple[bytes, str]:
+    """``(bytes, encoding)`` of an outgoing payload."""
+    if isinstance(payload, Message):
+        return payload.to_json(), JSON_ENCODING
+    data, encoding = payload
+    return (data.encode() if isinstance(data, str) else bytes(data)), encoding
+
+
+def put(session: zenoh.Session, key: str, payload: Outgoing, **options: Any) -> None:
+    """Put ``payload`` on ``key`` with its encoding (``options`` go to ``Session.put``)."""
+    data, encoding = encode_payload(payload)
+    session.put(key, data, encoding=zenoh.Encoding(encoding), **options)
+
+
+def request(
+    session: zenoh.Session,
+    key: str,
+    reply_type: type[M],
+    payload: Outgoing | None = None,
+    *,
+    timeout_s: float = 2.0,
+) -> M:
+    """Query ``key`` and decode the first reply as ``reply_type``.
+
+    Raises :class:`ReplyError` with the error reply's kind, or kind ``timeout`` when no
+    queryable answered; :class:`MessageError` when the reply does not match its schema.
+    """
+    options: dict[str, Any] = {"timeout": timeout_s}
+    if payload is not None:
+        data, encoding = encode_payload(payload)
+        options.update(payload=data, encoding=zenoh.Encoding(encoding))
+    for reply in session.get(key, **options):
+        if reply.ok is not None:
+            return reply_type.from_json(reply.ok.payload.to_bytes())
+        if reply.err is not None:
+            err = ErrorReply.from_json(reply.err.payload.to_bytes())
+            raise ReplyError(err.kind, err.message)
+    raise ReplyError("timeout", f"no reply on {key} within {timeout_s} s")
+
+
+def _error_for(exc: BaseException) -> ErrorReply:
+    if isinstance(exc, MessageError):
+        return ErrorReply("bad_request", str(exc))
+    kind = getattr(exc, "kind", None)
+    if isinstance(kind, str) and kind in ErrorReply.KINDS:
+        return ErrorReply(kind, str(exc))
+    return ErrorReply("internal", f"{type(exc).__name__}: {exc}")
+
+
+class Service:
+    """A running service: its liveliness token, its stop event and its guarded callbacks.
+
+    Use it as a context manager inside ``with zenoh.open(conf) as session``. Entities
+    declared through it are undeclared when it exits, before the session closes.
+    ``rejected`` counts payloads and callbacks that failed (tests and status use it).
+    """
+
+    def __init__(
+        self, session: zenoh.Session, robot: str, name: str, *, handle_signals: bool = True
+    ) -> None:
+        self.session = session
+        self.robot = keys.validate_robot(robot)
+        self.name = keys.validate_chunk(name, "service name")
+        self.log = logging.getLogger(f"moirs.{name}")
+        self.stop_event = threading.Event()
+        self.rejected = 0
+        self._handle_signals = handle_signals
+        self._entities: list[Any] = []
+        self._previous_handlers: dict[int, Any] = {}
+        self._token: zenoh.LivelinessToken | None = None
+        self._lock = threading.Lock()
+
+    # -- lifetime ---------------------------------------------------------------------------
+    def __enter__(self) -> Service:
+        if self._handle_signals and threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._previous_handlers[signum] = signal.signal(signum, self._on_signal)
+        self._token = self.session.liveliness().declare_token(keys.alive(self.robot, self.name))
+        self.log.info("%s up on %s", self.name, keys.prefix(self.robot))
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop_event.set()
+        for entity in reversed(self._entities):
+            with contextlib.suppress(zenoh.ZError):  # already gone with a closed session
+                entity.undeclare()
+        self._entities.clear()
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        for signum, handler in self._previous_handlers.items():
+            signal.signal(signum, handler)
+        self._previous_handlers.clear()
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        self.log.info("%s stopping on %s", self.name, signal.Signals(signum).name)
+        self.stop_event.set()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Block until :meth:`stop` or a signal; True if stopped, False on timeout."""
+        # Event.wait in short slices, so that the main thread still runs signal handlers.
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self.stop_event.wait(0.2):
+            if deadline is not None and time.monotonic() >= deadline:
+                return False
+        return True
+
+    def track(self, entity: Any) -> Any:
+        """Undeclare ``entity`` when the service exits; returns it."""
+        self._entities.append(entity)
+        return entity
+
+    # -- guarded callbacks ------------------------------------------------------------------
+    def _reject(self, what: str, exc: BaseException) -> None:
+        with self._lock:
+            self.rejected += 1
+        if isinstance(exc, MessageError):
+            self.log.warning("rejected %s: %s", what, exc)
+        else:
+            self.log.error("%s failed: %s: %s", what, type(exc).__name__, exc, exc_info=exc)
+
+    def guard(self, what: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:
+        """``callback`` wrapped so that any exception is logged as a rejection, not raised."""
+
+        def guarded(arg: Any) -> None:
+            try:
+                callback(arg)
+            except Exception as exc:
+                self._reject(what, exc)
+
+        return guarded
+
+    def subscribe(
+        self,
+        key: str,
+        callback: Callable[..., None],
+        message_type: type[Message] | None = None,
+    ) -> zenoh.Subscriber[None]:
+        """Subscribe ``callback(sample)``, or ``callback(message, sample)`` with a type.
+
+        With ``message_type`` the payload is validated first, and a bad one is rejected
+        (logged, counted) without calling ``callback``.
+        """
+        if message_type is None:
+            handler = callback
+        else:
+
+            def handler(sample: zenoh.Sample) -> None:
+                if sample.kind != zenoh.SampleKind.PUT:
+                    return
+                callback(message_type.from_json(sample.payload.to_bytes()), sample)
+
+        return self.track(
+            self.session.declare_subscriber(key, self.guard(f"sample on {key}", handler))
+        )
+
+    def serve(
+        self,
+        key: str,
+        handler: Callable[..., Outgoing | None],
+        request_type: type[Message] | None = None,
+        *,
+        complete: bool = True,
+    ) -> zenoh.Queryable[None]:
+        """Answer queries on ``key`` with ``handler(query)``, or ``handler(request, query)``.
+
+        The handler returns what to reply (``None``: no reply). A bad request payload or a
+        :class:`MessageError` becomes an ``ErrorReply`` of kind ``bad_request``; an exception
+        with a ``kind`` attribute among the error kinds keeps its kind; anything else is
+        ``internal``. The service always goes on.
+        """
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                if request_type is None:
+                    result = handler(query)
+                else:
+                    if query.payload is None:
+                        raise MessageError(f"a query on {key} needs a {request_type.__name__}")
+                    result = handler(request_type.from_json(query.payload.to_bytes()), query)
+                if result is not None:
+                    data, encoding = encode_payload(result)
+                    query.reply(key, data, encoding=zenoh.Encoding(encoding))
+            except Exception as exc:
+                self._reject(f"query on {key}", exc)
+                query.reply_err(_error_for(exc).to_json(), encoding=JSON_ENCODING)
+
+        return self.track(
+            self.session.declare_queryable(
+                key, self.guard(f"query on {key}", on_query), complete=complete
+            )
+        )
+
+    def latest(
+        self,
+        query_key: str,
+        *,
+        empty_kind: str = "no_model",
+        empty_message: str = "nothing published yet",
+    ) -> LatestValues:
+        """A :class:`LatestValues` that answers queries on ``query_key``."""
+        return LatestValues(self, query_key, empty_kind=empty_kind, empty_message=empty_message)
+
+
+class LatestValues:
+    """Put on change, and answer queries with the latest values, for one or more keys.
+
+    :meth:`publish` replaces several keys in one step: a query on ``query_key`` (say
+    ``moirs/arm/model/*``) is answered from one snapshot, so a client that gets the URDF and
+    the info in one query never sees two models mixed. Before the first publish, queries get
+    an ``ErrorReply`` of ``empty_kind``.
+    """
+
+    def __init__(
+        self,
+        service: Service,
+        query_key: str,
+        *,
+        empty_kind: str = "no_model",
+        empty_message: str = "nothing published yet",
+    ) -> None:
+        self._service = service
+        self._query_key = zenoh.KeyExpr(query_key)
+        self._empty = ErrorReply(empty_kind, empty_message)
+        self._lock = threading.Lock()
+        self._snapshot: dict[str, tuple[bytes, str]] = {}
+        service.track(
+            service.session.declare_queryable(
+                query_key, service.guard(f"query on {query_key}", self._on_query)
+            )
+        )
+
+    def publish(self, values: Mapping[str, Outgoing]) -> list[str]:
+        """Replace the values of ``values``' keys at once; put those that changed.
+
+        Returns the keys that were put. Every key must lie within ``query_key``.
+        """
+        encoded = {key: encode_payload(value) for key, value in values.items()}
+        for key in encoded:
+            if not self._query_key.includes(key):
+                raise ValueError(f"key {key!r} is outside {str(self._query_key)!r}")
+        with self._lock:
+            changed = [key for key, value in encoded.items() if self._snapshot.get(key) != value]
+            self._snapshot = {**self._snapshot, **encoded}
+            # Puts happen under the lock, so that two publishes cannot interleave their puts.
+            for key in changed:
+                data, encoding = encoded[key]
+                self._service.session.put(key, data, encoding=zenoh.Encoding(encoding))
+        return changed
+
+    def get(self, key: str) -> tuple[bytes, str] | None:
+        with self._lock:
+            return self._snapshot.get(key)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        with self._lock:
+            snapshot = self._snapshot
+        matching = [(k, v) for k, v in snapshot.items() if query.key_expr.intersects(k)]
+        if not matching:
+            query.reply_err(self._empty.to_json(), encoding=JSON_ENCODING)
+            return
+        for key, (data, encoding) in matching:
+            query.reply(key, data, encoding=zenoh.Encoding(encoding))
+
+
+MainFunction = Callable[[zenoh.Config, argparse.Namespace], int | None]
+
+
+def service_cli(
+    main: MainFunction,
+    add_extra_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
+) -> tuple[Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]:
+    """``(add_arguments, run)`` for a ``moirs`` command that runs ``main(conf, args)``."""
+
+    def add_arguments(parser: argparse.ArgumentParser) -> None:
+        if add_extra_arguments is not None:
+            add_extra_arguments(parser)
+        add_zenoh_arguments(parser)
+        parser.add_argument(
+            "--log-level",
+            default="info",
+            choices=["debug", "info", "warning", "error"],
+            help="log level (default: info)",
+        )
+
+    def run(args: argparse.Namespace) -> int:
+        logging.basicConfig(
+            level=args.log_level.upper(),
+            format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        )
+        zenoh.init_log_from_env_or("error")
+        conf = zenoh_config_from_args(args)
+        return int(main(conf, args) or 0)
+
+    return add_arguments, run

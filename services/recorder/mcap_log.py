@@ -1,0 +1,141 @@
+"""How Zenoh samples map onto MCAP channels, schemas and messages.
+
+One MCAP channel per (key, Zenoh encoding, sample kind); the channel metadata keeps what a
+replay needs to put the sample back exactly:
+
+- ``zenoh_encoding``: the sample's full Zenoh encoding string (with any ``;schema`` suffix);
+- ``zenoh_kind``: ``put``, ``delete`` or ``liveliness``.
+
+Message encodings: JSON payloads (Zenoh ``application/json``, or any payload on a key whose
+message type design.md §3 defines) are ``json``, with the key's JSON Schema as a
+``jsonschema`` schema when there is one. Everything else (URDF/SRDF as ``application/xml``,
+raw CAN frames, unknown bytes) keeps its Zenoh encoding's MIME type as the message encoding,
+with no schema (id 0), since MCAP has no well-known encoding for them. A liveliness change is
+a ``moirs.LivelinessChange`` JSON message on the token's own key. Times are integer
+nanoseconds since the UNIX epoch.
+"""
+
+from __future__ import annotations
+
+from typing import IO
+
+from mcap.writer import CompressionType, Writer
+
+from common.messages import JSON_ENCODING, LivelinessChange, Message, message_type_for_key
+from common.validation import schema_bytes
+
+__all__ = ["KIND_DELETE", "KIND_LIVELINESS", "KIND_PUT", "McapLog", "message_encoding_for"]
+
+KIND_PUT = "put"
+KIND_DELETE = "delete"
+KIND_LIVELINESS = "liveliness"
+PROFILE = "moirs"
+LIBRARY = "moirs-recorder"
+_JSON_MIMES = frozenset({JSON_ENCODING, "text/json", "application/json5"})
+
+
+def _mime(zenoh_encoding: str) -> str:
+    return zenoh_encoding.split(";", 1)[0]
+
+
+def message_encoding_for(key: str, zenoh_encoding: str) -> tuple[str, type[Message] | None]:
+    """``(MCAP message encoding, message type or None)`` of samples on ``key``."""
+    message_type = message_type_for_key(key)
+    if _mime(zenoh_encoding) in _JSON_MIMES or message_type is not None:
+        return "json", message_type
+    return _mime(zenoh_encoding) or "application/octet-stream", None
+
+
+class McapLog:
+    """An MCAP file being written; ``channel(...)`` returns a channel id, registering once.
+
+    ``chunk_size`` bounds a chunk in bytes; :meth:`flush` ends the current chunk early, which
+    the recorder does on a timer so that a killed process loses at most that interval.
+    """
+
+    def __init__(
+        self,
+        output: str | IO[bytes],
+        *,
+        chunk_size: int = 1024 * 1024,
+        compression: CompressionType = CompressionType.NONE,
+    ) -> None:
+        self._stream: IO[bytes] | None = open(output, "wb") if isinstance(output, str) else None  # noqa: SIM115
+        self._writer = Writer(
+            self._stream or output, chunk_size=chunk_size, compression=compression
+        )
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str, str], int] = {}
+        self._sequence: dict[int, int] = {}
+        self.message_count = 0
+        self._closed = False
+
+    def register_schema(self, message_type: type[Message]) -> int:
+        """Schema id of a message type's JSON Schema (registered on first use)."""
+        name = message_type.SCHEMA
+        schema_id = self._schemas.get(name)
+        if schema_id is None:
+            schema_id = self._writer.register_schema(
+                name=message_type.title(), encoding="jsonschema", data=schema_bytes(name)
+            )
+            self._schemas[name] = schema_id
+        return schema_id
+
+    def register_channel(
+        self, key: str, zenoh_encoding: str = "zenoh/bytes", kind: str = KIND_PUT
+    ) -> int:
+        """The channel id for samples of ``kind`` with ``zenoh_encoding`` on ``key``."""
+        ident = (key, zenoh_encoding, kind)
+        channel_id = self._channels.get(ident)
+        if channel_id is not None:
+            return channel_id
+        if kind == KIND_LIVELINESS:
+            encoding, message_type = "json", LivelinessChange
+        else:
+            encoding, message_type = message_encoding_for(key, zenoh_encoding)
+        schema_id = self.register_schema(message_type) if message_type is not None else 0
+        channel_id = self._writer.register_channel(
+            topic=key,
+            message_encoding=encoding,
+            schema_id=schema_id,
+            metadata={"zenoh_encoding": zenoh_encoding, "zenoh_kind": kind},
+        )
+        self._channels[ident] = channel_id
+        return channel_id
+
+    def write(self, channel_id: int, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
+        sequence = self._sequence.get(channel_id, 0)
+        self._sequence[channel_id] = sequence + 1
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=log_time_ns,
+            data=data,
+            publish_time=publish_time_ns,
+            sequence=sequence,
+        )
+        self.message_count += 1
+
+    def write_liveliness(self, key: str, alive: bool, log_time_ns: int) -> None:
+        channel_id = self.register_channel(key, JSON_ENCODING, KIND_LIVELINESS)
+        self.write(channel_id, LivelinessChange(key=key, alive=alive).to_json(), log_time_ns,
+                   log_time_ns)
+
+    def flush(self) -> None:
+        """End the current chunk and hand everything to the OS (survives a SIGKILL)."""
+        self._writer.flush()
+
+    def close(self) -> None:
+        """Write the summary and indexes; the file is then a valid, indexed MCAP."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.finish()
+        if self._stream is not None:
+            self._stream.close()
+
+    def __enter__(self) -> McapLog:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()

@@ -1,0 +1,197 @@
+"""``moirs record``: every Zenoh sample under ``moirs/**`` and every liveliness change, to MCAP.
+
+Throughput: Python callbacks cost a GIL round trip per sample, so the subscribers use Zenoh
+FIFO channels instead and one writer thread drains them in batches. A full FIFO blocks the
+Zenoh side (back pressure, no loss) rather than dropping.
+
+Crash safety: the writer ends its chunk every ``flush_interval_s`` (default 0.5 s), so a
+SIGKILL loses at most that much plus what sat in the FIFO; ``moirs record --recover`` turns
+the truncated file into a valid indexed one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+
+import zenoh
+
+from common import keys
+from common.service import Service
+from services.recorder.mcap_log import KIND_DELETE, KIND_PUT, McapLog
+
+__all__ = ["Recorder", "RecorderOptions", "add_arguments", "default_output", "main"]
+
+log = logging.getLogger("moirs.recorder")
+
+SERVICE_NAME = "recorder"
+_BATCH = 4096
+_IDLE_SLEEP_S = 0.002
+
+
+@dataclass(frozen=True)
+class RecorderOptions:
+    """``key_expr``: what to subscribe to; ``exclude``: fnmatch globs of keys not to write."""
+
+    output: str
+    key_expr: str = keys.all_robots()
+    exclude: tuple[str, ...] = ("moirs/*/can", "moirs/*/can/*")
+    flush_interval_s: float = 0.5
+    chunk_size: int = 1024 * 1024
+    fifo_capacity: int = 1 << 16
+
+
+def default_output(robot: str) -> str:
+    return f"moirs-{robot}-{datetime.now(UTC).strftime('%Y%m%d-%H%M%S')}.mcap"
+
+
+class Recorder:
+    """Subscribes on ``session`` and writes to an MCAP file from its own thread.
+
+    ``start()`` returns once the subscribers are declared; ``stop()`` drains what arrived,
+    writes the summary and closes the file.
+    """
+
+    def __init__(self, session: zenoh.Session, options: RecorderOptions) -> None:
+        self._session = session
+        self.options = options
+        self._log = McapLog(options.output, chunk_size=options.chunk_size)
+        # key -> channel id, or -1 for an excluded key; per (key, encoding, kind) in McapLog
+        self._excluded: dict[str, bool] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._samples: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
+        self._tokens: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
+        self.error: BaseException | None = None
+
+    @property
+    def message_count(self) -> int:
+        return self._log.message_count
+
+    def start(self) -> Recorder:
+        capacity = self.options.fifo_capacity
+        self._samples = self._session.declare_subscriber(
+            self.options.key_expr, zenoh.handlers.FifoChannel(capacity)
+        )
+        self._tokens = self._session.liveliness().declare_subscriber(
+            self.options.key_expr, zenoh.handlers.FifoChannel(1024), history=True
+        )
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        for sub in (self._samples, self._tokens):
+            if sub is not None:
+                sub.undeclare()
+        self._log.close()
+
+    def __enter__(self) -> Recorder:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+    def _is_excluded(self, key: str) -> bool:
+        excluded = self._excluded.get(key)
+        if excluded is None:
+            excluded = any(fnmatch.fnmatchcase(key, p) for p in self.options.exclude)
+            self._excluded[key] = excluded
+        return excluded
+
+    def _write_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if self._is_excluded(key):
+            return
+        log_time_ns = time.time_ns()
+        kind = KIND_PUT if sample.kind == zenoh.SampleKind.PUT else KIND_DELETE
+        channel_id = self._log.register_channel(key, str(sample.encoding), kind)
+        stamp = sample.timestamp
+        publish_time_ns = stamp.get_time_as_ntp64().as_nanos() if stamp else log_time_ns
+        self._log.write(channel_id, sample.payload.to_bytes(), log_time_ns, publish_time_ns)
+
+    def _drain(self, limit: int) -> int:
+        assert self._samples is not None and self._tokens is not None
+        count = 0
+        while (token := self._tokens.try_recv()) is not None:
+            alive = token.kind == zenoh.SampleKind.PUT
+            self._log.write_liveliness(str(token.key_expr), alive, time.time_ns())
+            count += 1
+        while count < limit and (sample := self._samples.try_recv()) is not None:
+            self._write_sample(sample)
+            count += 1
+        return count
+
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self.options.flush_interval_s
+        try:
+            while not self._stop.is_set():
+                written = self._drain(_BATCH)
+                now = time.monotonic()
+                if now >= next_flush:
+                    self._log.flush()
+                    next_flush = now + self.options.flush_interval_s
+                if not written:
+                    time.sleep(_IDLE_SLEEP_S)
+            while self._drain(_BATCH):
+                pass
+        except BaseException as exc:  # a dead writer must be visible, not a silent hang
+            self.error = exc
+            log.exception("recorder writer failed")
+            raise
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a time in seconds > 0, got {text!r}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-o", "--output", metavar="FILE", help="MCAP file to write "
+                        "(default: moirs-ROBOT-YYYYmmdd-HHMMSS.mcap)")
+    parser.add_argument("--all-robots", action="store_true",
+                        help="record moirs/** rather than moirs/ROBOT/**")
+    parser.add_argument("--include-can", action="store_true",
+                        help="also record the CAN-over-Zenoh channel moirs/ROBOT/can "
+                        "(excluded by default: it is the busiest and least useful)")
+    parser.add_argument("--flush-interval", type=_positive_seconds, default=0.5, metavar="S",
+                        help="end the MCAP chunk at least this often, bounding what a crash "
+                        "loses (default: 0.5 s)")
+    parser.add_argument("--recover", nargs=2, metavar=("IN", "OUT"),
+                        help="do not record: turn a truncated recording IN into a valid, "
+                        "indexed OUT")
+
+
+def options_from_args(args: argparse.Namespace) -> RecorderOptions:
+    return RecorderOptions(
+        output=args.output or default_output(args.robot),
+        key_expr=keys.all_robots() if args.all_robots else keys.robot_all(args.robot),
+        exclude=() if args.include_can else RecorderOptions.exclude,
+        flush_interval_s=args.flush_interval,
+    )
+
+
+def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
+    options = options_from_args(args)
+    with (
+        zenoh.open(conf) as session,
+        Recorder(session, options) as recorder,
+        Service(session, args.robot, SERVICE_NAME) as service,
+    ):
+        log.info("recording %s to %s", options.key_expr, options.output)
+        while not service.wait(1.0):
+            if recorder.error is not None:
+                break
+    log.info("wrote %d messages to %s", recorder.message_count, options.output)

@@ -1,0 +1,65 @@
+"""Shared fixtures: a real Zenoh router in this process, on a free loopback port.
+
+Every Zenoh test connects to it over tcp/127.0.0.1 with multicast scouting off, so tests
+never send off the machine and never see another test run's traffic.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+# The suite runs from a plain checkout too, without an installed package.
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+
+@pytest.fixture(scope="session")
+def zenoh_router() -> Iterator[object]:
+    from common.zenoh_conf import start_router
+
+    with start_router() as router:
+        yield router
+
+
+@pytest.fixture
+def zenoh_session(zenoh_router: object) -> Iterator[Callable[[], object]]:
+    """A factory of client sessions connected to the test router; all closed afterwards."""
+    import zenoh
+
+    sessions: list[zenoh.Session] = []
+
+    def open_session() -> zenoh.Session:
+        session = zenoh.open(zenoh_router.client_config())  # type: ignore[attr-defined]
+        sessions.append(session)
+        return session
+
+    yield open_session
+    for session in sessions:
+        session.close()
+
+
+@pytest.fixture
+def subprocess_env() -> dict[str, str]:
+    """Environment for a ``python -m moirs`` child: the repo importable, no ZENOH_CONFIG."""
+    env = dict(os.environ)
+    env.pop("ZENOH_CONFIG", None)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    return env
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0, what: str = "") -> None:
+    """Poll ``predicate`` until true, else fail the test naming ``what``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.01)
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what or predicate}")
+
