@@ -37,7 +37,7 @@ import zenoh
 from common import keys
 from common.exceptions import MessageError, MoirsError
 from common.messages import JSON_ENCODING, ErrorReply, Message
-from common.zenoh_conf import add_zenoh_arguments, zenoh_config_from_args
+from common.zenoh_conf import add_zenoh_arguments, get_setting, zenoh_config_from_args
 
 __all__ = [
     "LatestValues",
@@ -367,6 +367,11 @@ def service_cli(
         )
         zenoh.init_log_from_env_or("error")
         conf = zenoh_config_from_args(args)
-        return int(main(conf, args) or 0)
+        try:
+            return int(main(conf, args) or 0)
+        except zenoh.ZError as exc:
+            # Mostly "cannot connect": one line naming the endpoints, not a traceback.
+            endpoints = get_setting(conf, "connect/endpoints")
+            raise MoirsError(f"Zenoh failed (connect endpoints {endpoints}): {exc}") from None
 
     return add_arguments, run

@@ -42,6 +42,7 @@ __all__ = [
     "ZenohConfigError",
     "add_zenoh_arguments",
     "free_tcp_port",
+    "get_setting",
     "make_config",
     "start_router",
     "zenoh_config_from_args",
@@ -124,10 +125,15 @@ def _insert(conf: zenoh.Config, key: str, value: Any) -> None:
         raise ZenohConfigError(f"bad Zenoh setting {key}={value!r}: {exc}") from None
 
 
+def get_setting(conf: zenoh.Config, key: str) -> Any:
+    """The value of ``key`` in ``conf`` (None where unset), e.g. ``"scouting/multicast/enabled"``."""
+    return json.loads(conf.get_json(key))
+
+
 def _is_unset(conf: zenoh.Config, key: str) -> bool:
     # get_json gives null for a key the file did not set, and the set value otherwise:
     # that is how we tell "the user turned multicast on" from Zenoh's own default.
-    return conf.get_json(key) in (None, [])
+    return get_setting(conf, key) in (None, [])
 
 
 def make_config(
@@ -154,7 +160,7 @@ def make_config(
         _insert(conf, "mode", mode)
     elif _is_unset(conf, "mode"):
         _insert(conf, "mode", "client")
-    effective_mode = conf.get_json("mode")
+    effective_mode = get_setting(conf, "mode")
 
     if connect is not None:
         _insert(conf, "connect/endpoints", list(connect))

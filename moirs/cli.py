@@ -22,7 +22,11 @@ __all__ = ["COMMANDS", "main"]
 
 #: command name -> (module path, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "up": ("moirs.commands.up", "the whole system on the simulated arm, with a Zenoh router"),
     "urdf": ("moirs.commands.urdf", "URDF of a sequence"),
+    "modelgen": ("services.modelgen.cli", "run the model-generation service"),
+    "record": ("services.recorder.cli", "record moirs/ROBOT/** to an MCAP file"),
+    "replay": ("services.recorder.replay_cli", "republish an MCAP recording into Zenoh"),
 }
 
 

@@ -64,7 +64,7 @@ def frame_camera(
     elevation_deg: float,
     aspect: float,
     fov_deg: float = 30.0,
-    margin: float = 1.08,
+    margin: float = 1.12,
 ) -> Camera:
     """A camera on a sphere around ``points_m`` (n, 3) that fits them all in view.
 
@@ -79,8 +79,23 @@ def frame_camera(
     distance = margin * radius / math.sin(half_fov)
     az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
     direction = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-    eye = centre + distance * direction
-    return Camera(tuple(eye), tuple(centre), fov_deg=fov_deg)  # type: ignore[arg-type]
+    camera = Camera(tuple(centre + distance * direction), tuple(centre), fov_deg=fov_deg)  # type: ignore[arg-type]
+    # The bounding sphere is loose for a long thin arm: recentre on the points' screen box
+    # and move closer until that box fills the view (a few fixed-point steps suffice).
+    height_px = 1000.0
+    width_px = height_px * aspect
+    for _ in range(4):
+        screen, depth = _project(camera, points_m, int(width_px), int(height_px))
+        (sx0, sy0), (sx1, sy1) = screen.min(axis=0), screen.max(axis=0)
+        fill = max((sx1 - sx0) / width_px, (sy1 - sy0) / height_px) * margin
+        right, up, _ = camera.basis()
+        focal = (height_px / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+        mean_depth = float(depth.mean())
+        shift = (((sx0 + sx1) / 2 - width_px / 2) * right - ((sy0 + sy1) / 2 - height_px / 2) * up)
+        target = np.asarray(camera.target_m) + shift * mean_depth / focal
+        distance *= max(fill, 0.05)
+        camera = Camera(tuple(target + distance * direction), tuple(target), fov_deg=fov_deg)  # type: ignore[arg-type]
+    return camera
 
 
 @dataclass(frozen=True)

@@ -90,6 +90,7 @@ class McapLog:
         channel_id = self._channels.get(ident)
         if channel_id is not None:
             return channel_id
+        message_type: type[Message] | None
         if kind == KIND_LIVELINESS:
             encoding, message_type = "json", LivelinessChange
         else:
@@ -118,8 +119,9 @@ class McapLog:
 
     def write_liveliness(self, key: str, alive: bool, log_time_ns: int) -> None:
         channel_id = self.register_channel(key, JSON_ENCODING, KIND_LIVELINESS)
-        self.write(channel_id, LivelinessChange(key=key, alive=alive).to_json(), log_time_ns,
-                   log_time_ns)
+        self.write(
+            channel_id, LivelinessChange(key=key, alive=alive).to_json(), log_time_ns, log_time_ns
+        )
 
     def flush(self) -> None:
         """End the current chunk and hand everything to the OS (survives a SIGKILL)."""

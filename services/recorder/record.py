@@ -159,19 +159,34 @@ def _positive_seconds(text: str) -> float:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("-o", "--output", metavar="FILE", help="MCAP file to write "
-                        "(default: moirs-ROBOT-YYYYmmdd-HHMMSS.mcap)")
-    parser.add_argument("--all-robots", action="store_true",
-                        help="record moirs/** rather than moirs/ROBOT/**")
-    parser.add_argument("--include-can", action="store_true",
-                        help="also record the CAN-over-Zenoh channel moirs/ROBOT/can "
-                        "(excluded by default: it is the busiest and least useful)")
-    parser.add_argument("--flush-interval", type=_positive_seconds, default=0.5, metavar="S",
-                        help="end the MCAP chunk at least this often, bounding what a crash "
-                        "loses (default: 0.5 s)")
-    parser.add_argument("--recover", nargs=2, metavar=("IN", "OUT"),
-                        help="do not record: turn a truncated recording IN into a valid, "
-                        "indexed OUT")
+    parser.add_argument(
+        "-o",
+        "--output",
+        metavar="FILE",
+        help="MCAP file to write (default: moirs-ROBOT-YYYYmmdd-HHMMSS.mcap)",
+    )
+    parser.add_argument(
+        "--all-robots", action="store_true", help="record moirs/** rather than moirs/ROBOT/**"
+    )
+    parser.add_argument(
+        "--include-can",
+        action="store_true",
+        help="also record the CAN-over-Zenoh channel moirs/ROBOT/can "
+        "(excluded by default: it is the busiest and least useful)",
+    )
+    parser.add_argument(
+        "--flush-interval",
+        type=_positive_seconds,
+        default=0.5,
+        metavar="S",
+        help="end the MCAP chunk at least this often, bounding what a crash loses (default: 0.5 s)",
+    )
+    parser.add_argument(
+        "--recover",
+        nargs=2,
+        metavar=("IN", "OUT"),
+        help="do not record: turn a truncated recording IN into a valid, indexed OUT",
+    )
 
 
 def options_from_args(args: argparse.Namespace) -> RecorderOptions:

@@ -63,20 +63,28 @@ def recover(source: str | Path, target: str | Path) -> RecoverStats:
                     )
                 elif isinstance(record, Channel) and record.id not in channels:
                     channels[record.id] = writer.register_channel(
-                        record.topic, record.message_encoding, schemas[record.schema_id],
+                        record.topic,
+                        record.message_encoding,
+                        schemas[record.schema_id],
                         dict(record.metadata),
                     )
                 elif isinstance(record, Message) and record.channel_id in channels:
                     writer.add_message(
-                        channels[record.channel_id], record.log_time, record.data,
-                        record.publish_time, record.sequence,
+                        channels[record.channel_id],
+                        record.log_time,
+                        record.data,
+                        record.publish_time,
+                        record.sequence,
                     )
                     messages += 1
                 elif isinstance(record, Metadata):
                     writer.add_metadata(record.name, dict(record.metadata))
                 elif isinstance(record, Attachment):
                     writer.add_attachment(
-                        record.create_time, record.log_time, record.name, record.media_type,
+                        record.create_time,
+                        record.log_time,
+                        record.name,
+                        record.media_type,
                         record.data,
                     )
             truncated = None

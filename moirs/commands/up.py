@@ -1,0 +1,231 @@
+"""``moirs up``: the whole system on one machine.
+
+An embedded Zenoh router, the simulated chain, every service as its own process under a
+supervisor that restarts a crashed one, and the MCAP recorder. Ctrl-C (or SIGTERM) stops
+the children in reverse start order, the recorder last so that the file holds everything,
+and leaves a valid MCAP and no orphans.
+
+Each child is ``python -m moirs <command> --robot R --connect <router>``; its output goes
+to ``<log-dir>/<command>.log``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+
+from common.keys import DEFAULT_ROBOT
+
+__all__ = ["DEFAULT_SEQUENCE", "Child", "Supervisor", "add_arguments", "run"]
+
+#: paper section 5.2: the 3-DoF vertical-farm cell arm
+DEFAULT_SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+#: start order; a command that is not installed in COMMANDS is left out
+SERVICES = ("sim", "discovery", "modelgen", "planner", "actuator-bus")
+
+
+@dataclass
+class Child:
+    """One supervised process. ``restarts`` counts crashes it was restarted after."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    process: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+    next_start_s: float = 0.0
+    _log: object | None = field(default=None, repr=False)
+
+    def start(self) -> None:
+        log = self.log_path.open("ab")
+        self._log = log
+        self.process = subprocess.Popen(
+            self.argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            # Own process group: a terminal's Ctrl-C reaches only us, and we stop the
+            # children in order; killpg also takes any grandchildren.
+            start_new_session=True,
+        )
+
+    def stop(self, timeout_s: float) -> None:
+        proc = self.process
+        if proc is None:
+            return
+        if proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGKILL)  # grandchildren left behind, if any
+        if self._log is not None:
+            self._log.close()  # type: ignore[attr-defined]
+
+
+class Supervisor:
+    """Starts children in order, restarts crashed ones with back-off, stops them in reverse."""
+
+    BACKOFF_S = (0.5, 1.0, 2.0, 5.0)
+    STOP_TIMEOUT_S = 8.0
+
+    def __init__(self, children: list[Child]) -> None:
+        self.children = children
+        self.stopping = threading.Event()
+
+    def start(self) -> None:
+        for child in self.children:
+            child.start()
+
+    def poll(self) -> list[str]:
+        """Restart whatever died; returns notes for the user."""
+        notes = []
+        now = time.monotonic()
+        for child in self.children:
+            proc = child.process
+            if proc is None or proc.poll() is None or self.stopping.is_set():
+                continue
+            if child.next_start_s == 0.0:
+                delay = self.BACKOFF_S[min(child.restarts, len(self.BACKOFF_S) - 1)]
+                child.next_start_s = now + delay
+                notes.append(
+                    f"{child.name} exited with status {proc.returncode}; restarting in {delay:g} s "
+                    f"(see {child.log_path})"
+                )
+            elif now >= child.next_start_s:
+                child.restarts += 1
+                child.next_start_s = 0.0
+                child.start()
+        return notes
+
+    def stop(self) -> None:
+        self.stopping.set()
+        for child in reversed(self.children):
+            child.stop(self.STOP_TIMEOUT_S)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sequence", default=DEFAULT_SEQUENCE, help="the simulated arm")
+    parser.add_argument("--robot", default=os.environ.get("MOIRS_ROBOT", DEFAULT_ROBOT))
+    parser.add_argument(
+        "--listen", default=DEFAULT_LISTEN, metavar="ENDPOINT",
+        help=f"where the embedded router listens (default {DEFAULT_LISTEN})",
+    )
+    parser.add_argument("--log-dir", type=Path, default=Path("logs"), help="default: ./logs")
+    parser.add_argument("--record", metavar="FILE", help="MCAP file (default: LOG_DIR/moirs-<time>.mcap)")
+    parser.add_argument("--no-record", action="store_true", help="do not run the recorder")
+    parser.add_argument("--view", action="store_true", help="also serve the 3-D view")
+    parser.add_argument(
+        "--only", metavar="NAMES",
+        help="comma-separated subset of services to run (default: all installed)",
+    )
+    parser.add_argument(
+        "--duration", type=float, metavar="S", help="stop by itself after S seconds (for scripts)"
+    )
+
+
+def _children(args: argparse.Namespace, endpoint: str, installed: set[str]) -> list[Child]:
+    wanted = [s for s in SERVICES if s in installed]
+    if args.only:
+        only = [s.strip() for s in args.only.split(",") if s.strip()]
+        unknown = [s for s in only if s not in wanted]
+        if unknown:
+            raise SystemExit(
+                f"moirs up: error: --only {','.join(unknown)}: expected some of {','.join(wanted)}"
+            )
+        wanted = [s for s in wanted if s in only]
+    base = [sys.executable, "-m", "moirs"]
+    common = ["--robot", args.robot, "--connect", endpoint]
+    children = []
+    for name in wanted:
+        extra = ["--sequence", args.sequence] if name == "sim" else []
+        children.append(Child(name, [*base, name, *common, *extra], args.log_dir / f"{name}.log"))
+    if args.view and "view" in installed:
+        children.append(Child("view", [*base, "view", *common], args.log_dir / "view.log"))
+    if not args.no_record and "record" in installed:
+        children.insert(
+            0,
+            Child("record", [*base, "record", *common, "-o", str(args.record)], args.log_dir / "record.log"),
+        )
+    return children
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from common import keys
+    from common.sequence import parse_sequence
+    from common.zenoh_conf import make_config
+    from moirs.cli import COMMANDS
+
+    parse_sequence(args.sequence)  # a bad sequence fails here, with its message, exit 2
+    args.log_dir.mkdir(parents=True, exist_ok=True)
+    if args.record is None:
+        args.record = args.log_dir / time.strftime("moirs-%Y%m%d-%H%M%S.mcap")
+    endpoint = args.listen
+    zenoh.init_log_from_env_or("error")
+    try:
+        router = zenoh.open(make_config(mode="router", listen=[endpoint], connect=[]))
+    except zenoh.ZError as exc:
+        print(f"moirs up: error: cannot listen on {endpoint}: {exc}", file=sys.stderr)
+        return 2
+    supervisor = Supervisor(_children(args, endpoint, set(COMMANDS)))
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, on_signal)
+
+    last_model: list[str] = [""]
+
+    def on_info(sample: zenoh.Sample) -> None:
+        try:
+            info = json.loads(sample.payload.to_bytes())
+            model_id = str(info.get("model_id", "?"))
+        except (ValueError, AttributeError):
+            return
+        if model_id != last_model[0]:
+            last_model[0] = model_id
+            print(f"model ready: {info.get('sequence', '?')}  model id {model_id}  "
+                  f"({info.get('dof', '?')} DoF)", flush=True)
+
+    with router:
+        router.declare_subscriber(keys.model_info(args.robot), on_info)
+        print(f"moirs up: Zenoh router on {endpoint} (robot {args.robot!r})", flush=True)
+        print(f"  simulated arm: {args.sequence}", flush=True)
+        print(f"  logs: {args.log_dir}/<service>.log", flush=True)
+        if not args.no_record:
+            print(f"  recording: {args.record}", flush=True)
+        print(f"  services: {', '.join(c.name for c in supervisor.children)}", flush=True)
+        print("  Ctrl-C stops everything", flush=True)
+        supervisor.start()
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        try:
+            while not stop.wait(0.2):
+                for note in supervisor.poll():
+                    print(f"moirs up: {note}", flush=True)
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+        finally:
+            print("moirs up: stopping", flush=True)
+            supervisor.stop()
+    print("moirs up: stopped", flush=True)
+    return 0

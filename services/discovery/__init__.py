@@ -1,0 +1,1 @@
+"""The discovery service: enumerate the CAN chain over LSS and publish its sequence."""

@@ -1,0 +1,8 @@
+"""``moirs modelgen``: run the model-generation service."""
+
+from common.service import service_cli
+from services.modelgen import service
+
+__all__ = ["add_arguments", "run"]
+
+add_arguments, run = service_cli(service.main, service.add_arguments)

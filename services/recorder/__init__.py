@@ -1,0 +1,1 @@
+"""The MCAP recorder (``moirs record``) and replay (``moirs replay``)."""

@@ -1,0 +1,129 @@
+"""Message schemas: good payloads round-trip, bad ones are rejected naming the value."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from common.exceptions import MessageError
+from common.messages import (
+    ErrorReply,
+    JointState,
+    ModelInfo,
+    PlanRequest,
+    Plug,
+    Scene,
+    Sequence,
+    Status,
+    Stop,
+    Trajectory,
+    Unplug,
+    message_type_for_key,
+)
+from common.validation import schema_names, schema_of
+
+GOOD = {
+    Sequence: {"sequence": "H1-L3(pivot=90,port=45)-L1", "model_id": "abc", "modules": [
+        {"position": 1, "node_id": 1, "kind": "H", "unit": 1, "pivot": 0, "port": 0,
+         "serial": "S1"},
+        {"position": 2, "node_id": 2, "kind": "L", "unit": 3, "pivot": 90, "port": 45,
+         "serial": "S2", "firmware": "1.2"}]},
+    ModelInfo: {"model_id": "abc", "dof": 2, "joint_names": ["j1", "j2"],
+                "limits": [{"lower": -3.1, "upper": 3.1, "velocity": 1.2, "effort": 12}],
+                "masses": [0.57, 0.357], "static_torque_margins": [2.1, 3.0], "future": 1},
+    Scene: {"obstacles": [
+        {"name": "table", "shape": "box", "size": [1, 1, 0.1], "pose": {"position": [0, 0, -0.1]}},
+        {"name": "post", "shape": "cylinder", "radius": 0.05, "length": 1,
+         "pose": {"position": [0.4, 0, 0], "orientation": [0, 0, 0, 1]}},
+        {"name": "ball", "shape": "sphere", "radius": 0.1, "pose": {"position": [0.3, 0.3, 0.3]}}]},
+    PlanRequest: {"goal": {"position": [0.3, 0, 0.2]}, "seed": [0, 0, 0], "execute": True,
+                  "options": {"planner": "RRTConnect"}},
+    Trajectory: {"model_id": "abc", "joint_names": ["j1"], "stats": {"duration_s": 1.0},
+                 "points": [{"t": 0.0, "q": [0], "v": [0], "a": [0]},
+                            {"t": 1.0, "q": [1], "v": [0], "a": [0]}]},
+    ErrorReply: {"error": {"kind": "unreachable", "message": "goal out of reach"}},
+    JointState: {"stamp_ns": 1, "name": ["j1"], "position": [0.1], "velocity": [0.0], "effort": []},
+    Status: {"state": "fault", "reason": "following error on joint 2", "model_id": ""},
+    Plug: {"unit": "L4(port=30)"},
+    Unplug: {"position": 3},
+    Stop: {},
+}
+
+
+@pytest.mark.parametrize("cls", list(GOOD), ids=lambda c: c.__name__)
+def test_good_payloads_round_trip_with_unknown_fields(cls) -> None:
+    obj = GOOD[cls]
+    message = cls.from_json(json.dumps(obj))
+    assert json.loads(message.to_json()) == cls.from_dict(obj).to_dict()
+    assert cls.from_json(message.to_json()) == message
+    for key in obj:  # nothing of the public contract is dropped, known or not
+        assert key in json.loads(message.to_json())
+
+
+@pytest.mark.parametrize(
+    ("cls", "payload", "needle"),
+    [
+        (JointState, {**GOOD[JointState], "position": ["x"]}, "'x' is not of type 'number'"),
+        (JointState, {**GOOD[JointState], "position": [1, 2]}, "position has 2 values, expected 1"),
+        (JointState, {**GOOD[JointState], "stamp_ns": 1.5}, "/stamp_ns"),
+        (Status, {**GOOD[Status], "state": "dancing"}, "'dancing' is not one of"),
+        (ErrorReply, {"error": {"kind": "oops", "message": ""}}, "'oops'"),
+        (Unplug, {"position": 0}, "/position: 0 is less than the minimum of 1"),
+        (Plug, {}, "'unit' is a required property"),
+        (PlanRequest, {"goal": {"joints": [0], "position": [0, 0, 0]}}, "/goal"),
+        (Scene, {"obstacles": [{"name": "c", "shape": "cylinder", "radius": 1,
+                                "pose": {"position": [0, 0, 0]}}]}, "'length' is a required"),
+        (Trajectory, {**GOOD[Trajectory], "points": [{"t": 1, "q": [0], "v": [0], "a": [0]},
+                                                     {"t": 0.5, "q": [0], "v": [0], "a": [0]}]},
+         "t=0.5 s, before the previous"),
+        (Sequence, {**GOOD[Sequence], "modules": [{**GOOD[Sequence]["modules"][0], "kind": "X"}]},
+         "'X' is not one of ['H', 'L']"),
+    ],
+)
+def test_bad_payloads_name_the_value_and_the_expectation(cls, payload, needle) -> None:
+    with pytest.raises(MessageError) as info:
+        cls.from_json(json.dumps(payload))
+    assert needle in str(info.value)
+    assert cls.title() in str(info.value)
+
+
+@pytest.mark.parametrize("raw", [b"not json", b"\xff\xfe", b'{"stamp_ns": NaN}', b"[1, 2]"])
+def test_non_json_and_non_objects_are_rejected(raw: bytes) -> None:
+    with pytest.raises(MessageError, match="moirs.JointState"):
+        JointState.from_json(raw)
+
+
+def test_sending_validates_too() -> None:
+    with pytest.raises(MessageError, match="'bogus'"):
+        Status(state="bogus").to_json()
+    with pytest.raises(MessageError, match="JSON"):
+        JointState(0, ("j",), (float("nan"),), (), ()).to_json()
+
+
+def test_schemas_are_versioned_draft_2020_12_with_ids() -> None:
+    names = schema_names()
+    assert {"sequence", "model_info", "scene", "plan_request", "trajectory", "error_reply",
+            "joint_state", "status", "plug", "unplug", "stop", "liveliness"} <= set(names)
+    for name in names:
+        schema = schema_of(name)
+        assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+        assert schema["$id"] == f"urn:moirs:schema:{name}:{schema['version']}"
+
+
+def test_key_to_message_type() -> None:
+    assert message_type_for_key("moirs/arm/bus/joint_states") is JointState
+    assert message_type_for_key("moirs/x/discovery/sequence") is Sequence
+    assert message_type_for_key("moirs/arm/model/urdf") is None
+    assert message_type_for_key("elsewhere/bus/status") is None
+
+
+def test_joint_state_decoding_is_fast_enough_for_500_hz() -> None:
+    raw = JointState(1, ("j1", "j2", "j3"), (0.1, 0.2, 0.3), (0, 0, 0), (0, 0, 0)).to_json()
+    n = 2000
+    start = time.perf_counter()
+    for _ in range(n):
+        JointState.from_json(raw)
+    per_message_s = (time.perf_counter() - start) / n
+    assert per_message_s < 0.5e-3, f"{per_message_s * 1e6:.0f} us per joint state"
