@@ -5,7 +5,7 @@
    control BLOCK) through an in-process router to the recorder, which writes MCAP; the file
    is then read back and every sequence number checked, so "nothing lost" is measured.
 
-Goal (issue 5): >= 50k messages/s of 200 B with nothing lost. Run: ``python bench/bench_recorder.py``.
+Goal (issue 5): >= 50k messages/s of 200 B, nothing lost. Run ``python bench/bench_recorder.py``.
 """
 
 from __future__ import annotations
@@ -72,7 +72,8 @@ def bench_end_to_end(n: int, directory: str) -> tuple[float, float, int]:
         with recorder:
             proc = subprocess.Popen(
                 [sys.executable, __file__, "--publish", router.endpoint, str(n)],
-                stdout=subprocess.PIPE, text=True,
+                stdout=subprocess.PIPE,
+                text=True,
             )
             first: float | None = None
             deadline = time.monotonic() + 120
@@ -101,8 +102,10 @@ def main() -> int:
         writer_rate = bench_writer(args.n, directory)
         print(f"writer only:  {writer_rate:,.0f} messages/s of {SIZE_B} B")
         rate, publish_rate, lost = bench_end_to_end(args.n, directory)
-        print(f"end to end:   {rate:,.0f} messages/s of {SIZE_B} B recorded, {lost} lost of "
-              f"{args.n:,} (publisher put {publish_rate:,.0f}/s)")
+        print(
+            f"end to end:   {rate:,.0f} messages/s of {SIZE_B} B recorded, {lost} lost of "
+            f"{args.n:,} (publisher put {publish_rate:,.0f}/s)"
+        )
     ok = writer_rate >= 50_000 and rate >= 50_000 and lost == 0
     print("goal >= 50k messages/s, nothing lost:", "met" if ok else "NOT met")
     return 0 if ok else 1

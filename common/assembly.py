@@ -72,15 +72,17 @@ def rule_violations(sequence: Sequence, catalogue: Catalogue | None = None) -> l
         if kinds[0] != strongest:
             out.append(
                 RuleViolation(
-                    1, (1,), f"rule 1: module 1 is {kinds[0]}: the first joint module must be "
-                    f"{strongest}"
+                    1,
+                    (1,),
+                    f"rule 1: module 1 is {kinds[0]}: the first joint module must be {strongest}",
                 )
             )
         if kinds[-1] != weakest:
             out.append(
                 RuleViolation(
-                    1, (n,), f"rule 1: module {n} is {kinds[-1]}: the last joint module must be "
-                    f"{weakest}"
+                    1,
+                    (n,),
+                    f"rule 1: module {n} is {kinds[-1]}: the last joint module must be {weakest}",
                 )
             )
     for i in range(1, n):
@@ -142,9 +144,7 @@ def grid_warnings(sequence: Sequence, catalogue: Catalogue | None = None) -> lis
             offset = abs(value - nearest[0])
             if offset < 1e-9:
                 continue
-            shown = tuple(
-                (v % 360.0 if param == "port" else v) for v in nearest
-            )
+            shown = tuple((v % 360.0 if param == "port" else v) for v in nearest)
             original = unit.pivot_deg if param == "pivot" else unit.port_deg
             near_text = " or ".join(f"{format_number(v)}°" for v in shown)
             why = (

@@ -177,7 +177,14 @@ class Catalogue:
 
 def _rpy_matrix(rpy: Iterable[float]) -> np.ndarray:
     r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
     return np.array(
         [
             [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -216,7 +223,10 @@ def _primitive(raw: Mapping[str, Any], where: str) -> Primitive:
         if len(size) != 3:
             raise CatalogueError(f"{where}.size = {raw.get('size')!r}: expected [x, y, z]")
     elif shape == "cylinder":
-        size = (_number(raw.get("radius"), f"{where}.radius"), _number(raw.get("length"), f"{where}.length"))
+        size = (
+            _number(raw.get("radius"), f"{where}.radius"),
+            _number(raw.get("length"), f"{where}.length"),
+        )
     else:
         size = (_number(raw.get("radius"), f"{where}.radius"),)
     if min(size) <= 0:
@@ -238,7 +248,7 @@ def _inertial(primitives: tuple[Primitive, ...], mass_kg: float) -> Inertial:
     for prim, m, c in zip(primitives, masses, centres, strict=True):
         d = c - com
         inertia += prim.inertia_about_centre(float(m)) + m * (d @ d * np.eye(3) - np.outer(d, d))
-    rows = tuple(tuple(float(x) for x in row) for row in inertia)
+    rows = tuple((float(r[0]), float(r[1]), float(r[2])) for r in inertia)
     return Inertial(float(mass_kg), (float(com[0]), float(com[1]), float(com[2])), rows)
 
 
@@ -256,7 +266,7 @@ def _part(name: str, raw: Mapping[str, Any], materials: Mapping[str, Any]) -> Pa
         mass = _number(raw["mass_kg"], f"{where}.mass_kg")
         mass_source = _source(raw["mass_kg"])
     else:
-        material = raw.get("material")
+        material = str(raw.get("material"))
         if material not in materials:
             raise CatalogueError(
                 f"{where}: material {material!r} is unknown and no mass_kg is given: expected "
@@ -284,7 +294,7 @@ def _actuator(kind: str, raw: Mapping[str, Any], parts: Mapping[str, Part]) -> A
         ("casing_out", "casing_out"),
         ("twist_unit", "twist"),
     ):
-        part_name = raw.get(role_key)
+        part_name = str(raw.get(role_key))
         if part_name not in parts:
             raise CatalogueError(f"{where}.{role_key} = {part_name!r}: expected a part name")
         if parts[part_name].role != role:
@@ -331,7 +341,7 @@ def _unit_type(key: Any, raw: Mapping[str, Any], parts: Mapping[str, Part]) -> U
 def _read(path: Path) -> dict[str, Any]:
     try:
         # The C loader, where the wheel has it, keeps `moirs urdf`'s cold start short.
-        data = yaml.load(path.read_text(), Loader=_LOADER)  # noqa: S506 - a safe loader
+        data = yaml.load(path.read_text(), Loader=_LOADER)
 
     except OSError as exc:
         raise CatalogueError(f"catalogue file {str(path)!r}: {exc.strerror}") from exc
@@ -345,7 +355,9 @@ def _read(path: Path) -> dict[str, Any]:
 def load_catalogue(extra: Iterable[str | os.PathLike[str]] = (), *, base: bool = True) -> Catalogue:
     """Load the default catalogue (if ``base``) merged with ``extra`` files in order."""
     paths = ([DEFAULT_PATH] if base else []) + [Path(p) for p in extra]
-    merged: dict[str, dict[Any, Any]] = {k: {} for k in ("materials", "parts", "actuators", "unit_types")}
+    merged: dict[str, dict[Any, Any]] = {
+        k: {} for k in ("materials", "parts", "actuators", "unit_types")
+    }
     grid: dict[str, Any] = {}
     for path in paths:
         data = _read(path)
@@ -353,7 +365,9 @@ def load_catalogue(extra: Iterable[str | os.PathLike[str]] = (), *, base: bool =
             merged[section].update(data.get(section) or {})
         grid.update(data.get("twist_grid") or {})
     parts = {name: _part(name, raw, merged["materials"]) for name, raw in merged["parts"].items()}
-    actuators = {kind: _actuator(str(kind), raw, parts) for kind, raw in merged["actuators"].items()}
+    actuators = {
+        kind: _actuator(str(kind), raw, parts) for kind, raw in merged["actuators"].items()
+    }
     units = {key: _unit_type(key, raw, parts) for key, raw in merged["unit_types"].items()}
     pivot = grid.get("pivot_deg", {})
     twist_grid = TwistGrid(

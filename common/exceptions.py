@@ -10,6 +10,7 @@ __all__ = [
     "AssemblyError",
     "CanProtocolError",
     "CatalogueError",
+    "ChainEmptyError",
     "DHError",
     "MessageError",
     "MoirsError",
@@ -77,3 +78,9 @@ class PlanningError(MoirsError):
     def __init__(self, kind: str, message: str) -> None:
         super().__init__(message)
         self.kind = kind
+
+
+class ChainEmptyError(CanProtocolError):
+    """Discovery has found no module on the chain (yet); a query gets a ``no_model`` reply."""
+
+    kind = "no_model"

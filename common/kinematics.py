@@ -157,7 +157,9 @@ def _check_q(model: KinematicModel, q: ArrayLike) -> Matrix:
 
 def unit_transform(unit: UnitKinematics, q_rad: float) -> Matrix:
     """A^k of eqs. 7-10: the unit's input frame to its output frame at joint angle q."""
-    return unit.input_M_pivot @ translation(0.0, 0.0, unit.z12_m) @ rot_z(q_rad) @ unit.joint_M_output
+    return (
+        unit.input_M_pivot @ translation(0.0, 0.0, unit.z12_m) @ rot_z(q_rad) @ unit.joint_M_output
+    )
 
 
 def joint_placements(model: KinematicModel, q: ArrayLike) -> Matrix:

@@ -147,7 +147,9 @@ def _split_tokens(text: str) -> list[tuple[str, int]]:
     return tokens
 
 
-def _allowed(catalogue: Catalogue | None) -> tuple[tuple[str, ...], tuple[int, ...], tuple[int, ...]]:
+def _allowed(
+    catalogue: Catalogue | None,
+) -> tuple[tuple[str, ...], tuple[int, ...], tuple[int, ...]]:
     if catalogue is None:
         return _DEFAULT_KINDS, _DEFAULT_UNIT_TYPES, _DEFAULT_LINKED_TYPES
     kinds = tuple(catalogue.actuators)
@@ -162,9 +164,7 @@ def _describe_range(values: tuple[int, ...]) -> str:
     return ", ".join(str(v) for v in values)
 
 
-def _parse_token(
-    raw: str, index: int, offset: int, catalogue: Catalogue | None
-) -> Unit:
+def _parse_token(raw: str, index: int, offset: int, catalogue: Catalogue | None) -> Unit:
     kinds, types, linked = _allowed(catalogue)
     token = raw.strip()
     where = f"token {index} {token!r}"

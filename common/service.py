@@ -256,7 +256,10 @@ class Service:
                         raise MessageError(f"a query on {key} needs a {request_type.__name__}")
                     result = handler(request_type.from_json(query.payload.to_bytes()), query)
                 if result is not None:
-                    data, encoding = encode_payload(result)
+                    try:
+                        data, encoding = encode_payload(result)
+                    except MessageError as exc:  # our reply is wrong, not the request
+                        raise RuntimeError(f"reply does not match its schema: {exc}") from None
                     query.reply(key, data, encoding=zenoh.Encoding(encoding))
             except Exception as exc:
                 self._reject(f"query on {key}", exc)

@@ -103,7 +103,13 @@ def _part_body(part: Part) -> str:
     return "\n".join(lines)
 
 
-def _fixed(name: str, parent: str, child: str, xyz: tuple[float, float, float], rpy: tuple[float, float, float]) -> str:
+def _fixed(
+    name: str,
+    parent: str,
+    child: str,
+    xyz: tuple[float, float, float],
+    rpy: tuple[float, float, float],
+) -> str:
     return (
         f'  <joint name="{name}" type="fixed"><parent link="{parent}"/><child link="{child}"/>'
         f'<origin xyz="{_f(xyz[0])} {_f(xyz[1])} {_f(xyz[2])}" '
@@ -122,7 +128,10 @@ def sequence_to_urdf(
         f"<!-- moirs: {format_sequence(sequence)} -->",
         f'<robot name="{robot_name(sequence, name)}">',
     ]
-    out += [f'  <material name="{role}"><color rgba="{rgba}"/></material>' for role, rgba in _COLOURS.items()]
+    out += [
+        f'  <material name="{role}"><color rgba="{rgba}"/></material>'
+        for role, rgba in _COLOURS.items()
+    ]
     out.append('  <link name="base_link"/>')
     parent = "base_link"
     carry_x, carry_port = 0.0, 0.0  # the previous unit's eq. 6 (x23, port)
@@ -135,13 +144,27 @@ def sequence_to_urdf(
 
         link(f"j{i}_twist", act.twist_unit)
         # RotX(port) leaves x01 along x unchanged, so eq. 6 then eq. 4's x01 is one origin.
-        out.append(_fixed(f"j{i}_mount", parent, f"j{i}_twist", (carry_x + ut.x01_m, 0, 0), (carry_port, 0, 0)))
+        out.append(
+            _fixed(
+                f"j{i}_mount", parent, f"j{i}_twist", (carry_x + ut.x01_m, 0, 0), (carry_port, 0, 0)
+            )
+        )
         link(f"j{i}_casing_in", act.casing_in)
         out.append(
-            _fixed(f"j{i}_pivot", f"j{i}_twist", f"j{i}_casing_in", (0, 0, ut.z01_m), (0, math.radians(unit.pivot_deg), 0))
+            _fixed(
+                f"j{i}_pivot",
+                f"j{i}_twist",
+                f"j{i}_casing_in",
+                (0, 0, ut.z01_m),
+                (0, math.radians(unit.pivot_deg), 0),
+            )
         )
         link(f"j{i}_actuator", act.actuator)
-        out.append(_fixed(f"j{i}_actuator_mount", f"j{i}_casing_in", f"j{i}_actuator", (0, 0, 0), (0, 0, 0)))
+        out.append(
+            _fixed(
+                f"j{i}_actuator_mount", f"j{i}_casing_in", f"j{i}_actuator", (0, 0, 0), (0, 0, 0)
+            )
+        )
         link(f"j{i}_casing_out", act.casing_out)
         lim = act.position_limit_rad
         out.append(

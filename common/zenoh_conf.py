@@ -126,7 +126,7 @@ def _insert(conf: zenoh.Config, key: str, value: Any) -> None:
 
 
 def get_setting(conf: zenoh.Config, key: str) -> Any:
-    """The value of ``key`` in ``conf`` (None where unset), e.g. ``"scouting/multicast/enabled"``."""
+    """The value of ``key`` in ``conf``, None where unset (``key`` like ``"mode"``)."""
     return json.loads(conf.get_json(key))
 
 

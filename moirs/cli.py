@@ -24,9 +24,13 @@ __all__ = ["COMMANDS", "main"]
 COMMANDS: dict[str, tuple[str, str]] = {
     "up": ("moirs.commands.up", "the whole system on the simulated arm, with a Zenoh router"),
     "urdf": ("moirs.commands.urdf", "URDF of a sequence"),
+    "discovery": ("services.discovery.cli", "enumerate the CAN chain and publish its sequence"),
+    "sim": ("simulator.cli", "simulate a chain of joint modules on a CAN bus"),
     "modelgen": ("services.modelgen.cli", "run the model-generation service"),
     "record": ("services.recorder.cli", "record moirs/ROBOT/** to an MCAP file"),
     "replay": ("services.recorder.replay_cli", "republish an MCAP recording into Zenoh"),
+    "view": ("moirs.commands.view", "the arm in the browser: live, or a static --sequence"),
+    "render": ("moirs.commands.render", "PNG picture of a sequence, with no display or GPU"),
 }
 
 

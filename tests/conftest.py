@@ -62,4 +62,3 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0, what: str = 
             return
         time.sleep(0.01)
     pytest.fail(f"timed out after {timeout_s} s waiting for {what or predicate}")
-

@@ -10,7 +10,8 @@ from common.sequence import parse_sequence
 
 
 @pytest.mark.parametrize(
-    "text", ["H1", "L1", "H1-L1", "H1-H4-L4", "H1-H4-H4-L1-L4-L2", "H3-L4", "H1-L3(pivot=90,port=45)-L1"]
+    "text",
+    ["H1", "L1", "H1-L1", "H1-H4-L4", "H1-H4-H4-L1-L4-L2", "H3-L4", "H1-L3(pivot=90,port=45)-L1"],
 )
 def test_valid_sequences_pass(text: str) -> None:
     assert rule_violations(parse_sequence(text)) == []
@@ -22,7 +23,12 @@ def test_valid_sequences_pass(text: str) -> None:
         ("L1-L4", 1, (1,), "module 1 is L: the first joint module must be H"),
         ("H1-H4", 1, (2,), "module 2 is H: the last joint module must be L"),
         ("H1-L4-H1-L1", 2, (2, 3), "module 3 (H) follows module 2 (L)"),
-        ("H1-H1-H1-H1-L1", 3, (1, 2, 3, 4), "4 H modules at positions 1, 2, 3, 4: at most epsilon=3"),
+        (
+            "H1-H1-H1-H1-L1",
+            3,
+            (1, 2, 3, 4),
+            "4 H modules at positions 1, 2, 3, 4: at most epsilon=3",
+        ),
         ("H1-L1-L1-L1-L1", 3, (2, 3, 4, 5), "4 L modules at positions 2, 3, 4, 5"),
     ],
 )
@@ -50,7 +56,9 @@ def test_port_off_grid_names_both_neighbours() -> None:
     (w,) = grid_warnings(parse_sequence("H1-L3(pivot=90,port=45)-L1"))
     assert (w.position, w.param, w.offset_deg) == (2, "port", 15.0)
     assert w.nearest_deg == (30.0, 60.0)
-    assert "module 2 port=45° is off the 30° grid by 15°: nearest realizable 30° or 60°" in w.message
+    assert (
+        "module 2 port=45° is off the 30° grid by 15°: nearest realizable 30° or 60°" in w.message
+    )
 
 
 def test_pivot_outside_slot_reports_nearest_end() -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -14,8 +16,18 @@ from common.urdf import sequence_to_urdf
 def test_table1_numbers_come_from_the_paper() -> None:
     cat = default_catalogue()
     h, low = cat.actuators["H"], cat.actuators["L"]
-    assert (h.rated_speed_rpm, h.nominal_torque_nm, h.peak_torque_nm, h.epsilon) == (12.2, 12, 30.5, 3)
-    assert (low.rated_speed_rpm, low.nominal_torque_nm, low.peak_torque_nm, low.epsilon) == (20.3, 3.6, 6.8, 3)
+    assert (h.rated_speed_rpm, h.nominal_torque_nm, h.peak_torque_nm, h.epsilon) == (
+        12.2,
+        12,
+        30.5,
+        3,
+    )
+    assert (low.rated_speed_rpm, low.nominal_torque_nm, low.peak_torque_nm, low.epsilon) == (
+        20.3,
+        3.6,
+        6.8,
+        3,
+    )
     assert cat.part(h.actuator).mass_kg == 0.57 and cat.part(h.actuator).mass_source == "paper"
     assert cat.part(low.actuator).mass_kg == 0.357
     assert h.pid == (2.0, 0.0, 0.05)
@@ -86,8 +98,8 @@ unit_types:
 def test_bad_catalogue_names_the_value(tmp_path) -> None:  # type: ignore[no-untyped-def]
     bad = tmp_path / "bad.yaml"
     bad.write_text("parts:\n  p:\n    role: wheel\n    primitives: [{shape: box, size: [1,1,1]}]\n")
-    with pytest.raises(CatalogueError, match="parts.p.role = 'wheel'"):
+    with pytest.raises(CatalogueError, match=re.escape("parts.p.role = 'wheel'")):
         load_catalogue([bad])
     bad.write_text("unit_types:\n  6: {x01: 0, z01: zero, z12: 0.07}\n")
-    with pytest.raises(CatalogueError, match="unit_types.6.z01 = 'zero': expected a finite number"):
+    with pytest.raises(CatalogueError, match=re.escape("unit_types.6.z01 = 'zero': expected a finite number")):
         load_catalogue([bad])

@@ -11,7 +11,11 @@ import pinocchio as pin
 
 def moirs(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "moirs", *args], capture_output=True, text=True, timeout=60, check=False
+        [sys.executable, "-m", "moirs", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
 
 

@@ -19,7 +19,14 @@ MOIRS_SERVICES = {name: svc for name, svc in COMPOSE["services"].items() if name
 
 def test_compose_has_a_router_and_one_container_per_service() -> None:
     assert COMPOSE["services"]["zenohd"]["image"].startswith("eclipse/zenoh")
-    assert set(MOIRS_SERVICES) >= {"sim", "discovery", "modelgen", "planner", "actuator-bus", "record"}
+    assert set(MOIRS_SERVICES) >= {
+        "sim",
+        "discovery",
+        "modelgen",
+        "planner",
+        "actuator-bus",
+        "record",
+    }
     for name, svc in MOIRS_SERVICES.items():
         assert svc["image"] == "moirs:latest", name
         assert svc["build"] == ".", name
@@ -40,7 +47,10 @@ def test_each_container_command_answers_help(name: str) -> None:
     command = MOIRS_SERVICES[name]["command"][0]
     out = subprocess.run(
         [sys.executable, "-m", "moirs", command, "--help"],
-        capture_output=True, text=True, timeout=60, check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert out.returncode == 0, out.stderr
     assert "--connect" in out.stdout and "--robot" in out.stdout

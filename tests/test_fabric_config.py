@@ -11,8 +11,8 @@ from common import keys
 from common.zenoh_conf import (
     DEFAULT_CONNECT,
     ZenohConfigError,
-    get_setting,
     add_zenoh_arguments,
+    get_setting,
     make_config,
     zenoh_config_from_args,
 )
@@ -36,8 +36,18 @@ def test_defaults_are_client_to_loopback_without_multicast(monkeypatch) -> None:
 
 def test_flags_override(monkeypatch) -> None:
     monkeypatch.delenv("ZENOH_CONFIG", raising=False)
-    args = parse("--robot", "left", "--mode", "peer", "-e", "tcp/127.0.0.1:1", "-e",
-                 "tcp/127.0.0.1:2", "--listen", "tcp/127.0.0.1:3")
+    args = parse(
+        "--robot",
+        "left",
+        "--mode",
+        "peer",
+        "-e",
+        "tcp/127.0.0.1:1",
+        "-e",
+        "tcp/127.0.0.1:2",
+        "--listen",
+        "tcp/127.0.0.1:3",
+    )
     conf = zenoh_config_from_args(args)
     assert args.robot == "left"
     assert get_setting(conf, "mode") == "peer"
@@ -47,8 +57,10 @@ def test_flags_override(monkeypatch) -> None:
 
 def test_env_file_then_flags(monkeypatch, tmp_path: Path) -> None:
     file = tmp_path / "z.json5"
-    file.write_text('{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:9"] },'
-                    ' scouting: { multicast: { enabled: true } } }')
+    file.write_text(
+        '{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:9"] },'
+        " scouting: { multicast: { enabled: true } } }"
+    )
     monkeypatch.setenv("ZENOH_CONFIG", str(file))
     conf = zenoh_config_from_args(parse())
     assert get_setting(conf, "mode") == "peer"
@@ -66,16 +78,18 @@ def test_config_flag_wins_over_env_and_keeps_multicast_off(monkeypatch, tmp_path
     monkeypatch.setenv("ZENOH_CONFIG", str(env_file))
     conf = zenoh_config_from_args(parse("--config", str(flag_file)))
     assert get_setting(conf, "mode") == "router"
-    assert get_setting(conf, "connect/endpoints") in (None, []), "a router does not connect to itself"
+    assert get_setting(conf, "connect/endpoints") in (None, []), (
+        "a router does not connect to itself"
+    )
     assert get_setting(conf, "scouting/multicast/enabled") is False
 
 
 def test_bad_config_file_names_it(tmp_path: Path) -> None:
-    with pytest.raises(ZenohConfigError, match="nope.json5"):
+    with pytest.raises(ZenohConfigError, match=r"nope\.json5"):
         make_config(config_file=tmp_path / "nope.json5")
     bad = tmp_path / "bad.json5"
     bad.write_text("{ mode: ")
-    with pytest.raises(ZenohConfigError, match="bad.json5.*invalid"):
+    with pytest.raises(ZenohConfigError, match=r"bad\.json5.*invalid"):
         make_config(config_file=bad)
     with pytest.raises(ZenohConfigError, match="'satellite'"):
         make_config(mode="satellite")

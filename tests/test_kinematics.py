@@ -20,7 +20,13 @@ import math
 import numpy as np
 import pytest
 
-from common.kinematics import axis_relation, build_model, joint_axes, joint_placements, tool_placement
+from common.kinematics import (
+    axis_relation,
+    build_model,
+    joint_axes,
+    joint_placements,
+    tool_placement,
+)
 from common.sequence import parse_sequence
 
 X23 = 0.22
@@ -95,5 +101,7 @@ def test_wrong_q_size_is_named() -> None:
 
 def test_limits_come_from_the_catalogue() -> None:
     model = build_model(parse_sequence("H1-L1"))
-    np.testing.assert_allclose(model.velocity_limit_rad_s, [12.2 * 2 * math.pi / 60, 20.3 * 2 * math.pi / 60])
+    np.testing.assert_allclose(
+        model.velocity_limit_rad_s, [12.2 * 2 * math.pi / 60, 20.3 * 2 * math.pi / 60]
+    )
     np.testing.assert_allclose(model.effort_limit_nm, [30.5, 6.8])

@@ -25,24 +25,78 @@ from common.messages import (
 from common.validation import schema_names, schema_of
 
 GOOD = {
-    Sequence: {"sequence": "H1-L3(pivot=90,port=45)-L1", "model_id": "abc", "modules": [
-        {"position": 1, "node_id": 1, "kind": "H", "unit": 1, "pivot": 0, "port": 0,
-         "serial": "S1"},
-        {"position": 2, "node_id": 2, "kind": "L", "unit": 3, "pivot": 90, "port": 45,
-         "serial": "S2", "firmware": "1.2"}]},
-    ModelInfo: {"model_id": "abc", "dof": 2, "joint_names": ["j1", "j2"],
-                "limits": [{"lower": -3.1, "upper": 3.1, "velocity": 1.2, "effort": 12}],
-                "masses": [0.57, 0.357], "static_torque_margins": [2.1, 3.0], "future": 1},
-    Scene: {"obstacles": [
-        {"name": "table", "shape": "box", "size": [1, 1, 0.1], "pose": {"position": [0, 0, -0.1]}},
-        {"name": "post", "shape": "cylinder", "radius": 0.05, "length": 1,
-         "pose": {"position": [0.4, 0, 0], "orientation": [0, 0, 0, 1]}},
-        {"name": "ball", "shape": "sphere", "radius": 0.1, "pose": {"position": [0.3, 0.3, 0.3]}}]},
-    PlanRequest: {"goal": {"position": [0.3, 0, 0.2]}, "seed": [0, 0, 0], "execute": True,
-                  "options": {"planner": "RRTConnect"}},
-    Trajectory: {"model_id": "abc", "joint_names": ["j1"], "stats": {"duration_s": 1.0},
-                 "points": [{"t": 0.0, "q": [0], "v": [0], "a": [0]},
-                            {"t": 1.0, "q": [1], "v": [0], "a": [0]}]},
+    Sequence: {
+        "sequence": "H1-L3(pivot=90,port=45)-L1",
+        "model_id": "abc",
+        "modules": [
+            {
+                "position": 1,
+                "node_id": 1,
+                "kind": "H",
+                "unit": 1,
+                "pivot": 0,
+                "port": 0,
+                "serial": "S1",
+            },
+            {
+                "position": 2,
+                "node_id": 2,
+                "kind": "L",
+                "unit": 3,
+                "pivot": 90,
+                "port": 45,
+                "serial": "S2",
+                "firmware": "1.2",
+            },
+        ],
+    },
+    ModelInfo: {
+        "model_id": "abc",
+        "dof": 2,
+        "joint_names": ["j1", "j2"],
+        "limits": [{"lower": -3.1, "upper": 3.1, "velocity": 1.2, "effort": 12}],
+        "masses": [0.57, 0.357],
+        "static_torque_margins": [2.1, 3.0],
+        "future": 1,
+    },
+    Scene: {
+        "obstacles": [
+            {
+                "name": "table",
+                "shape": "box",
+                "size": [1, 1, 0.1],
+                "pose": {"position": [0, 0, -0.1]},
+            },
+            {
+                "name": "post",
+                "shape": "cylinder",
+                "radius": 0.05,
+                "length": 1,
+                "pose": {"position": [0.4, 0, 0], "orientation": [0, 0, 0, 1]},
+            },
+            {
+                "name": "ball",
+                "shape": "sphere",
+                "radius": 0.1,
+                "pose": {"position": [0.3, 0.3, 0.3]},
+            },
+        ]
+    },
+    PlanRequest: {
+        "goal": {"position": [0.3, 0, 0.2]},
+        "seed": [0, 0, 0],
+        "execute": True,
+        "options": {"planner": "RRTConnect"},
+    },
+    Trajectory: {
+        "model_id": "abc",
+        "joint_names": ["j1"],
+        "stats": {"duration_s": 1.0},
+        "points": [
+            {"t": 0.0, "q": [0], "v": [0], "a": [0]},
+            {"t": 1.0, "q": [1], "v": [0], "a": [0]},
+        ],
+    },
     ErrorReply: {"error": {"kind": "unreachable", "message": "goal out of reach"}},
     JointState: {"stamp_ns": 1, "name": ["j1"], "position": [0.1], "velocity": [0.0], "effort": []},
     Status: {"state": "fault", "reason": "following error on joint 2", "model_id": ""},
@@ -73,13 +127,31 @@ def test_good_payloads_round_trip_with_unknown_fields(cls) -> None:
         (Unplug, {"position": 0}, "/position: 0 is less than the minimum of 1"),
         (Plug, {}, "'unit' is a required property"),
         (PlanRequest, {"goal": {"joints": [0], "position": [0, 0, 0]}}, "/goal"),
-        (Scene, {"obstacles": [{"name": "c", "shape": "cylinder", "radius": 1,
-                                "pose": {"position": [0, 0, 0]}}]}, "'length' is a required"),
-        (Trajectory, {**GOOD[Trajectory], "points": [{"t": 1, "q": [0], "v": [0], "a": [0]},
-                                                     {"t": 0.5, "q": [0], "v": [0], "a": [0]}]},
-         "t=0.5 s, before the previous"),
-        (Sequence, {**GOOD[Sequence], "modules": [{**GOOD[Sequence]["modules"][0], "kind": "X"}]},
-         "'X' is not one of ['H', 'L']"),
+        (
+            Scene,
+            {
+                "obstacles": [
+                    {"name": "c", "shape": "cylinder", "radius": 1, "pose": {"position": [0, 0, 0]}}
+                ]
+            },
+            "'length' is a required",
+        ),
+        (
+            Trajectory,
+            {
+                **GOOD[Trajectory],
+                "points": [
+                    {"t": 1, "q": [0], "v": [0], "a": [0]},
+                    {"t": 0.5, "q": [0], "v": [0], "a": [0]},
+                ],
+            },
+            "t=0.5 s, before the previous",
+        ),
+        (
+            Sequence,
+            {**GOOD[Sequence], "modules": [{**GOOD[Sequence]["modules"][0], "kind": "X"}]},
+            "'X' is not one of ['H', 'L']",
+        ),
     ],
 )
 def test_bad_payloads_name_the_value_and_the_expectation(cls, payload, needle) -> None:
@@ -91,7 +163,7 @@ def test_bad_payloads_name_the_value_and_the_expectation(cls, payload, needle) -
 
 @pytest.mark.parametrize("raw", [b"not json", b"\xff\xfe", b'{"stamp_ns": NaN}', b"[1, 2]"])
 def test_non_json_and_non_objects_are_rejected(raw: bytes) -> None:
-    with pytest.raises(MessageError, match="moirs.JointState"):
+    with pytest.raises(MessageError, match=r"moirs\.JointState"):
         JointState.from_json(raw)
 
 
@@ -104,8 +176,20 @@ def test_sending_validates_too() -> None:
 
 def test_schemas_are_versioned_draft_2020_12_with_ids() -> None:
     names = schema_names()
-    assert {"sequence", "model_info", "scene", "plan_request", "trajectory", "error_reply",
-            "joint_state", "status", "plug", "unplug", "stop", "liveliness"} <= set(names)
+    assert {
+        "sequence",
+        "model_info",
+        "scene",
+        "plan_request",
+        "trajectory",
+        "error_reply",
+        "joint_state",
+        "status",
+        "plug",
+        "unplug",
+        "stop",
+        "liveliness",
+    } <= set(names)
     for name in names:
         schema = schema_of(name)
         assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
@@ -127,3 +211,14 @@ def test_joint_state_decoding_is_fast_enough_for_500_hz() -> None:
         JointState.from_json(raw)
     per_message_s = (time.perf_counter() - start) / n
     assert per_message_s < 0.5e-3, f"{per_message_s * 1e6:.0f} us per joint state"
+
+
+def test_docs_carry_the_current_schemas() -> None:
+    from pathlib import Path
+
+    from common.validation import schema_bytes
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "keys-and-messages.md").read_text()
+    for name in schema_names():
+        block = f"### `{name}.json`\n\n```json\n{schema_bytes(name).decode().rstrip()}\n```"
+        assert block in doc, f"docs/keys-and-messages.md has a stale copy of {name}.json"

@@ -50,8 +50,12 @@ def publish_sample_traffic(session: zenoh.Session) -> int:
     session.put("moirs/arm/custom/raw", b"\x00\xff", encoding="application/octet-stream")
     for i in range(50):
         state = JointState(i, ("j1",), (0.01 * i,), (0.0,), (0.0,))
-        session.put(keys.bus_joint_states(), state.to_json(), encoding="application/json",
-                    congestion_control=zenoh.CongestionControl.BLOCK)
+        session.put(
+            keys.bus_joint_states(),
+            state.to_json(),
+            encoding="application/json",
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
     status.put(b'{"state":"idle","reason":"","model_id":"m-1"}')
     session.delete("moirs/arm/custom/raw")
     token.undeclare()
@@ -91,7 +95,9 @@ def test_record_writes_channels_schemas_and_liveliness(zenoh_session, tmp_path: 
     assert "moirs/arm/custom/raw|delete" in channels
 
     topics = read_channels(path)
-    assert [LivelinessChange.from_json(d).alive for _k, _e, d in topics[keys.alive("arm", "testsvc")]] == [True, False]
+    assert [
+        LivelinessChange.from_json(d).alive for _k, _e, d in topics[keys.alive("arm", "testsvc")]
+    ] == [True, False]
     states = [JointState.from_json(d).stamp_ns for _k, _e, d in topics[keys.bus_joint_states()]]
     assert states == list(range(50)), "every joint state, in order"
     assert topics[keys.model_urdf()] == [("put", "application/xml", URDF.encode())]
@@ -158,9 +164,23 @@ def test_sigkill_loses_at_most_one_second_and_recovers(
     seen: list[str] = []
     watch = session.liveliness().declare_subscriber(alive, lambda s: seen.append(str(s.kind)))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "moirs", "record", "-o", str(raw), "--flush-interval", "0.5",
-         "--connect", zenoh_router.endpoint, "--log-level", "warning"],
-        env=subprocess_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        [
+            sys.executable,
+            "-m",
+            "moirs",
+            "record",
+            "-o",
+            str(raw),
+            "--flush-interval",
+            "0.5",
+            "--connect",
+            zenoh_router.endpoint,
+            "--log-level",
+            "warning",
+        ],
+        env=subprocess_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
     try:
         wait_for(lambda: bool(seen), timeout_s=15, what="the recorder's liveliness token")
@@ -190,7 +210,9 @@ def test_sigkill_loses_at_most_one_second_and_recovers(
         reader = SeekingReader(f)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
-        survived = {int(m.data) for _s, _c, m in reader.iter_messages(topics=[keys.bus_joint_states()])}
+        survived = {
+            int(m.data) for _s, _c, m in reader.iter_messages(topics=[keys.bus_joint_states()])
+        }
     assert summary.statistics.message_count == stats.messages >= len(survived) > 0
     missing = [i for i in range(len(sent_at)) if i not in survived]
     first_lost_s = kill_time - sent_at[missing[0]] if missing else 0.0

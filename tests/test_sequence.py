@@ -41,7 +41,10 @@ def test_canonical_format_orders_params_and_drops_zeros() -> None:
         ("H1--L1", "empty token 2"),
         ("H1-", "empty token 2"),
         ("H", "missing unit type in token 1 'H': expected 1-4"),
-        ("H1-L3(twist=5)", "unknown parameter 'twist' in token 2 'L3(twist=5)': expected pivot or port"),
+        (
+            "H1-L3(twist=5)",
+            "unknown parameter 'twist' in token 2 'L3(twist=5)': expected pivot or port",
+        ),
         ("H3(pivot=abc)", "value 'abc' of pivot in token 1 'H3(pivot=abc)': expected a number"),
         ("H3(pivot=nan)", "value 'nan' of pivot"),
         ("H3(pivot=inf)", "value 'inf' of pivot"),

@@ -28,7 +28,11 @@ SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
 
 def _moirs(*args: str) -> str:
     out = subprocess.run(
-        [sys.executable, "-m", "moirs", *args], capture_output=True, text=True, timeout=60, check=True
+        [sys.executable, "-m", "moirs", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
     )
     return out.stdout
 
@@ -53,7 +57,9 @@ def _wait_info(session: zenoh.Session, predicate, timeout_s: float) -> dict:  # 
 
 
 def _descendants(pid: int) -> set[int]:
-    out = subprocess.run(["ps", "-e", "-o", "pid=,ppid="], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        ["ps", "-e", "-o", "pid=,ppid="], capture_output=True, text=True, check=True
+    )
     children: dict[int, list[int]] = {}
     for line in out.stdout.splitlines():
         p, pp = (int(x) for x in line.split())
@@ -67,13 +73,27 @@ def _descendants(pid: int) -> set[int]:
 
 
 @pytest.fixture(scope="module")
-def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[subprocess.Popen[str], zenoh.Session, Path]]:
+def system(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[tuple[subprocess.Popen[str], zenoh.Session, Path]]:
     tmp = tmp_path_factory.mktemp("up")
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "moirs", "up", "--listen", endpoint, "--log-dir", str(tmp),
-         "--record", str(tmp / "run.mcap")],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [
+            sys.executable,
+            "-m",
+            "moirs",
+            "up",
+            "--listen",
+            endpoint,
+            "--log-dir",
+            str(tmp),
+            "--record",
+            str(tmp / "run.mcap"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     session = zenoh.open(make_config(mode="client", connect=[endpoint]))
     try:
@@ -89,7 +109,7 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[subproces
 
 
 def test_models_match_the_cli_then_follow_a_plug(system) -> None:  # type: ignore[no-untyped-def]
-    proc, session, tmp = system
+    _, session, _ = system
     info = _wait_info(session, lambda i: i.get("dof") == 3, timeout_s=60)
     urdf = _get(session, keys.model_urdf())
     srdf = _get(session, keys.model_srdf())

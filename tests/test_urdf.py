@@ -49,9 +49,13 @@ def _check_agreement(seq: Sequence, samples: int, seed: int) -> None:
             np.testing.assert_allclose(oMi.rotation[:, 2], dirs[i], atol=1e-9)
             np.testing.assert_allclose(oMi.translation, points[i], atol=1e-9)
         expected_tool = tool_placement(robot.kinematics, q)
-        np.testing.assert_allclose(robot.data.oMf[robot.tool_frame_id].homogeneous, expected_tool, atol=1e-9)
+        np.testing.assert_allclose(
+            robot.data.oMf[robot.tool_frame_id].homogeneous, expected_tool, atol=1e-9
+        )
         urdf.update_cfg(q)
-        np.testing.assert_allclose(urdf.get_transform("tool", "base_link"), expected_tool, atol=1e-9)
+        np.testing.assert_allclose(
+            urdf.get_transform("tool", "base_link"), expected_tool, atol=1e-9
+        )
     # Parts fixed to the base merge into the universe body, which computeTotalMass leaves out.
     urdf_mass = sum(inertia.mass for inertia in robot.model.inertias)
     assert urdf_mass == pytest.approx(_catalogue_mass(seq), rel=1e-12)
@@ -89,7 +93,9 @@ def test_bad_robot_name_is_named() -> None:
         sequence_to_urdf(parse_sequence("H1-L1"), name="a b")
 
 
-angles = st.sampled_from([0.0, 15.0, 30.0, 45.0, 60.0, 90.0, -15.0, -30.0, -45.0, 120.0, 300.0, 22.5])
+angles = st.sampled_from(
+    [0.0, 15.0, 30.0, 45.0, 60.0, 90.0, -15.0, -30.0, -45.0, 120.0, 300.0, 22.5]
+)
 
 
 @st.composite

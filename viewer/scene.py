@@ -25,7 +25,7 @@ from common.messages import Obstacle
 from viewer.model import ArmModel, joint_frames
 from viewer.render import load_urdf
 
-__all__ = ["DRAW_RATE_HZ", "ArmScene", "obstacle_mesh"]
+__all__ = ["DRAW_RATE_HZ", "ArmScene", "obstacle_mesh", "start_server"]
 
 DRAW_RATE_HZ = 30.0
 _GOAL_RGBA = (0.30, 0.55, 1.0, 0.35)
@@ -237,3 +237,14 @@ class ArmScene:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
+
+
+def start_server(port: int = 8080) -> viser.ViserServer:
+    """A viser server on ``127.0.0.1:port`` (0: any free port); see ``get_port()``.
+
+    Loopback only, on purpose: the page controls the arm. viser moves to the next port when
+    ``port`` is taken, so callers should report ``get_port()``.
+    """
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"port must be an integer in 0..65535, got {port!r}")
+    return viser.ViserServer(host="127.0.0.1", port=port, label="moirs", verbose=False)

@@ -17,11 +17,15 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     """``SEQUENCE``, ``--catalogue`` and ``--no-rules``: the same for every model command."""
     parser.add_argument("sequence", help="e.g. 'H1-L3(pivot=90,port=45)-L1'")
     parser.add_argument(
-        "--catalogue", action="append", default=[], metavar="FILE",
+        "--catalogue",
+        action="append",
+        default=[],
+        metavar="FILE",
         help="extra module catalogue data file (repeatable)",
     )
     parser.add_argument(
-        "--no-rules", action="store_true",
+        "--no-rules",
+        action="store_true",
         help="report assembly-rule violations as warnings (for sub-assemblies such as a wrist)",
     )
 

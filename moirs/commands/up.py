@@ -124,15 +124,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sequence", default=DEFAULT_SEQUENCE, help="the simulated arm")
     parser.add_argument("--robot", default=os.environ.get("MOIRS_ROBOT", DEFAULT_ROBOT))
     parser.add_argument(
-        "--listen", default=DEFAULT_LISTEN, metavar="ENDPOINT",
+        "--listen",
+        default=DEFAULT_LISTEN,
+        metavar="ENDPOINT",
         help=f"where the embedded router listens (default {DEFAULT_LISTEN})",
     )
     parser.add_argument("--log-dir", type=Path, default=Path("logs"), help="default: ./logs")
-    parser.add_argument("--record", metavar="FILE", help="MCAP file (default: LOG_DIR/moirs-<time>.mcap)")
+    parser.add_argument(
+        "--record", metavar="FILE", help="MCAP file (default: LOG_DIR/moirs-<time>.mcap)"
+    )
     parser.add_argument("--no-record", action="store_true", help="do not run the recorder")
     parser.add_argument("--view", action="store_true", help="also serve the 3-D view")
     parser.add_argument(
-        "--only", metavar="NAMES",
+        "--only",
+        metavar="NAMES",
         help="comma-separated subset of services to run (default: all installed)",
     )
     parser.add_argument(
@@ -161,7 +166,11 @@ def _children(args: argparse.Namespace, endpoint: str, installed: set[str]) -> l
     if not args.no_record and "record" in installed:
         children.insert(
             0,
-            Child("record", [*base, "record", *common, "-o", str(args.record)], args.log_dir / "record.log"),
+            Child(
+                "record",
+                [*base, "record", *common, "-o", str(args.record)],
+                args.log_dir / "record.log",
+            ),
         )
     return children
 
@@ -204,8 +213,11 @@ def run(args: argparse.Namespace) -> int:
             return
         if model_id != last_model[0]:
             last_model[0] = model_id
-            print(f"model ready: {info.get('sequence', '?')}  model id {model_id}  "
-                  f"({info.get('dof', '?')} DoF)", flush=True)
+            print(
+                f"model ready: {info.get('sequence', '?')}  model id {model_id}  "
+                f"({info.get('dof', '?')} DoF)",
+                flush=True,
+            )
 
     with router:
         router.declare_subscriber(keys.model_info(args.robot), on_info)

@@ -47,6 +47,8 @@ from services.discovery.lss_master import LssMaster
 __all__ = ["ChainScanner", "DetectedModule"]
 
 log = logging.getLogger("moirs.discovery.scanner")
+# canopen logs each SDO timeout as an error; probing absent ids is routine here.
+logging.getLogger("canopen.sdo.client").setLevel(logging.CRITICAL)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,45 @@
+"""``moirs render SEQUENCE -o FILE.png``: a picture of a sequence, with no display and no GPU."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from moirs.commands._common import load_sequence
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from viewer.render import DEFAULT_AZIMUTH_DEG, DEFAULT_ELEVATION_DEG
+
+    parser.add_argument("sequence", help="e.g. 'H1-L3(pivot=90,port=45)-L1'")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="PNG file to write")
+    parser.add_argument("--width", type=int, default=800, help="pixels (default: 800)")
+    parser.add_argument("--height", type=int, default=600, help="pixels (default: 600)")
+    parser.add_argument("--q", type=float, nargs="+", metavar="Q",
+                        help="joint angles, one per joint, in rad (default: all zero)")
+    parser.add_argument("--degrees", action="store_true", help="read --q in degrees")
+    parser.add_argument("--azimuth", type=float, default=DEFAULT_AZIMUTH_DEG,
+                        help=f"camera azimuth about z from +x, deg (default: {DEFAULT_AZIMUTH_DEG})")
+    parser.add_argument("--elevation", type=float, default=DEFAULT_ELEVATION_DEG,
+                        help=f"camera elevation, deg (default: {DEFAULT_ELEVATION_DEG})")
+    parser.add_argument("--catalogue", action="append", default=[], metavar="FILE",
+                        help="extra catalogue data file (repeatable)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from viewer.raster import write_png
+    from viewer.render import render_sequence
+
+    sequence, catalogue = load_sequence(args.sequence, args.catalogue)
+    q = args.q
+    if q is not None and args.degrees:
+        q = [math.radians(x) for x in q]
+    image = render_sequence(sequence, q, args.width, args.height, args.azimuth, args.elevation,
+                            catalogue=catalogue)
+    write_png(args.output, image)
+    print(f"wrote {args.output} ({args.width} x {args.height})", file=sys.stderr)
+    return 0

@@ -1,0 +1,200 @@
+"""The discovery service: keep the detected chain current and publish it (design.md §3).
+
+One worker thread owns the bus: every ``TICK`` it checks heartbeats (an unplug cuts the chain
+there), every ``PROBE_PERIOD`` it probes for a module after the last one (a plug at the end),
+and on any change it publishes. Publishing: a put of the :class:`~common.messages.Sequence` on
+``moirs/{robot}/discovery/sequence`` (a delete when the chain becomes empty), a queryable for
+the latest, and one liveliness token per module on ``moirs/{robot}/modules/{position}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import can
+import canopen
+import zenoh
+
+from common import keys
+from common.canbus.args import add_can_arguments, open_can_bus
+from common.exceptions import CanProtocolError, ChainEmptyError
+from common.messages import JSON_ENCODING, Module
+from common.messages import Sequence as SequenceMessage
+from common.sequence import Sequence, format_sequence, model_id
+from common.service import Service
+from services.discovery.scanner import ChainScanner, DetectedModule
+
+__all__ = ["Discovery", "add_arguments", "main", "sequence_message"]
+
+log = logging.getLogger("moirs.discovery")
+
+
+def sequence_message(modules: list[DetectedModule]) -> SequenceMessage | None:
+    """The published form of a chain; None for an empty chain (the schema needs a sequence)."""
+    if not modules:
+        return None
+    seq = Sequence(tuple(m.unit for m in modules))
+    return SequenceMessage(
+        sequence=format_sequence(seq),
+        model_id=model_id(seq),
+        modules=tuple(
+            Module(
+                position=m.position, node_id=m.node_id, kind=m.descriptor.kind,
+                unit=m.descriptor.unit_type, pivot=m.descriptor.pivot_deg,
+                port=m.descriptor.port_deg, serial=m.identity.serial,
+                extra={"product_code": m.identity.product_code, "heartbeat_ms": m.heartbeat_ms},
+            )
+            for m in modules
+        ),
+    )
+
+
+class Discovery:
+    """Discovery on ``bus``; publishes through ``service`` when given, and to ``listeners``."""
+
+    TICK = 0.01
+    PROBE_PERIOD = 0.05
+    BUS_STATE_PERIOD = 1.0
+    #: back-off after an unexpected error in the loop, so a broken bus is not hammered
+    ERROR_BACKOFF = 0.2
+
+    def __init__(self, bus: can.BusABC, service: Service | None = None) -> None:
+        self.bus = bus
+        self.service = service
+        self.network = canopen.Network(bus)
+        self.network.connect()
+        self.scanner = ChainScanner(self.network)
+        self.listeners: list[Callable[[SequenceMessage | None], None]] = []
+        self.latest: SequenceMessage | None = None
+        self.errors = 0
+        self._published_serials: tuple[str, ...] | None = None
+        self._tokens: dict[int, tuple[str, zenoh.LivelinessToken]] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._bus_state = can.BusState.ACTIVE
+        if service is not None:
+            service.serve(keys.discovery_sequence(service.robot), self._on_query)
+
+    # -- lifetime ---------------------------------------------------------------------------
+    def start(self) -> Discovery:
+        self._thread = threading.Thread(target=self._run, daemon=True, name="discovery")
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        for _, token in self._tokens.values():
+            token.undeclare()
+        self._tokens.clear()
+        self.scanner.close()
+        self.network.disconnect()
+
+    def __enter__(self) -> Discovery:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- the loop ---------------------------------------------------------------------------
+    def _run(self) -> None:
+        next_probe = next_bus_check = 0.0
+        while not self._stop.is_set():
+            try:
+                now = time.monotonic()
+                changed = self._check_heartbeats()
+                if now >= next_probe:
+                    # While modules keep turning up, chase the chain's end with full retries.
+                    enumerating = self.latest is None or changed
+                    while self.scanner.extend(lss_tries=None if enumerating else 1) is not None:
+                        changed = enumerating = True
+                    next_probe = time.monotonic() + self.PROBE_PERIOD
+                if changed:
+                    self._publish()
+                if now >= next_bus_check:
+                    self._check_bus_state()
+                    next_bus_check = now + self.BUS_STATE_PERIOD
+                self._stop.wait(self.TICK)
+            except CanProtocolError as exc:
+                self.errors += 1
+                log.error("chain: %s; retrying", exc)
+                self._stop.wait(self.ERROR_BACKOFF)
+            except Exception:
+                self.errors += 1
+                log.exception("discovery loop failed; retrying")
+                self._stop.wait(self.ERROR_BACKOFF)
+
+    def _check_heartbeats(self) -> bool:
+        position = self.scanner.lost_position()
+        if position is None:
+            return False
+        self.scanner.cut(position)
+        log.info("chain cut at position %d", position)
+        return True
+
+    def _check_bus_state(self) -> None:
+        try:
+            state = self.bus.state
+        except Exception as exc:
+            log.warning("cannot read the bus state: %s", exc)
+            return
+        if state != self._bus_state:
+            log.warning("CAN bus state %s -> %s", self._bus_state.name, state.name)
+            self._bus_state = state
+
+    # -- publishing -------------------------------------------------------------------------
+    def _publish(self) -> None:
+        message = sequence_message(self.scanner.modules)
+        serials = tuple(m.serial for m in message.modules) if message else ()
+        if message == self.latest and serials == self._published_serials:
+            return
+        self.latest = message
+        self._published_serials = serials
+        log.info("sequence: %s", message.sequence if message else "(empty)")
+        if self.service is not None:
+            session, key = self.service.session, keys.discovery_sequence(self.service.robot)
+            if message is None:
+                session.delete(key)
+            else:
+                session.put(key, message.to_json(), encoding=zenoh.Encoding(JSON_ENCODING))
+            self._update_tokens(serials)
+        for listener in self.listeners:
+            listener(message)
+
+    def _update_tokens(self, serials: tuple[str, ...]) -> None:
+        assert self.service is not None
+        for position in sorted(self._tokens, reverse=True):
+            serial, token = self._tokens[position]
+            if position > len(serials) or serials[position - 1] != serial:
+                token.undeclare()
+                del self._tokens[position]
+        liveliness = self.service.session.liveliness()
+        for position, serial in enumerate(serials, start=1):
+            if position not in self._tokens:
+                key = keys.module_token(self.service.robot, position)
+                self._tokens[position] = (serial, liveliness.declare_token(key))
+
+    def _on_query(self, query: zenoh.Query) -> SequenceMessage:
+        if self.latest is None:
+            raise ChainEmptyError("discovery has found no module on the chain")
+        return self.latest
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_can_arguments(parser)
+
+
+def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
+    with zenoh.open(conf) as session, Service(session, args.robot, "discovery") as svc:
+        bus = open_can_bus(args, session)
+        discovery = Discovery(bus, svc).start()
+        try:
+            svc.wait()
+        finally:
+            discovery.close()
+    return 0

@@ -1,0 +1,73 @@
+"""``moirs sim``: the simulated chain of joint modules as a process, on the zenoh CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+
+import zenoh
+
+from common.canbus.args import add_can_arguments, open_can_bus
+from common.exceptions import SequenceError
+from common.sequence import Sequence, parse_sequence
+from common.service import Service, service_cli
+from simulator.chain import Faults, SimChain
+from simulator.control import SimControl
+
+__all__ = ["DEFAULT_SEQUENCE", "add_arguments", "main", "run"]
+
+#: the default 3-DoF farm-cell arm of ``moirs up``
+DEFAULT_SEQUENCE = "H1-L3(pivot=90)-L3"
+
+
+def _sequence(text: str) -> Sequence:
+    try:
+        return parse_sequence(text)
+    except SequenceError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"drop rate {text!r} must be a number in [0, 1)")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number >= 0")
+    return value
+
+
+def _add_sim_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sequence", type=_sequence, default=parse_sequence(DEFAULT_SEQUENCE),
+                        metavar="SEQ", help=f"the chain at power-up (default: {DEFAULT_SEQUENCE})")
+    parser.add_argument("--heartbeat-ms", type=int, default=100, metavar="MS",
+                        help="producer heartbeat time of each module (default: 100)")
+    parser.add_argument("--drop-rate", type=_rate, default=0.0, metavar="P",
+                        help="fault: drop each frame, either way, with probability P")
+    parser.add_argument("--delay-ms", type=_non_negative, default=0.0, metavar="MS",
+                        help="fault: delay each frame, either way, by MS")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the drop decisions")
+    add_can_arguments(parser)
+
+
+def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
+    faults = Faults(drop_rate=args.drop_rate, delay_s=args.delay_ms / 1000, seed=args.seed)
+    with zenoh.open(conf) as session, Service(session, args.robot, "sim") as svc:
+        bus = open_can_bus(args, session)
+        with SimChain(bus, args.sequence, faults=faults, heartbeat_ms=args.heartbeat_ms) as chain:
+            SimControl(svc, chain)
+            svc.log.info("simulating %s", args.sequence)
+            svc.wait()
+    return 0
+
+
+add_arguments, run = service_cli(main, _add_sim_arguments)

@@ -1,0 +1,216 @@
+"""The digital twin behind a simulated chain: the arm's dynamics in real time, one drive per module.
+
+:class:`ArmTwin` integrates the whole arm (:mod:`simulator.dynamics`) at 1 kHz, locked to the
+monotonic clock, from the model of what is physically plugged on the :class:`SimChain`
+(rebuilt on plug and unplug; the joints that stay keep their state). Each module that gets a
+node id gets a :class:`simulator.drive402.Drive402` on the joint with that number (the
+actuator address is the joint number, design.md §4)::
+
+    twin = ArmTwin()
+    chain = SimChain(bus, "H1-L3(pivot=90,port=45)-L1", drive_factory=twin.drive_factory)
+    twin.bind(chain)
+    with chain, twin:
+        ...
+
+A joint whose drive is not in *Operation enabled* holds its position like a brake would, with
+at most the actuator's peak torque: an arm too heavy for its modules sags even at rest.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from types import TracebackType
+from typing import TYPE_CHECKING
+
+import canopen
+import numpy as np
+
+from common.catalogue import Catalogue, default_catalogue
+from common.robot import build_robot
+from common.sequence import Sequence, format_sequence
+from simulator.drive402 import Drive402
+from simulator.dynamics import DT_S, ArmModel, ArmState, arm_model, step, with_payload
+
+if TYPE_CHECKING:
+    from simulator.chain import SimChain
+
+__all__ = ["ArmTwin"]
+
+log = logging.getLogger("moirs.sim.twin")
+
+_MAX_CATCH_UP_STEPS = 20  # behind by more than 20 ms: drop the time rather than race
+_SEQUENCE_CHECK_STEPS = 50
+
+
+class _TwinAxis:
+    """Joint ``index`` of the twin, as a :class:`simulator.drive402.Axis`."""
+
+    def __init__(self, twin: ArmTwin, index: int) -> None:
+        self._twin = twin
+        self.index = index
+
+    def command(self, q_rad: float, period_s: float) -> None:
+        self._twin._command(self.index, q_rad, period_s)
+
+    def hold(self) -> None:
+        self._twin._hold(self.index)
+
+    def demand_rad(self) -> float:
+        return self._twin._demand(self.index)
+
+    def actual(self) -> tuple[float, float, float]:
+        return self._twin._actual(self.index)
+
+
+class ArmTwin:
+    """Real-time arm dynamics for a :class:`SimChain` (see the module docstring)."""
+
+    def __init__(
+        self,
+        *,
+        catalogue: Catalogue | None = None,
+        payload_kg: float = 0.0,
+        dt_s: float = DT_S,
+    ) -> None:
+        self.catalogue = catalogue or default_catalogue()
+        self.payload_kg = payload_kg
+        self.dt_s = dt_s
+        self.chain: SimChain | None = None
+        self.arm: ArmModel | None = None
+        self.state: ArmState | None = None
+        self.sequence = Sequence(())
+        #: steps integrated, steps dropped because the thread fell behind, busy time (s)
+        self.steps = self.dropped_steps = 0
+        self.busy_s = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._clock_s = 0.0
+        self._empty = np.zeros(0)
+        # CSP demand per joint: from seg_q0 at seg_t0 to seg_q1 over seg_T (linear)
+        self._seg_q0 = self._seg_q1 = self._seg_t0 = self._seg_T = self._empty
+
+    # -- wiring -------------------------------------------------------------------------------
+    def bind(self, chain: SimChain) -> None:
+        """Follow ``chain``'s physical sequence (call before the chain starts)."""
+        self.chain = chain
+        self._rebuild(chain.sequence)
+
+    def drive_factory(self, node: canopen.LocalNode) -> Drive402:
+        """A drive on joint ``node.id`` (give this to :class:`SimChain` as ``drive_factory``)."""
+        return Drive402(node, _TwinAxis(self, node.id - 1))
+
+    # -- lifetime -----------------------------------------------------------------------------
+    def start(self) -> ArmTwin:
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, daemon=True, name="sim-dynamics")
+            self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+    def __enter__(self) -> ArmTwin:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # -- the model ----------------------------------------------------------------------------
+    def _rebuild(self, sequence: Sequence) -> None:
+        old_q = self.state.q.copy() if self.state is not None else self._empty
+        if sequence.units:
+            robot = build_robot(sequence, catalogue=self.catalogue, geometry=False)
+            arm = arm_model(robot, catalogue=self.catalogue)
+            if self.payload_kg > 0:
+                arm = with_payload(arm, self.payload_kg)
+            n = arm.nq
+        else:
+            arm, n = None, 0
+        q = np.zeros(n)
+        keep = min(n, len(old_q))
+        q[:keep] = old_q[:keep]
+        with self._lock:
+            self.arm = arm
+            self.state = ArmState.at_rest(arm, q) if arm is not None else None
+            self.sequence = sequence
+            self._seg_q0, self._seg_q1 = q.copy(), q.copy()
+            self._seg_t0, self._seg_T = np.zeros(n), np.ones(n)
+        log.info("twin: arm %s with %d joint(s)", format_sequence(sequence) or "(empty)", n)
+
+    # -- the axes (called from the CAN receive thread) ---------------------------------------
+    def _demand_now(self, i: int) -> float:
+        frac = min(1.0, max(0.0, (self._clock_s - self._seg_t0[i]) / self._seg_T[i]))
+        return float(self._seg_q0[i] + (self._seg_q1[i] - self._seg_q0[i]) * frac)
+
+    def _command(self, i: int, q_rad: float, period_s: float) -> None:
+        with self._lock:
+            if i < len(self._seg_q0):
+                self._seg_q0[i] = self._demand_now(i)
+                self._seg_q1[i] = q_rad
+                self._seg_t0[i] = self._clock_s
+                self._seg_T[i] = period_s
+
+    def _hold(self, i: int) -> None:
+        with self._lock:
+            if self.state is not None and i < len(self._seg_q0):
+                self._seg_q0[i] = self._seg_q1[i] = self.state.q[i]
+
+    def _demand(self, i: int) -> float:
+        with self._lock:
+            return self._demand_now(i) if i < len(self._seg_q0) else 0.0
+
+    def _actual(self, i: int) -> tuple[float, float, float]:
+        state = self.state
+        if state is None or i >= len(state.q):
+            return 0.0, 0.0, 0.0
+        return float(state.q[i]), float(state.v[i]), float(state.tau[i])
+
+    # -- the real-time loop -------------------------------------------------------------------
+    def _step_once(self) -> None:
+        with self._lock:
+            arm, state = self.arm, self.state
+            if arm is None or state is None:
+                return
+            frac = np.clip((self._clock_s - self._seg_t0) / self._seg_T, 0.0, 1.0)
+            delta = self._seg_q1 - self._seg_q0
+            q_ref = self._seg_q0 + delta * frac
+            v_ref = np.where(frac < 1.0, delta / self._seg_T, 0.0)
+            step(arm, state, q_ref, v_ref, self.dt_s)
+
+    def run_for(self, seconds: float) -> None:
+        """Integrate ``seconds`` of simulated time at once, not in real time (tests, tools)."""
+        for _ in range(round(seconds / self.dt_s)):
+            self._clock_s += self.dt_s
+            self._step_once()
+
+    def _run(self) -> None:
+        dt_ns = round(self.dt_s * 1e9)
+        next_ns = time.perf_counter_ns()
+        while not self._stop.is_set():
+            now = time.perf_counter_ns()
+            done = 0
+            while next_ns <= now and done < _MAX_CATCH_UP_STEPS:
+                self._clock_s += self.dt_s
+                self._step_once()
+                self.steps += 1
+                done += 1
+                next_ns += dt_ns
+                if self.chain is not None and self.steps % _SEQUENCE_CHECK_STEPS == 0:
+                    sequence = self.chain.sequence
+                    if sequence != self.sequence:
+                        self._rebuild(sequence)
+            if next_ns <= now:
+                self.dropped_steps += (now - next_ns) // dt_ns + 1
+                next_ns = now + dt_ns
+            self.busy_s += (time.perf_counter_ns() - now) / 1e9
+            delay_ns = next_ns - time.perf_counter_ns()
+            if delay_ns > 0:
+                time.sleep(delay_ns / 1e9)
