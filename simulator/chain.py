@@ -95,7 +95,7 @@ class SimChain:
     """Joint modules in chain order on ``bus``; position 1 is nearest the master."""
 
     #: seconds the receive thread blocks on the bus before it checks for shutdown
-    RECV_TIMEOUT = 0.1
+    RECV_TIMEOUT = 0.05
 
     def __init__(
         self,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import zenoh
 
 from common import keys
+from common.exceptions import MessageError, SequenceError
 from common.messages import Plug, Unplug
 from common.service import Service
 from simulator.chain import SimChain
@@ -28,9 +29,15 @@ class SimControl:
         service.subscribe(keys.sim_unplug(service.robot), self._on_unplug, Unplug)
 
     def _on_plug(self, message: Plug, sample: zenoh.Sample) -> None:
-        module = self.chain.plug(message.unit)
+        try:
+            module = self.chain.plug(message.unit)
+        except (SequenceError, ValueError) as exc:
+            raise MessageError(f"cannot plug {message.unit!r}: {exc}") from None
         self.service.log.info("plugged %s at position %d", module.unit, len(self.chain.modules))
 
     def _on_unplug(self, message: Unplug, sample: zenoh.Sample) -> None:
-        removed = self.chain.unplug(message.position)
+        try:
+            removed = self.chain.unplug(message.position)
+        except ValueError as exc:
+            raise MessageError(str(exc)) from None
         self.service.log.info("unplugged %s", ", ".join(str(m.unit) for m in removed))

@@ -13,6 +13,13 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests run in CI on 2 cores: meaningful but bounded, and derandomized so that a
+# red run can be reproduced. MOIRS_HYPOTHESIS_PROFILE=dev explores more.
+settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True)
+settings.register_profile("dev", max_examples=300, deadline=None)
+settings.load_profile(os.environ.get("MOIRS_HYPOTHESIS_PROFILE", "ci"))
 
 REPO = Path(__file__).resolve().parents[1]
 # The suite runs from a plain checkout too, without an installed package.

@@ -73,7 +73,8 @@ class LiveView:
         self.plan_timeout_s = plan_timeout_s
         self._lock = threading.Lock()
         self._q: NDArray[np.float64] | None = None
-        self._model_id: str | None = None
+        self._info: ModelInfo | None = None
+        self._discovered: Sequence | None = None
         robot = service.robot
         service.subscribe(keys.model_urdf(robot), self._on_urdf)
         service.subscribe(keys.model_info(robot), self._on_info, ModelInfo)
@@ -126,16 +127,41 @@ class LiveView:
                 self._q = None
         self.scene.show_model(arm, q)
         self.panel.set_joints(arm, q)
-        if arm is not None:
-            self.panel.set_identity(sequence=arm.sequence)
+        self._refresh_identity()
         self.panel.say(f"model: {arm.robot_name}, {arm.dof} joints" if arm else "no model")
 
     def _on_info(self, info: ModelInfo, _sample: zenoh.Sample) -> None:
-        self._model_id = info.model_id
-        self.panel.set_info(info)
+        self._info = info
+        self._refresh_identity()
 
     def _on_sequence(self, message: Sequence, _sample: zenoh.Sample) -> None:
-        self.panel.set_identity(message.sequence, message.model_id)
+        self._discovered = message
+        self._refresh_identity()
+
+    def _describes_shown_arm(self, sequence: str | None) -> bool:
+        # After a plug the info and discovery of the old chain may still be the latest, or the
+        # new ones may come before the URDF: trust a message whose sequence is the arm's.
+        arm = self.scene.arm
+        return arm is None or arm.sequence is None or sequence is None or sequence == arm.sequence
+
+    @property
+    def model_id(self) -> str | None:
+        """The model id of the arm shown, from the model info or discovery; None if unknown."""
+        if self._info is not None and self._describes_shown_arm(self._info.sequence):
+            return self._info.model_id
+        if self._discovered is not None and self._describes_shown_arm(self._discovered.sequence):
+            return self._discovered.model_id
+        return None
+
+    def _refresh_identity(self) -> None:
+        arm = self.scene.arm
+        sequence = arm.sequence if arm is not None else None
+        if sequence is None and self._discovered is not None:
+            sequence = self._discovered.sequence
+        info = self._info
+        current = info is not None and self._describes_shown_arm(info.sequence)
+        self.panel.set_identity(sequence, self.model_id)
+        self.panel.set_info(info if current else None)
 
     # -- bus -----------------------------------------------------------------------------------
     def _on_joint_state(self, state: JointState, _sample: zenoh.Sample) -> None:
@@ -162,10 +188,11 @@ class LiveView:
         arm = self.scene.arm
         if arm is None:
             return False
-        if self._model_id is not None and trajectory.model_id != self._model_id:
+        current = self.model_id
+        if current is not None and trajectory.model_id != current:
             self.panel.say(
                 f"trajectory for model `{trajectory.model_id}`, not the current "
-                f"`{self._model_id}`: not drawn"
+                f"`{current}`: not drawn"
             )
             return False
         qs = [order_q(arm, trajectory.joint_names, p.q) for p in trajectory.points]

@@ -88,10 +88,9 @@ class Panel:
         self._message = gui.add_markdown("")
 
     # -- text ----------------------------------------------------------------------------------
-    def set_identity(self, sequence: str | None = None, model_id: str | None = None) -> None:
-        """Update the sequence and model id shown (None leaves a field as it is)."""
-        self._sequence = sequence or self._sequence
-        self._model_id = model_id or self._model_id
+    def set_identity(self, sequence: str | None, model_id: str | None) -> None:
+        """Show which arm this is (None: not known yet)."""
+        self._sequence, self._model_id = sequence, model_id
         self._refresh()
 
     def set_status(self, status: Status) -> None:
@@ -99,9 +98,8 @@ class Panel:
         self._refresh()
 
     def set_info(self, info: ModelInfo | None) -> None:
+        """Show the torque margins of ``info`` (None: no info for the arm shown)."""
         self._margins.content = format_margins(info)
-        if info is not None:
-            self.set_identity(info.sequence, info.model_id)
 
     def say(self, text: str) -> None:
         """A one-line message under the buttons (last plan, a rejected payload...)."""

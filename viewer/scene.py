@@ -54,6 +54,8 @@ class ArmScene:
         self._arm: ArmModel | None = None
         self._view: ViserUrdf | None = None
         self._ghost: ViserUrdf | None = None
+        self._root: viser.FrameHandle | None = None
+        self._ghost_root: viser.FrameHandle | None = None
         self._shown_links: tuple[str, ...] = ()
         self._q_rad = np.zeros(0)
         self._pending: NDArray[np.float64] | None = None
@@ -97,26 +99,27 @@ class ArmScene:
     def show_model(self, arm: ArmModel | None, q: ArrayLike | None = None) -> None:
         """Replace the arm (None: show none); drops the goal ghost and the trace."""
         with self._lock:
-            for old in (self._view, self._ghost):
-                if old is not None:
-                    old.remove()
-            self._view = self._ghost = None
+            self._remove_arm()
             self._pending = None
-            self._arm = arm
-            self._shown_links = ()
-            self._q_rad = np.zeros(0)
             self.show_trace(None)
-            if arm is None:
+            links: tuple[str, ...] = ()
+            if arm is not None:
+                urdf = load_urdf(arm.urdf)
+                graph = urdf.scene.graph
+                links = tuple(
+                    dict.fromkeys(graph.transforms.parents[node] for node in graph.nodes_geometry)
+                )
+                self._root = self.server.scene.add_frame("/arm", show_axes=False)
+                self._view = ViserUrdf(self.server, urdf, root_node_name="/arm")
+                self._frame_camera(arm)
+            # The arm last, so that a reader who sees the new arm sees its links and angles.
+            self._shown_links = links
+            self._q_rad = np.zeros(0)
+            self._arm = arm
+            if arm is not None:
+                self._apply(np.zeros(arm.dof) if q is None else np.asarray(q, dtype=float))
+            else:
                 self._draw_frames()
-                return
-            urdf = load_urdf(arm.urdf)
-            graph = urdf.scene.graph
-            self._shown_links = tuple(
-                dict.fromkeys(graph.transforms.parents[node] for node in graph.nodes_geometry)
-            )
-            self._view = ViserUrdf(self.server, urdf, root_node_name="/arm")
-            self._apply(np.zeros(arm.dof) if q is None else np.asarray(q, dtype=float))
-            self._frame_camera(arm)
 
     def set_q(self, q: ArrayLike) -> None:
         """Draw the arm at ``q`` (rad, the arm's joint order) on the next tick."""
@@ -134,11 +137,10 @@ class ArmScene:
             if self._arm is None:
                 return
             if q is None:
-                if self._ghost is not None:
-                    self._ghost.remove()
-                    self._ghost = None
+                self._remove_ghost()
                 return
             if self._ghost is None:
+                self._ghost_root = self.server.scene.add_frame("/goal", show_axes=False)
                 self._ghost = ViserUrdf(
                     self.server, load_urdf(self._arm.urdf), root_node_name="/goal",
                     mesh_color_override=_GOAL_RGBA,
@@ -200,6 +202,19 @@ class ArmScene:
             self._trace_m = points
 
     # -- drawing -------------------------------------------------------------------------------
+    def _remove_ghost(self) -> None:
+        # Removing the root frame removes its subtree; ViserUrdf.remove() would remove every
+        # node again after its parent and warn about each.
+        if self._ghost_root is not None:
+            self._ghost_root.remove()
+        self._ghost_root, self._ghost = None, None
+
+    def _remove_arm(self) -> None:
+        self._remove_ghost()
+        if self._root is not None:
+            self._root.remove()
+        self._root, self._view = None, None
+
     def _apply(self, q_rad: NDArray[np.float64]) -> None:
         assert self._view is not None
         self._view.update_cfg(q_rad)
@@ -225,7 +240,7 @@ class ArmScene:
         centre = (points.min(axis=0) + points.max(axis=0)) / 2.0
         size = max(float(np.ptp(points, axis=0).max()), 0.3)
         self.server.initial_camera.look_at = tuple(centre)
-        self.server.initial_camera.position = tuple(centre + size * np.array([1.3, -1.9, 0.9]))
+        self.server.initial_camera.position = tuple(centre + size * np.array([1.1, -1.6, 0.8]))
 
     def _draw_loop(self) -> None:
         while not self._stop.wait(1.0 / DRAW_RATE_HZ):
@@ -247,4 +262,7 @@ def start_server(port: int = 8080) -> viser.ViserServer:
     """
     if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
         raise ValueError(f"port must be an integer in 0..65535, got {port!r}")
-    return viser.ViserServer(host="127.0.0.1", port=port, label="moirs", verbose=False)
+    server = viser.ViserServer(host="127.0.0.1", port=port, label="moirs", verbose=False)
+    # A page may ask for a share URL, which opens a tunnel off this machine: never.
+    server.request_share_url = lambda verbose=True: None  # type: ignore[method-assign]
+    return server

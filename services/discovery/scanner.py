@@ -74,6 +74,8 @@ class ChainScanner:
     #: a heartbeat silent this many periods gets an SDO ping
     SILENCE_FACTOR = 1.5
     PING_TRIES = 3
+    #: an SDO answer this recent counts as proof that a module still has its id
+    CONFIRMED_NS = 20_000_000
 
     def __init__(self, network: canopen.Network, lss: LssMaster | None = None) -> None:
         self.network = network
@@ -207,6 +209,8 @@ class ChainScanner:
         if module is None:
             if not unconfigured and not self.lss.probe_unconfigured(tries=lss_tries):
                 return None
+            if not self._last_still_addressed():
+                return None
             if not self.lss.assign_node_id(node_id, tries=self.SDO_TRIES):
                 log.warning("an unconfigured module answered the probe but not node id %d",
                             node_id)
@@ -220,6 +224,24 @@ class ChainScanner:
         log.info("module %d: node %d %s serial %s", position, node_id, module.unit,
                  module.identity.serial)
         return module
+
+    def _last_still_addressed(self) -> bool:
+        """Does the last detected module still answer? Only then is the unconfigured one next.
+
+        A module that lost its id (a power glitch) opens its switch, so the last module goes
+        quiet too, and the module answering the probe is an upstream one: giving it the next
+        id would break the chain order. The heartbeat check then cuts the chain instead.
+        """
+        if not self.modules:
+            return True
+        last = self.modules[-1].node_id
+        if time.monotonic_ns() - self._since.get(last, 0) < self.CONFIRMED_NS:
+            return True
+        if self._read(last, IDENTITY, IDENTITY_VENDOR_ID, self.PING_TRIES) is None:
+            log.info("node %d does not answer: not addressing the module after it", last)
+            return False
+        self._since[last] = time.monotonic_ns()
+        return True
 
     def lost_position(self) -> int | None:
         """The first position whose module went quiet and does not answer a ping, if any."""

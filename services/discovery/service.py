@@ -66,6 +66,8 @@ class Discovery:
         self.bus = bus
         self.service = service
         self.network = canopen.Network(bus)
+        # The notifier's receive timeout bounds how long close() takes.
+        self.network.NOTIFIER_CYCLE = 0.05
         self.network.connect()
         self.scanner = ChainScanner(self.network)
         self.listeners: list[Callable[[SequenceMessage | None], None]] = []

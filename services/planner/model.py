@@ -103,7 +103,7 @@ def _link_of(model: pin.Model, geom: pin.GeometryObject) -> str:
 
 
 def invariant_pairs(
-    model: pin.Model, collision_model: pin.GeometryModel, samples: int = 12
+    model: pin.Model, collision_model: pin.GeometryModel, samples: int = 24
 ) -> frozenset[LinkPair]:
     """Link pairs on the two sides of one joint whose distance that joint cannot change.
 

@@ -1,0 +1,408 @@
+"""SRDF of an arm: the group ``arm``, the named state ``home`` and the collision matrix.
+
+The disabled collision pairs are found the way MoveIt's set-up assistant finds them
+(``compute_default_collisions.cpp``), per pair of links that carry geometry:
+
+``Adjacent``
+    the links are joined by a joint (through geometry-less links, as MoveIt does);
+``Always``
+    the links touch in at least ``always_fraction`` (95 %) of the first ``always_trials``
+    (200) samples. "Touch" means a signed distance of at most ``CONTACT_TOL_M``: parts
+    that sit on each other, such as an actuator and its output casing, are not treated as
+    free just because the distance rounds to +1e-12;
+``Never``
+    no sample of ``samples`` (2,000 by default, seeded, uniform within the joint limits)
+    brings them closer than ``padding_m`` (5 mm). MoveIt uses no padding; ours makes a
+    pair that grazes in some sample stay enabled, so that a fresh sample is very unlikely
+    to find a collision in a pair we disabled.
+
+Unlike MoveIt, a pair in collision at the zero pose (MoveIt's ``Default``) is *not*
+disabled for that reason alone; it is reported in :attr:`CollisionMatrix.home_collisions`.
+
+Speed: pairs of links on one rigid body are tested once. Others go through a bounding-sphere
+pre-filter over all samples at once (numpy), then the narrow phase (coal signed distance),
+and a *certificate*: a distance ``d`` measured at sample ``s`` proves that every sample
+``s'`` with ``sum_k rho_k |q_k(s') - q_k(s)| < d - padding`` is free too, where ``rho_k``
+bounds how fast a point of the distal part moves per radian of joint ``k``. So a pair with
+clearance costs a handful of distance queries, not 2,000. A pair stops being tested as
+soon as its status is known.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from xml.sax.saxutils import quoteattr
+
+import coal
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from common.robot import TOOL_FRAME, Robot
+
+__all__ = [
+    "CONTACT_TOL_M",
+    "CollisionMatrix",
+    "DisabledPair",
+    "build_srdf",
+    "collision_matrix",
+    "collision_model_from_srdf",
+    "sample_configurations",
+    "srdf_xml",
+]
+
+CONTACT_TOL_M = 1e-4
+GROUP = "arm"
+HOME = "home"
+_Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class DisabledPair:
+    """A link pair the planner need not check; ``reason`` is MoveIt's word for why."""
+
+    link1: str
+    link2: str
+    reason: str  # Adjacent | Always | Never
+
+
+@dataclass(frozen=True, slots=True)
+class CollisionMatrix:
+    """The outcome of the sampling, with what it cost."""
+
+    links: tuple[str, ...]
+    disabled: tuple[DisabledPair, ...]
+    enabled: tuple[tuple[str, str], ...]
+    home_collisions: tuple[tuple[str, str], ...]
+    samples: int
+    seed: int
+    padding_m: float
+    distance_queries: int
+
+    def reasons(self) -> dict[str, int]:
+        out = {"Adjacent": 0, "Always": 0, "Never": 0}
+        for pair in self.disabled:
+            out[pair.reason] += 1
+        return out
+
+
+def sample_configurations(model: pin.Model, samples: int, seed: int) -> _Array:
+    """``samples`` configurations, uniform within the joint limits, from ``seed``: (samples, nq)."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(model.lowerPositionLimit, model.upperPositionLimit, (samples, model.nq))
+
+
+def _batch_fk(model: pin.Model, q: _Array) -> tuple[_Array, _Array]:
+    """Rotation (N, njoints, 3, 3) and translation (N, njoints, 3) of every joint frame.
+
+    The arms are serial chains of revolute-z joints (common.urdf), so one batched matrix
+    product per joint does what a Python loop over ``pin.forwardKinematics`` would.
+    """
+    n = q.shape[0]
+    rot = np.empty((n, model.njoints, 3, 3))
+    pos = np.empty((n, model.njoints, 3))
+    rot[:, 0], pos[:, 0] = np.eye(3), 0.0
+    for j in range(1, model.njoints):
+        placement = model.jointPlacements[j]
+        parent = model.parents[j]
+        c, s = np.cos(q[:, j - 1]), np.sin(q[:, j - 1])
+        r0 = placement.rotation
+        local = np.empty((n, 3, 3))
+        local[:, :, 0] = np.outer(c, r0[:, 0]) + np.outer(s, r0[:, 1])
+        local[:, :, 1] = np.outer(-s, r0[:, 0]) + np.outer(c, r0[:, 1])
+        local[:, :, 2] = r0[:, 2]
+        rot[:, j] = rot[:, parent] @ local
+        pos[:, j] = pos[:, parent] + rot[:, parent] @ placement.translation
+    return rot, pos
+
+
+def _bounding_radius(geometry: coal.CollisionGeometry) -> float:
+    if isinstance(geometry, coal.Box):
+        return float(np.linalg.norm(geometry.halfSide))
+    if isinstance(geometry, coal.Cylinder):
+        return math.hypot(geometry.radius, geometry.halfLength)
+    if isinstance(geometry, coal.Sphere):
+        return float(geometry.radius)
+    geometry.computeLocalAABB()
+    return float(geometry.aabb_radius + np.linalg.norm(geometry.aabb_center))
+
+
+def _round_about_z(obj: pin.GeometryObject, frame: pin.SE3) -> bool:
+    """True if ``obj``, placed in ``frame``, is a body of revolution about that frame's z axis."""
+    if not isinstance(obj.geometry, coal.Cylinder | coal.Sphere):
+        return False
+    placement = frame * obj.placement
+    on_axis = float(np.hypot(*placement.translation[:2])) < 1e-9
+    along = isinstance(obj.geometry, coal.Sphere) or abs(abs(placement.rotation[2, 2]) - 1) < 1e-12
+    return on_axis and along
+
+
+def _spins_in_place(
+    robot: Robot, g1: NDArray[np.int64], g2: NDArray[np.int64], b1: int, b2: int
+) -> bool:
+    """True if links on bodies b1, b2 move only by a spin that leaves their distance alone."""
+    lo, hi = (g1, g2) if b1 < b2 else (g2, g1)
+    a, b = int(min(b1, b2)), int(max(b1, b2))
+    if b != a + 1 or robot.model.parents[b] != a:
+        return False
+    objects = robot.collision_model.geometryObjects
+    # The distal link turns about joint b's axis; the proximal one sits in joint b's
+    # parent frame, which reaches joint b's frame through jointPlacements[b].
+    distal = all(_round_about_z(objects[int(g)], pin.SE3.Identity()) for g in hi)
+    joint_M_parent = robot.model.jointPlacements[b].inverse()
+    proximal = all(_round_about_z(objects[int(g)], joint_M_parent) for g in lo)
+    return distal or proximal
+
+
+def _link_parents(model: pin.Model, geometric: set[str]) -> dict[str, str]:
+    """Nearest ancestor link that carries geometry, for each geometric link (MoveIt's graph)."""
+    out: dict[str, str] = {}
+    for frame in model.frames:
+        if frame.type != pin.FrameType.BODY or frame.name not in geometric:
+            continue
+        cursor = frame
+        while True:
+            joint_frame = model.frames[cursor.parentFrame]
+            parent = model.frames[joint_frame.parentFrame]
+            if parent.name == cursor.name or joint_frame.name == "universe":
+                break
+            if parent.type == pin.FrameType.BODY and parent.name in geometric:
+                out[frame.name] = parent.name
+                break
+            cursor = parent
+    return out
+
+
+class _Checker:
+    """Narrow phase: signed distance (m) of one geometry pair at one sample (coal)."""
+
+    def __init__(self, robot: Robot, q: _Array) -> None:
+        self.model, self.geometry = robot.model, robot.collision_model
+        self.data, self.geometry_data = robot.model.createData(), pin.GeometryData(self.geometry)
+        self.objects = self.geometry.geometryObjects
+        self.q = q
+        self.sample = -1
+        self.request = coal.DistanceRequest()
+        self.queries = 0
+
+    def distance(self, g: int, h: int, s: int) -> float:
+        if s != self.sample:  # about 1 µs: FK and every geometry placement
+            pin.updateGeometryPlacements(
+                self.model, self.data, self.geometry, self.geometry_data, self.q[s]
+            )
+            self.sample = s
+        self.queries += 1
+        placements = self.geometry_data.oMg
+        result = coal.DistanceResult()  # a reused result keeps its old minimum
+        return float(
+            coal.distance(
+                self.objects[g].geometry,
+                placements[g],
+                self.objects[h].geometry,
+                placements[h],
+                self.request,
+                result,
+            )
+        )
+
+
+def collision_matrix(
+    robot: Robot,
+    *,
+    samples: int = 2000,
+    seed: int = 0,
+    padding_m: float = 0.005,
+    always_fraction: float = 0.95,
+    always_trials: int = 200,
+) -> CollisionMatrix:
+    """Classify every pair of geometric links as Adjacent, Always, Never or enabled."""
+    if samples < 1 or always_trials < 1:
+        raise ValueError(f"samples={samples}, always_trials={always_trials}: expected >= 1")
+    model, objects = robot.model, robot.collision_model.geometryObjects
+    link_of = [model.frames[o.parentFrame].name for o in objects]
+    body_of = np.array([o.parentJoint for o in objects], dtype=np.int64)
+    links = tuple(dict.fromkeys(link_of))
+    geoms = [np.array([g for g, n in enumerate(link_of) if n == name]) for name in links]
+    adjacent = {frozenset(p) for p in _link_parents(model, set(links)).items()}
+
+    q = sample_configurations(model, samples, seed)
+    q[0] = 0.0  # sample 0 is the home pose: it doubles as MoveIt's default-state check
+    rot, pos = _batch_fk(model, q)
+    centre = np.array([o.placement.translation for o in objects]).reshape(-1, 3)
+    radius = np.array([_bounding_radius(o.geometry) for o in objects])
+    world = np.einsum("ngab,gb->nga", rot[:, body_of], centre) + pos[:, body_of]
+    # One sphere per link around its geometries' spheres: the first, cheapest filter.
+    link_centre = np.stack([centre[gs].mean(axis=0) for gs in geoms])
+    link_radius = np.array(
+        [(np.linalg.norm(centre[gs] - c, axis=1) + radius[gs]).max() for gs, c in zip(geoms, link_centre, strict=True)]
+    )
+    link_body = body_of[[gs[0] for gs in geoms]]
+    link_world = np.einsum("nlab,lb->nla", rot[:, link_body], link_centre) + pos[:, link_body]
+    offsets = np.array([np.linalg.norm(model.jointPlacements[j].translation) for j in range(model.njoints)])
+    ctx = _Context(_Checker(robot, q), q, world, radius, offsets, body_of, padding_m)
+    trials = min(always_trials, samples)
+
+    disabled: list[DisabledPair] = []
+    enabled: list[tuple[str, str]] = []
+    home: list[tuple[str, str]] = []
+    for i, l1 in enumerate(links):
+        for j in range(i + 1, len(links)):
+            l2 = links[j]
+            gap = np.linalg.norm(link_world[:, i] - link_world[:, j], axis=1)
+            near = np.flatnonzero(gap < link_radius[i] + link_radius[j] + padding_m)
+            g1, g2 = (geoms[i], geoms[j]) if link_body[i] <= link_body[j] else (geoms[j], geoms[i])
+            is_adjacent = frozenset((l1, l2)) in adjacent
+            # One rigid body, or one joint between and a link round about that joint's axis:
+            # the distance is the same in every pose, so the home pose decides.
+            same_body = link_body[i] == link_body[j] or _spins_in_place(
+                robot, geoms[i], geoms[j], link_body[i], link_body[j]
+            )
+            # Adjacent and same-body pairs need only the home pose (sample 0).
+            events = ctx.events(g1, g2, near[near == 0] if is_adjacent or same_body else near)
+            touching_home = ctx.touching(events, 0)
+            if touching_home:
+                home.append((l1, l2))
+            if is_adjacent:
+                reason: str | None = "Adjacent"
+            elif same_body:
+                reason = "Always" if touching_home else "Never"
+            else:
+                reason = ctx.classify(events, always_fraction, trials)
+            if reason is None:
+                enabled.append((l1, l2))
+            else:
+                disabled.append(DisabledPair(l1, l2, reason))
+    keep = set(enabled)
+    return CollisionMatrix(
+        links=links,
+        disabled=tuple(disabled),
+        enabled=tuple(enabled),
+        home_collisions=tuple(p for p in home if p in keep),
+        samples=samples,
+        seed=seed,
+        padding_m=padding_m,
+        distance_queries=ctx.checker.queries,
+    )
+
+
+#: (proximal geometry, distal geometry, samples where their bounding spheres come near)
+_Events = list[tuple[int, int, NDArray[np.int64]]]
+
+
+@dataclass
+class _Context:
+    checker: _Checker
+    q: _Array
+    world: _Array
+    radius: _Array
+    offsets: _Array
+    body_of: NDArray[np.int64]
+    padding_m: float
+
+    def events(self, g1: NDArray[np.int64], g2: NDArray[np.int64], near: NDArray[np.int64]) -> _Events:
+        if near.size == 0:
+            return []
+        diff = self.world[np.ix_(near, g1)][:, :, None, :] - self.world[np.ix_(near, g2)][:, None, :, :]
+        gap = np.linalg.norm(diff, axis=-1) - self.radius[g1][:, None] - self.radius[g2][None, :]
+        close = gap < self.padding_m
+        return [
+            (int(g), int(h), near[close[:, a, b]])
+            for a, g in enumerate(g1)
+            for b, h in enumerate(g2)
+            if close[:, a, b].any()
+        ]
+
+    def touching(self, events: _Events, s: int) -> bool:
+        return any(
+            (ev.size and ev[0] == s) and self.checker.distance(g, h, s) <= CONTACT_TOL_M
+            for g, h, ev in events
+        )
+
+    def classify(self, events: _Events, always_fraction: float, trials: int) -> str | None:
+        """"Always", "Never" or None (sometimes in collision: keep the pair enabled)."""
+        if not events:
+            return "Never"
+        near = np.zeros(self.q.shape[0], dtype=bool)
+        for _, _, ev in events:
+            near[ev] = True
+        need = math.ceil(always_fraction * trials)
+        if near[:trials].sum() >= need:
+            touching = free = 0
+            for s in np.flatnonzero(near[:trials]):
+                if self.touching([(g, h, ev[ev == s]) for g, h, ev in events], int(s)):
+                    touching += 1
+                else:
+                    free += 1
+                if touching >= need:
+                    return "Always"
+                if free > trials - need:
+                    break
+        for g, h, ev in events:
+            if _collides(self, g, h, ev):
+                return None
+        return "Never"
+
+
+def _collides(ctx: _Context, g: int, h: int, ev: NDArray[np.int64]) -> bool:
+    """True if geometries g (proximal) and h come within the padding at a sample in ``ev``."""
+    a, b = int(ctx.body_of[g]), int(ctx.body_of[h])
+    obj = ctx.checker.objects[h]
+    tip = float(np.linalg.norm(obj.placement.translation)) + ctx.radius[h]
+    # Joint k (a < k <= b) moves h's points by at most rho_k per radian: the chain from
+    # joint k's origin to h's farthest point is no longer than the sum of its offsets.
+    rho = np.array([ctx.offsets[k + 1 : b + 1].sum() + tip for k in range(a + 1, b + 1)])
+    qs = ctx.q[ev][:, a:b]  # q index k-1 is joint k
+    todo = np.ones(ev.size, dtype=bool)
+    while True:
+        left = np.flatnonzero(todo)
+        if left.size == 0:
+            return False
+        first = int(left[0])
+        d = ctx.checker.distance(g, h, int(ev[first]))
+        if d < ctx.padding_m:
+            return True
+        todo[left[np.abs(qs[left] - qs[first]) @ rho < d - ctx.padding_m]] = False
+        todo[first] = False
+
+
+def srdf_xml(robot: Robot, matrix: CollisionMatrix, home_q: _Array | None = None) -> str:
+    """The SRDF text: group ``arm`` (chain base_link -> tool), state ``home``, disabled pairs."""
+    q0 = np.zeros(robot.nq) if home_q is None else np.asarray(home_q, dtype=float)
+    name = robot.model.name
+    out = [
+        '<?xml version="1.0"?>',
+        f"<!-- moirs: {robot.sequence}; collision matrix from {matrix.samples} samples, "
+        f"seed {matrix.seed}, padding {matrix.padding_m} m -->",
+        f"<robot name={quoteattr(name)}>",
+        f'  <group name="{GROUP}"><chain base_link="base_link" tip_link="{TOOL_FRAME}"/></group>',
+        f'  <group_state name="{HOME}" group="{GROUP}">',
+    ]
+    out += [
+        f'    <joint name="{joint}" value="{float(v)!r}"/>'
+        for joint, v in zip(robot.kinematics.joint_names, q0, strict=True)
+    ]
+    out.append("  </group_state>")
+    out += [
+        f'  <disable_collisions link1="{p.link1}" link2="{p.link2}" reason="{p.reason}"/>'
+        for p in matrix.disabled
+    ]
+    out.append("</robot>\n")
+    return "\n".join(out)
+
+
+def build_srdf(robot: Robot, **options: float) -> tuple[str, CollisionMatrix]:
+    """SRDF text and the collision matrix behind it; ``options`` go to :func:`collision_matrix`."""
+    matrix = collision_matrix(robot, **options)  # type: ignore[arg-type]
+    return srdf_xml(robot, matrix), matrix
+
+
+def collision_model_from_srdf(robot: Robot, srdf: str) -> pin.GeometryModel:
+    """A copy of the collision model with every pair, minus those the SRDF disables.
+
+    This goes through pinocchio's own SRDF reader, as a planner would.
+    """
+    geometry = pin.GeometryModel(robot.collision_model)
+    geometry.addAllCollisionPairs()
+    pin.removeCollisionPairsFromXML(robot.model, geometry, srdf)
+    return geometry

@@ -1,0 +1,195 @@
+"""The live viewer over a real in-process Zenoh router: it follows the model, bus and plans."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from common import keys
+from common.messages import ModelInfo, Scene, Status, Trajectory
+from common.sequence import model_id, parse_sequence
+from common.service import Service, put
+from common.urdf import sequence_to_urdf
+from tests.conftest import wait_for
+from viewer.live import LiveView
+from viewer.model import ArmModel, tool_trace
+from viewer.scene import start_server
+
+ROBOT = "viewtest"
+
+
+def _urdf(text: str) -> str:
+    return sequence_to_urdf(parse_sequence(text))
+
+
+@pytest.fixture
+def live(zenoh_session: Callable[[], zenoh.Session]) -> Iterator[tuple[LiveView, zenoh.Session]]:
+    viewer_session = zenoh_session()
+    server = start_server(0)
+    with Service(viewer_session, ROBOT, "viewer", handle_signals=False) as service:
+        view = LiveView(service, server, plan_timeout_s=3.0)
+        try:
+            yield view, zenoh_session()
+        finally:
+            view.close()
+            server.stop()
+
+
+def _put_json(session: zenoh.Session, key: str, obj: dict[str, Any]) -> None:
+    session.put(key, json.dumps(obj), encoding=zenoh.Encoding("application/json"))
+
+
+def test_view_follows_plug_and_unplug(live: tuple[LiveView, zenoh.Session]) -> None:
+    view, session = live
+    key = keys.model_urdf(ROBOT)
+    session.put(key, _urdf("H1-L1"), encoding=zenoh.Encoding("application/xml"))
+    wait_for(lambda: len(view.panel.sliders) == 2, what="2-joint arm")
+    assert "j2_casing_out" in view.scene.shown_links
+    assert "j3_casing_out" not in view.scene.shown_links
+    assert [s.label for s in view.panel.sliders] == ["joint_1", "joint_2"]
+
+    # A plug: modelgen puts the URDF of the longer chain; the scene now has its links.
+    session.put(key, _urdf("H1-H4-L4"), encoding=zenoh.Encoding("application/xml"))
+    wait_for(lambda: "H1-H4-L4" in view.panel.summary, what="plugged arm in the panel")
+    assert view.scene.arm is not None and view.scene.arm.dof == 3
+    assert {"j3_casing_out", "j3_link", "j2_link"} <= set(view.scene.shown_links)
+    assert len(view.panel.sliders) == 3
+
+    # An unplug back to two joints drops the third joint's links again.
+    session.put(key, _urdf("H1-L1"), encoding=zenoh.Encoding("application/xml"))
+    wait_for(lambda: len(view.panel.sliders) == 2, what="unplugged arm")
+    assert not any(link.startswith("j3_") for link in view.scene.shown_links)
+
+
+def test_joint_states_status_info_and_scene_are_shown(live: tuple[LiveView, zenoh.Session]) -> None:
+    view, session = live
+    seq = parse_sequence("H1-H4-L4")
+    session.put(keys.model_urdf(ROBOT), sequence_to_urdf(seq))
+    wait_for(lambda: view.scene.arm is not None, what="model")
+
+    # Names in another order than the model's: the viewer maps them by name.
+    _put_json(session, keys.bus_joint_states(ROBOT), {
+        "stamp_ns": 1, "name": ["joint_3", "joint_1", "joint_2"],
+        "position": [0.3, 0.1, 0.2], "velocity": [], "effort": [],
+    })
+    wait_for(lambda: np.allclose(view.scene.q_rad, [0.1, 0.2, 0.3]), what="joint motion")
+
+    put(session, keys.bus_status(ROBOT), Status("executing", "trajectory 1", model_id(seq)))
+    wait_for(lambda: "executing: trajectory 1" in view.panel.summary, what="bus status")
+
+    info = ModelInfo(model_id(seq), 3, ("joint_1", "joint_2", "joint_3"),
+                     static_torque_margins=(0.25, {"nominal": 0.5, "peak": 0.8}, 1.5))
+    put(session, keys.model_info(ROBOT), info)
+    wait_for(lambda: "| joint_2 | nominal 0.5, peak 0.8 |" in view.panel.margins, what="margins")
+    assert model_id(seq) in view.panel.summary
+
+    scene = Scene.from_dict({"obstacles": [
+        {"name": "table", "shape": "box", "pose": {"position": [0.4, 0, -0.05]},
+         "size": [0.6, 0.6, 0.1]},
+        {"name": "post", "shape": "cylinder", "pose": {"position": [0.3, 0.3, 0.2],
+         "orientation": [0, 0, 0.7071068, 0.7071068]}, "radius": 0.03, "length": 0.4},
+    ]})
+    put(session, keys.scene(ROBOT), scene)
+    wait_for(lambda: view.scene.obstacle_names == ("table", "post"), what="obstacles")
+
+    # A bad payload is counted and dropped; the viewer goes on.
+    rejected = view.service.rejected
+    session.put(keys.bus_joint_states(ROBOT), b'{"stamp_ns": "soon"}')
+    wait_for(lambda: view.service.rejected == rejected + 1, what="rejection")
+    _put_json(session, keys.bus_joint_states(ROBOT), {
+        "stamp_ns": 2, "name": ["joint_1", "joint_2", "joint_3"],
+        "position": [0.0, -0.4, 0.0], "velocity": [], "effort": [],
+    })
+    wait_for(lambda: np.allclose(view.scene.q_rad, [0.0, -0.4, 0.0]), what="motion after junk")
+
+
+def _trajectory(arm: ArmModel, mid: str, goal: list[float]) -> Trajectory:
+    points = [{"t": 0.5 * i, "q": list(np.asarray(goal) * i / 4), "v": [0.0] * arm.dof,
+               "a": [0.0] * arm.dof} for i in range(5)]
+    return Trajectory.from_dict({"model_id": mid, "joint_names": list(arm.joint_names),
+                                 "points": points})
+
+
+def test_trajectory_is_drawn_as_the_tool_trace(live: tuple[LiveView, zenoh.Session]) -> None:
+    view, session = live
+    seq = parse_sequence("H1-H4-L4")
+    session.put(keys.model_urdf(ROBOT), sequence_to_urdf(seq))
+    put(session, keys.model_info(ROBOT), ModelInfo(model_id(seq), 3, ("joint_1", "joint_2", "joint_3")))
+    wait_for(lambda: view.scene.arm is not None and view.model_id == model_id(seq), what="model")
+    arm = view.scene.arm
+    assert arm is not None
+
+    put(session, keys.bus_trajectory(ROBOT), _trajectory(arm, "mod3-otherarm000", [1.0, 0.5, 0.2]))
+    wait_for(lambda: "not drawn" in view.panel.message, what="stale trajectory note")
+    assert view.scene.trace_m is None
+
+    put(session, keys.bus_trajectory(ROBOT), _trajectory(arm, model_id(seq), [1.0, 0.5, 0.2]))
+    wait_for(lambda: view.scene.trace_m is not None, what="tool trace")
+    trace = view.scene.trace_m
+    assert trace is not None and trace.shape == (5, 3)
+    assert np.allclose(trace[-1], tool_trace(arm, [[1.0, 0.5, 0.2]])[0])
+    assert np.linalg.norm(trace[-1] - trace[0]) > 0.05
+
+
+def test_plan_button_asks_the_planner_with_the_slider_goal(
+    live: tuple[LiveView, zenoh.Session],
+) -> None:
+    view, session = live
+    seq = parse_sequence("H1-L1")
+    session.put(keys.model_urdf(ROBOT), sequence_to_urdf(seq))
+    wait_for(lambda: view.scene.arm is not None and len(view.panel.sliders) == 2, what="model")
+    arm = view.scene.arm
+    assert arm is not None
+    requests: list[dict[str, Any]] = []
+
+    def planner(query: zenoh.Query) -> None:
+        assert query.payload is not None
+        request = json.loads(query.payload.to_bytes())
+        requests.append(request)
+        if request["goal"]["joints"][0] > 1.0:
+            query.reply_err(json.dumps({"error": {"kind": "unreachable", "message": "too far"}}))
+            return
+        reply = _trajectory(arm, model_id(seq), request["goal"]["joints"])
+        query.reply(query.key_expr, reply.to_json())
+
+    queryable = session.declare_queryable(keys.planner_plan(ROBOT), planner)
+    try:
+        view.panel.sliders[0].value = 45.0
+        view.panel.sliders[1].value = -30.0
+        trajectory = view.plan()
+        assert trajectory is not None
+        assert requests[-1]["execute"] is True
+        assert np.allclose(requests[-1]["goal"]["joints"], np.radians([45.0, -30.0]))
+        assert view.scene.trace_m is not None
+        assert "plan: 5 points" in view.panel.message
+
+        view.panel.sliders[0].value = 90.0
+        assert view.plan() is None
+        assert "plan failed: unreachable: too far" in view.panel.message
+    finally:
+        queryable.undeclare()
+
+
+def test_view_started_late_fetches_the_latest_model(
+    zenoh_session: Callable[[], zenoh.Session],
+) -> None:
+    session = zenoh_session()
+    with Service(session, ROBOT, "modelgen", handle_signals=False) as modelgen:
+        latest = modelgen.latest(f"{keys.prefix(ROBOT)}/model/*")
+        latest.publish({keys.model_urdf(ROBOT): (_urdf("H1-L3(pivot=90,port=45)-L1"), "application/xml")})
+        server = start_server(0)
+        with Service(zenoh_session(), ROBOT, "viewer", handle_signals=False) as service:
+            view = LiveView(service, server)
+            try:
+                view.fetch_latest(timeout_s=2.0)
+                assert view.scene.arm is not None
+                assert view.scene.arm.sequence == "H1-L3(pivot=90,port=45)-L1"
+                assert "j2_link" in view.scene.shown_links
+            finally:
+                view.close()
+                server.stop()
