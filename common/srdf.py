@@ -39,6 +39,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from common.dynamics import batch_joint_placements
 from common.robot import TOOL_FRAME, Robot
 
 __all__ = [
@@ -91,30 +92,6 @@ def sample_configurations(model: pin.Model, samples: int, seed: int) -> _Array:
     """``samples`` configurations, uniform within the joint limits, from ``seed``: (samples, nq)."""
     rng = np.random.default_rng(seed)
     return rng.uniform(model.lowerPositionLimit, model.upperPositionLimit, (samples, model.nq))
-
-
-def _batch_fk(model: pin.Model, q: _Array) -> tuple[_Array, _Array]:
-    """Rotation (N, njoints, 3, 3) and translation (N, njoints, 3) of every joint frame.
-
-    The arms are serial chains of revolute-z joints (common.urdf), so one batched matrix
-    product per joint does what a Python loop over ``pin.forwardKinematics`` would.
-    """
-    n = q.shape[0]
-    rot = np.empty((n, model.njoints, 3, 3))
-    pos = np.empty((n, model.njoints, 3))
-    rot[:, 0], pos[:, 0] = np.eye(3), 0.0
-    for j in range(1, model.njoints):
-        placement = model.jointPlacements[j]
-        parent = model.parents[j]
-        c, s = np.cos(q[:, j - 1]), np.sin(q[:, j - 1])
-        r0 = placement.rotation
-        local = np.empty((n, 3, 3))
-        local[:, :, 0] = np.outer(c, r0[:, 0]) + np.outer(s, r0[:, 1])
-        local[:, :, 1] = np.outer(-s, r0[:, 0]) + np.outer(c, r0[:, 1])
-        local[:, :, 2] = r0[:, 2]
-        rot[:, j] = rot[:, parent] @ local
-        pos[:, j] = pos[:, parent] + rot[:, parent] @ placement.translation
-    return rot, pos
 
 
 def _bounding_radius(geometry: coal.CollisionGeometry) -> float:
@@ -228,7 +205,7 @@ def collision_matrix(
 
     q = sample_configurations(model, samples, seed)
     q[0] = 0.0  # sample 0 is the home pose: it doubles as MoveIt's default-state check
-    rot, pos = _batch_fk(model, q)
+    rot, pos = batch_joint_placements(model, q)
     centre = np.array([o.placement.translation for o in objects]).reshape(-1, 3)
     radius = np.array([_bounding_radius(o.geometry) for o in objects])
     world = np.einsum("ngab,gb->nga", rot[:, body_of], centre) + pos[:, body_of]

@@ -44,6 +44,7 @@ __all__ = [
     "free_tcp_port",
     "get_setting",
     "make_config",
+    "open_session",
     "start_router",
     "zenoh_config_from_args",
 ]
@@ -216,6 +217,24 @@ class Router:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def open_session(conf: zenoh.Config, timeout_s: float = 10.0) -> zenoh.Session:
+    """``zenoh.open`` that waits for the router to come up.
+
+    A client-mode session fails at once when no router listens yet, as happens right after
+    ``moirs up`` or a container starts; this retries until ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError as exc:
+            if time.monotonic() >= deadline:
+                raise ZenohConfigError(
+                    f"no Zenoh router reachable within {timeout_s} s: {exc}"
+                ) from exc
+            time.sleep(0.1)
 
 
 def start_router(port: int | None = None, host: str = "127.0.0.1", attempts: int = 5) -> Router:

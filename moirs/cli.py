@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "urdf": ("moirs.commands.urdf", "URDF of a sequence"),
     "discovery": ("services.discovery.cli", "enumerate the CAN chain and publish its sequence"),
     "sim": ("simulator.cli", "simulate a chain of joint modules on a CAN bus"),
+    "actuator-bus": ("services.actuator_bus.cli", "stream trajectories to the CiA 402 drives"),
     "modelgen": ("services.modelgen.cli", "run the model-generation service"),
     "record": ("services.recorder.cli", "record moirs/ROBOT/** to an MCAP file"),
     "replay": ("services.recorder.replay_cli", "republish an MCAP recording into Zenoh"),

@@ -9,6 +9,7 @@ through the chain. Faults (:class:`Faults`) apply to each frame in each directio
 
 from __future__ import annotations
 
+import functools
 import heapq
 import itertools
 import logging
@@ -18,6 +19,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from types import TracebackType
+from typing import Any
 
 import can
 
@@ -129,8 +131,15 @@ class SimChain:
             self._modules.append(self._new_module(unit))
 
     @classmethod
-    def open(cls, interface: str, channel: str, units: Sequence | Iterable[Unit | str] | str = (),
-             *, bus_kwargs: dict[str, object] | None = None, **kwargs: object) -> SimChain:
+    def open(
+        cls,
+        interface: str,
+        channel: str,
+        units: Sequence | Iterable[Unit | str] | str = (),
+        *,
+        bus_kwargs: dict[str, Any] | None = None,
+        **kwargs: object,
+    ) -> SimChain:
         """A chain on a new python-can bus (e.g. ``"virtual"`` or ``"zenoh"``), started."""
         bus = can.Bus(interface=interface, channel=channel, **(bus_kwargs or {}))
         chain = cls(bus, units, **kwargs)  # type: ignore[arg-type]
@@ -139,8 +148,12 @@ class SimChain:
     def _new_module(self, unit: Unit | str) -> SimModule:
         if isinstance(unit, str):
             unit = parse_unit(unit)
-        return SimModule(unit, next(self._serials), heartbeat_ms=self.heartbeat_ms,
-                         drive_factory=self.drive_factory)
+        return SimModule(
+            unit,
+            next(self._serials),
+            heartbeat_ms=self.heartbeat_ms,
+            drive_factory=self.drive_factory,
+        )
 
     # -- lifetime ---------------------------------------------------------------------------
     def start(self) -> SimChain:
@@ -174,8 +187,12 @@ class SimChain:
     def __enter__(self) -> SimChain:
         return self.start()
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()
 
     # -- the chain ----------------------------------------------------------------------------
@@ -205,8 +222,10 @@ class SimChain:
     def unplug(self, position: int) -> list[SimModule]:
         """Unplug the module at ``position`` (1-based); those behind it go with it."""
         with self._lock:
-            if isinstance(position, bool) or not isinstance(position, int) or not (
-                1 <= position <= len(self._modules)
+            if (
+                isinstance(position, bool)
+                or not isinstance(position, int)
+                or not (1 <= position <= len(self._modules))
             ):
                 raise ValueError(
                     f"unplug position {position!r} is not on the chain (expected 1.."
@@ -251,7 +270,7 @@ class SimChain:
                 self.frames_dropped += 1
                 continue
             if self.faults.delay_s > 0:
-                self._delay.call_later(self.faults.delay_s, lambda m=msg: self._deliver(m))
+                self._delay.call_later(self.faults.delay_s, functools.partial(self._deliver, msg))
             else:
                 self._deliver(msg)
 
@@ -270,7 +289,7 @@ class SimChain:
             self.frames_dropped += 1
             return
         if self.faults.delay_s > 0:
-            self._delay.call_later(self.faults.delay_s, lambda: self._send(msg))
+            self._delay.call_later(self.faults.delay_s, functools.partial(self._send, msg))
         else:
             self._send(msg)
 

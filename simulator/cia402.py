@@ -30,8 +30,14 @@ from common.canbus.objects import (
 if TYPE_CHECKING:
     import canopen
 
-__all__ = ["Cia402Drive", "SW_FAULT", "SW_OPERATION_ENABLED", "SW_READY_TO_SWITCH_ON",
-           "SW_SWITCHED_ON", "SW_SWITCH_ON_DISABLED"]
+__all__ = [
+    "SW_FAULT",
+    "SW_OPERATION_ENABLED",
+    "SW_READY_TO_SWITCH_ON",
+    "SW_SWITCHED_ON",
+    "SW_SWITCH_ON_DISABLED",
+    "Cia402Drive",
+]
 
 # statusword values of the power states (bits 0-3, 5, 6; bit 4 voltage enabled set when on)
 SW_SWITCH_ON_DISABLED = 0x0040
@@ -61,6 +67,8 @@ class Cia402Drive:
 
     def __init__(self, node: canopen.LocalNode) -> None:
         self.node = node
+        node_id: int = node.id or 0
+        self.node_id = node_id
         self.state = SW_SWITCH_ON_DISABLED
         self.position = 0
         self.velocity = 0
@@ -71,8 +79,8 @@ class Cia402Drive:
         node.add_read_callback(self._on_read)
         network = node.network
         network.subscribe(COB_SYNC, self._on_sync)
-        network.subscribe(COB_RPDO1 + node.id, self._on_rpdo1)
-        network.subscribe(COB_RPDO2 + node.id, self._on_rpdo2)
+        network.subscribe(COB_RPDO1 + node_id, self._on_rpdo1)
+        network.subscribe(COB_RPDO2 + node_id, self._on_rpdo2)
 
     def _on_write(self, index: int, subindex: int, od: object, data: bytes) -> None:
         if index == CONTROLWORD:
@@ -88,15 +96,15 @@ class Cia402Drive:
             TORQUE_ACTUAL_VALUE: self.torque_permille,
         }.get(index)
 
-    def _on_rpdo1(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_rpdo1(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) >= 4:
             self.target = struct.unpack_from("<i", data)[0]
 
-    def _on_rpdo2(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_rpdo2(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) >= 2:
             self.state = _next_state(self.state, struct.unpack_from("<H", data)[0])
 
-    def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         now = time.monotonic_ns()
         dt_ns = 0 if self._last_sync_ns is None else now - self._last_sync_ns
         self._last_sync_ns = now
@@ -104,12 +112,10 @@ class Cia402Drive:
             return
         self.step(dt_ns)
         send = self.node.network.send_message
-        send(COB_TPDO1 + self.node.id, struct.pack("<ii", self.position, self.velocity))
-        send(COB_TPDO2 + self.node.id, struct.pack("<hH", self.torque_permille, self.state))
+        send(COB_TPDO1 + self.node_id, struct.pack("<ii", self.position, self.velocity))
+        send(COB_TPDO2 + self.node_id, struct.pack("<hH", self.torque_permille, self.state))
 
     def step(self, dt_ns: int) -> None:
         """Advance the axis by one cycle; the ideal drive reaches the target in one cycle."""
-        self.velocity = (
-            round((self.target - self.position) * 1e9 / dt_ns) if dt_ns > 0 else 0
-        )
+        self.velocity = round((self.target - self.position) * 1e9 / dt_ns) if dt_ns > 0 else 0
         self.position = self.target

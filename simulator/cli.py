@@ -47,14 +47,34 @@ def _non_negative(text: str) -> float:
 
 
 def _add_sim_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--sequence", type=_sequence, default=parse_sequence(DEFAULT_SEQUENCE),
-                        metavar="SEQ", help=f"the chain at power-up (default: {DEFAULT_SEQUENCE})")
-    parser.add_argument("--heartbeat-ms", type=int, default=100, metavar="MS",
-                        help="producer heartbeat time of each module (default: 100)")
-    parser.add_argument("--drop-rate", type=_rate, default=0.0, metavar="P",
-                        help="fault: drop each frame, either way, with probability P")
-    parser.add_argument("--delay-ms", type=_non_negative, default=0.0, metavar="MS",
-                        help="fault: delay each frame, either way, by MS")
+    parser.add_argument(
+        "--sequence",
+        type=_sequence,
+        default=parse_sequence(DEFAULT_SEQUENCE),
+        metavar="SEQ",
+        help=f"the chain at power-up (default: {DEFAULT_SEQUENCE})",
+    )
+    parser.add_argument(
+        "--heartbeat-ms",
+        type=int,
+        default=100,
+        metavar="MS",
+        help="producer heartbeat time of each module (default: 100)",
+    )
+    parser.add_argument(
+        "--drop-rate",
+        type=_rate,
+        default=0.0,
+        metavar="P",
+        help="fault: drop each frame, either way, with probability P",
+    )
+    parser.add_argument(
+        "--delay-ms",
+        type=_non_negative,
+        default=0.0,
+        metavar="MS",
+        help="fault: delay each frame, either way, by MS",
+    )
     parser.add_argument("--seed", type=int, default=None, help="seed of the drop decisions")
     add_can_arguments(parser)
 

@@ -86,8 +86,14 @@ class Axis(Protocol):
         """``(q_rad, v_rad_s, tau_nm)`` of the joint now."""
 
 
-def _add_variable(od: canopen.ObjectDictionary, index: int, name: str, data_type: int,
-                  default: int, access: str = "rw") -> None:
+def _add_variable(
+    od: canopen.ObjectDictionary,
+    index: int,
+    name: str,
+    data_type: int,
+    default: int,
+    access: str = "rw",
+) -> None:
     if index in od:
         return
     var = ODVariable(name, index, 0)
@@ -118,12 +124,13 @@ class Drive402:
         self._syncs = 0
         od = node.object_dictionary
         u16, u32, i32 = datatypes.UNSIGNED16, datatypes.UNSIGNED32, datatypes.INTEGER32
-        _add_variable(od, cia402.FOLLOWING_ERROR_WINDOW, "Following error window", u32,
-                      self.window)
-        _add_variable(od, cia402.FOLLOWING_ERROR_TIMEOUT, "Following error time out", u16,
-                      self.timeout_ms)
-        _add_variable(od, cia402.FOLLOWING_ERROR_ACTUAL_VALUE, "Following error actual value",
-                      i32, 0, "ro")
+        _add_variable(od, cia402.FOLLOWING_ERROR_WINDOW, "Following error window", u32, self.window)
+        _add_variable(
+            od, cia402.FOLLOWING_ERROR_TIMEOUT, "Following error time out", u16, self.timeout_ms
+        )
+        _add_variable(
+            od, cia402.FOLLOWING_ERROR_ACTUAL_VALUE, "Following error actual value", i32, 0, "ro"
+        )
         _add_variable(od, cia402.POSITION_DEMAND_VALUE, "Position demand value", i32, 0, "ro")
         node.add_write_callback(self._on_write)
         node.add_read_callback(self._on_read)
@@ -194,8 +201,10 @@ class Drive402:
             self.timeout_ms = struct.unpack_from("<H", data)[0]
         elif index == INTERPOLATION_TIME_PERIOD and subindex in (1, 2):
             value = data[0] if subindex == 1 else self.node.sdo[INTERPOLATION_TIME_PERIOD][1].raw
-            power = struct.unpack_from("<b", data)[0] if subindex == 2 else (
-                self.node.sdo[INTERPOLATION_TIME_PERIOD][2].raw
+            power = (
+                struct.unpack_from("<b", data)[0]
+                if subindex == 2
+                else (self.node.sdo[INTERPOLATION_TIME_PERIOD][2].raw)
             )
             period = float(value) * 10.0 ** int(power)
             if not period > 0:
@@ -251,8 +260,10 @@ class Drive402:
         send = self.node.network.send_message
         node_id = self.node.id
         if self._syncs % self._every[TPDO1_COMMUNICATION] == 0:
-            send(COB_TPDO1 + node_id, _POS.pack(round(q * POSITION_UNITS_PER_RAD),
-                                                round(v * VELOCITY_UNITS_PER_RAD_S)))
+            send(
+                COB_TPDO1 + node_id,
+                _POS.pack(round(q * POSITION_UNITS_PER_RAD), round(v * VELOCITY_UNITS_PER_RAD_S)),
+            )
         if self._syncs % self._every[TPDO2_COMMUNICATION] == 0:
             send(COB_TPDO2 + node_id, _TORQUE_STATUS.pack(self._permille(tau), self.statusword))
 
@@ -266,6 +277,7 @@ class Drive402:
             self._over_since_ns = now
         if now - self._over_since_ns >= self.timeout_ms * 1_000_000:
             self.following_error = True
-            log.warning("node %d: following error %.3f rad over the window", self.node.id,
-                        error_rad)
+            log.warning(
+                "node %d: following error %.3f rad over the window", self.node.id, error_rad
+            )
             self.fault(cia402.EMCY_FOLLOWING_ERROR)

@@ -63,9 +63,9 @@ REFERENCE_ERROR_RAD = 0.1
 # Estimates (the paper gives none): rotor inertia reflected through the ~100:1 harmonic drive,
 # a ~60 mm (H) or ~45 mm (L) frameless motor rotor times the ratio squared.
 ARMATURE_KGM2: Mapping[str, float] = {"H": 0.05, "L": 0.015}
-# Estimates: gearbox friction, a few per cent of the nominal torque, plus viscous damping.
-VISCOUS_FRICTION_NM_S_RAD: Mapping[str, float] = {"H": 0.2, "L": 0.05}
-COULOMB_FRICTION_NM: Mapping[str, float] = {"H": 0.3, "L": 0.1}
+# Estimates: harmonic-drive friction, ~10 % of the nominal torque, plus viscous damping.
+VISCOUS_FRICTION_NM_S_RAD: Mapping[str, float] = {"H": 1.0, "L": 0.3}
+COULOMB_FRICTION_NM: Mapping[str, float] = {"H": 1.2, "L": 0.36}
 #: velocity over which Coulomb friction is smoothed: keeps it stable in explicit integration
 _COULOMB_SMOOTHING_RAD_S = 0.05
 
@@ -90,7 +90,9 @@ class JointServo:
         return self.peak_torque_nm / self.kp_nm_rad
 
 
-def servo_for(actuator: Actuator, *, reference_error_rad: float = REFERENCE_ERROR_RAD) -> JointServo:
+def servo_for(
+    actuator: Actuator, *, reference_error_rad: float = REFERENCE_ERROR_RAD
+) -> JointServo:
     """The servo of an actuator: the paper's normalised PID scaled by its peak torque."""
     if not reference_error_rad > 0:
         raise ValueError(f"reference_error_rad must be > 0, got {reference_error_rad!r}")
@@ -202,8 +204,9 @@ def with_payload(
     inertia = pin.Inertia.FromSphere(mass_kg, 0.02)
     model.appendBodyToJoint(f.parentJoint, inertia, placement)
     model.armature = arm.model.armature.copy()
-    return ArmModel(model, arm.servos, arm.kp, arm.kd, arm.tau_peak, arm.viscous, arm.coulomb,
-                    arm.q_limit)
+    return ArmModel(
+        model, arm.servos, arm.kp, arm.kd, arm.tau_peak, arm.viscous, arm.coulomb, arm.q_limit
+    )
 
 
 def step(

@@ -21,8 +21,6 @@ from common.canbus.objects import (
     CS_IDENTIFY_NON_CONFIGURED_REMOTE_SLAVE,
     CS_IDENTIFY_NON_CONFIGURED_SLAVE,
     CS_INQUIRE_NODE_ID,
-    CS_INQUIRE_PRODUCT_CODE,
-    CS_INQUIRE_REVISION_NUMBER,
     CS_INQUIRE_SERIAL_NUMBER,
     CS_INQUIRE_VENDOR_ID,
     CS_STORE_CONFIGURATION,
@@ -154,8 +152,10 @@ class LssSlave:
         if len(self._identify) == 6:
             vendor, product, rev_lo, rev_hi, ser_lo, ser_hi = self._identify
             _, _, rev, serial = self.address
-            if (vendor, product) == self.address[:2] and rev_lo <= rev <= rev_hi and (
-                ser_lo <= serial <= ser_hi
+            if (
+                (vendor, product) == self.address[:2]
+                and rev_lo <= rev <= rev_hi
+                and (ser_lo <= serial <= ser_hi)
             ):
                 self._reply(_CS_IDENTIFY_SLAVE)
             self._identify.clear()

@@ -64,8 +64,9 @@ class _PeriodicTask:
             self._send(self.msg)
 
     def update(self, data: bytes) -> None:
-        self.msg = can.Message(arbitration_id=self.msg.arbitration_id, data=bytes(data),
-                               is_extended_id=False)
+        self.msg = can.Message(
+            arbitration_id=self.msg.arbitration_id, data=bytes(data), is_extended_id=False
+        )
 
     def stop(self) -> None:
         self._stop.set()
@@ -80,8 +81,14 @@ class _ModuleNetwork(canopen.Network):
         self._module = module
 
     def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
-        self._module.transmit(can.Message(arbitration_id=can_id, data=bytes(data or b""),
-                                          is_extended_id=can_id > 0x7FF, is_remote_frame=remote))
+        self._module.transmit(
+            can.Message(
+                arbitration_id=can_id,
+                data=bytes(data or b""),
+                is_extended_id=can_id > 0x7FF,
+                is_remote_frame=remote,
+            )
+        )
 
     def send_periodic(  # type: ignore[override]
         self, can_id: int, data: bytes, period: float, remote: bool = False
@@ -104,10 +111,12 @@ class SimModule:
         if unit.kind not in PRODUCT_CODES:
             raise ValueError(f"module kind {unit.kind!r} has no product code (expected H or L)")
         self.unit = unit
-        self.identity = ModuleIdentity(VENDOR_ID, PRODUCT_CODES[unit.kind], REVISION_NUMBER,
-                                       serial_number)
-        self.descriptor = ModuleDescriptor.from_unit(unit.kind, unit.k, unit.pivot_deg,
-                                                     unit.port_deg)
+        self.identity = ModuleIdentity(
+            VENDOR_ID, PRODUCT_CODES[unit.kind], REVISION_NUMBER, serial_number
+        )
+        self.descriptor = ModuleDescriptor.from_unit(
+            unit.kind, unit.k, unit.pivot_deg, unit.port_deg
+        )
         self.heartbeat_ms = heartbeat_ms
         self.drive_factory = drive_factory
         self.node: canopen.LocalNode | None = None
@@ -154,8 +163,9 @@ class SimModule:
     def _activate(self, node_id: int) -> None:
         with self._lock:
             self._drop_node()
-            od = build_object_dictionary(self.identity, self.descriptor, node_id=node_id,
-                                         heartbeat_ms=self.heartbeat_ms)
+            od = build_object_dictionary(
+                self.identity, self.descriptor, node_id=node_id, heartbeat_ms=self.heartbeat_ms
+            )
             node = canopen.LocalNode(node_id, od)
             network = _ModuleNetwork(self)
             node.associate_network(network)
@@ -171,10 +181,12 @@ class SimModule:
         self.node.nmt.send_command(_NMT_RESET_COMMUNICATION)  # INITIALISING: sends the boot-up
         self.node.nmt.send_command(0x80)  # autonomous PRE-OPERATIONAL: starts the heartbeat
 
-    def _on_nmt(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         # canopen's NmtSlave only changes its state on a reset; a real module reboots.
-        if len(data) >= 2 and data[0] in (_NMT_RESET_NODE, _NMT_RESET_COMMUNICATION) and (
-            data[1] in (0, self.node_id)
+        if (
+            len(data) >= 2
+            and data[0] in (_NMT_RESET_NODE, _NMT_RESET_COMMUNICATION)
+            and (data[1] in (0, self.node_id))
         ):
             self._boot()
 
@@ -202,7 +214,7 @@ class SimModule:
             if msg.arbitration_id == COB_LSS_TX:
                 self.lss.on_request(bytes(msg.data))
             elif self.node is not None and not msg.is_remote_frame:
-                self.node.network.notify(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+                self.node.network.notify(msg.arbitration_id, bytearray(msg.data), msg.timestamp)
 
     def transmit(self, msg: can.Message) -> None:
         chain = self.chain

@@ -13,6 +13,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import Any
 
 import can
 import canopen
@@ -78,11 +79,13 @@ class Watch:
 
 
 @contextmanager
-def rig(sequence: str, faults: Faults | None = None, **chain_kwargs: object
-        ) -> Iterator[tuple[SimChain, Discovery, Watch, str]]:
+def rig(
+    sequence: str, faults: Faults | None = None, **chain_kwargs: Any
+) -> Iterator[tuple[SimChain, Discovery, Watch, str]]:
     channel = _channel()
-    with SimChain.open("virtual", channel, sequence, faults=faults,
-                       heartbeat_ms=HEARTBEAT_MS, **chain_kwargs) as chain:
+    with SimChain.open(
+        "virtual", channel, sequence, faults=faults, heartbeat_ms=HEARTBEAT_MS, **chain_kwargs
+    ) as chain:
         discovery = Discovery(can.Bus(interface="virtual", channel=channel))
         watch = Watch(discovery)
         discovery.start()
@@ -93,13 +96,21 @@ def rig(sequence: str, faults: Faults | None = None, **chain_kwargs: object
 
 
 # -- encoding and bus load ----------------------------------------------------------------
-@pytest.mark.parametrize("msg", [
-    can.Message(arbitration_id=0x601, data=b"\x40\x18\x10\x01\0\0\0\0", is_extended_id=False),
-    can.Message(arbitration_id=0x1ABCDEF0, data=b"", is_extended_id=True),
-    can.Message(arbitration_id=0x701, is_remote_frame=True, dlc=1, is_extended_id=False),
-    can.Message(arbitration_id=0x123, data=bytes(range(64)), is_fd=True, bitrate_switch=True,
-                is_extended_id=False),
-])
+@pytest.mark.parametrize(
+    "msg",
+    [
+        can.Message(arbitration_id=0x601, data=b"\x40\x18\x10\x01\0\0\0\0", is_extended_id=False),
+        can.Message(arbitration_id=0x1ABCDEF0, data=b"", is_extended_id=True),
+        can.Message(arbitration_id=0x701, is_remote_frame=True, dlc=1, is_extended_id=False),
+        can.Message(
+            arbitration_id=0x123,
+            data=bytes(range(64)),
+            is_fd=True,
+            bitrate_switch=True,
+            is_extended_id=False,
+        ),
+    ],
+)
 def test_frame_encoding_round_trips(msg: can.Message) -> None:
     wire = encode_frame(msg, 0xDEADBEEF)
     assert len(wire) == 10 + (0 if msg.is_remote_frame else len(msg.data))
@@ -108,12 +119,15 @@ def test_frame_encoding_round_trips(msg: can.Message) -> None:
     assert back.equals(msg, timestamp_delta=None, check_channel=False, check_direction=False)
 
 
-@pytest.mark.parametrize(("wire", "needle"), [
-    (b"\x00\x01\x02", "shorter than its 10-byte header"),
-    (struct.pack("<BIIB", 0, 1, 0x800, 0), "0x800 does not fit a 11-bit id"),
-    (struct.pack("<BIIB", 0, 1, 0x100, 9) + bytes(9), "9 data bytes"),
-    (struct.pack("<BIIB", 0x40, 1, 0x100, 0), "format 1 is unknown"),
-])
+@pytest.mark.parametrize(
+    ("wire", "needle"),
+    [
+        (b"\x00\x01\x02", "shorter than its 10-byte header"),
+        (struct.pack("<BIIB", 0, 1, 0x800, 0), "0x800 does not fit a 11-bit id"),
+        (struct.pack("<BIIB", 0, 1, 0x100, 9) + bytes(9), "9 data bytes"),
+        (struct.pack("<BIIB", 0x40, 1, 0x100, 0), "format 1 is unknown"),
+    ],
+)
 def test_malformed_wire_frames_are_named(wire: bytes, needle: str) -> None:
     with pytest.raises(CanProtocolError, match=needle):
         decode_frame(wire)
@@ -141,13 +155,15 @@ def master() -> Iterator[tuple[SimChain, canopen.Network]]:
             network.disconnect()
 
 
-def test_only_the_first_unconfigured_module_is_reachable(master: tuple[SimChain, canopen.Network]
-                                                         ) -> None:
+def test_only_the_first_unconfigured_module_is_reachable(
+    master: tuple[SimChain, canopen.Network],
+) -> None:
     chain, network = master
     network.lss.send_switch_state_global(network.lss.CONFIGURATION_STATE)
     # canopen's own LSS master: one module answers, with the first module's identity
     assert network.lss.inquire_lss_address(od.CS_INQUIRE_SERIAL_NUMBER) == int(
-        chain.modules[0].identity.serial, 16)
+        chain.modules[0].identity.serial, 16
+    )
     assert network.lss.inquire_node_id() == od.NODE_ID_UNCONFIGURED
     network.lss.configure_node_id(7)
     network.lss.send_switch_state_global(network.lss.WAITING_STATE)
@@ -166,7 +182,7 @@ def _address_all(network: canopen.Network, n: int) -> None:
 
 
 def test_remote_node_reads_the_object_map(master: tuple[SimChain, canopen.Network]) -> None:
-    chain, network = master
+    _chain, network = master
     _address_all(network, 2)
     node = network.add_node(2, od.build_object_dictionary())
     node.nmt.wait_for_heartbeat(timeout=1.0)
@@ -188,7 +204,7 @@ def test_remote_node_reads_the_object_map(master: tuple[SimChain, canopen.Networ
 
 
 def test_cia402_state_machine_and_csp_feedback(master: tuple[SimChain, canopen.Network]) -> None:
-    chain, network = master
+    _chain, network = master
     _address_all(network, 1)
     node = network.add_node(1, od.build_object_dictionary())
     assert node.sdo[od.STATUSWORD].raw == SW_SWITCH_ON_DISABLED
@@ -256,7 +272,7 @@ def test_plug_and_unplug_at_end_and_middle() -> None:
 
 
 def test_restart_of_discovery_reconstructs_the_sequence() -> None:
-    with rig("H1-L3(pivot=90,port=45)-L1") as (chain, discovery, watch, channel):
+    with rig("H1-L3(pivot=90,port=45)-L1") as (_chain, discovery, watch, channel):
         watch.wait_for("H1-L3(pivot=90,port=45)-L1")
         first = discovery.latest
         discovery.close()
@@ -282,7 +298,7 @@ def test_power_cycle_of_the_chain_is_rediscovered() -> None:
 
 
 def test_silent_heartbeat_is_checked_and_a_hung_module_cuts_the_chain() -> None:
-    with rig("H1-H2-L1") as (chain, discovery, watch, _):
+    with rig("H1-H2-L1") as (chain, _discovery, watch, _):
         watch.wait_for("H1-H2-L1")
         chain.modules[1].stop_heartbeat()
         time.sleep(4 * HEARTBEAT_MS / 1000)
@@ -295,8 +311,12 @@ def test_malformed_frames_and_bus_errors_do_not_stop_discovery() -> None:
     with rig("H1-L1") as (_chain, discovery, watch, channel):
         watch.wait_for("H1-L1")
         with can.Bus(interface="virtual", channel=channel) as rogue:
-            for can_id, data in [(od.COB_LSS_RX, b"\x50"), (od.COB_HEARTBEAT + 1, b""),
-                                 (od.COB_SDO_TX + 1, b"\x43"), (od.COB_HEARTBEAT + 9, b"\x05\x05")]:
+            for can_id, data in [
+                (od.COB_LSS_RX, b"\x50"),
+                (od.COB_HEARTBEAT + 1, b""),
+                (od.COB_SDO_TX + 1, b"\x43"),
+                (od.COB_HEARTBEAT + 9, b"\x05\x05"),
+            ]:
                 rogue.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
         time.sleep(0.1)
         assert discovery.scanner.malformed + discovery.scanner.lss.malformed >= 3
@@ -329,14 +349,18 @@ def test_two_percent_frame_loss_exact_in_100_of_100_trials() -> None:
     assert chain.frames_dropped > 100  # the faults did bite
 
 
-@pytest.mark.parametrize(("call", "needle"), [
-    (lambda c: c.unplug(3), r"unplug position 3 is not on the chain \(expected 1..1\)"),
-    (lambda c: c.plug("L5"), "L5"),
-])
-def test_bad_simulator_calls_name_the_value(call: Callable[[SimChain], object], needle: str
-                                            ) -> None:
-    with SimChain(can.Bus(interface="virtual", channel=_channel()), "H1") as chain:
-        with pytest.raises(ValueError, match=needle):
-            call(chain)
+@pytest.mark.parametrize(
+    ("call", "needle"),
+    [
+        (lambda c: c.unplug(3), r"unplug position 3 is not on the chain \(expected 1..1\)"),
+        (lambda c: c.plug("L5"), "L5"),
+    ],
+)
+def test_bad_simulator_calls_name_the_value(
+    call: Callable[[SimChain], object], needle: str
+) -> None:
+    bus = can.Bus(interface="virtual", channel=_channel())
+    with SimChain(bus, "H1") as chain, pytest.raises(ValueError, match=needle):
+        call(chain)
     with pytest.raises(ValueError, match="drop_rate must be in"):
         Faults(drop_rate=1.5)

@@ -21,7 +21,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from common import keys
-from common.zenoh_conf import free_tcp_port, make_config
+from common.zenoh_conf import free_tcp_port, make_config, open_session
 
 SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
 
@@ -95,7 +95,7 @@ def system(
         stderr=subprocess.STDOUT,
         text=True,
     )
-    session = zenoh.open(make_config(mode="client", connect=[endpoint]))
+    session = open_session(make_config(mode="client", connect=[endpoint]), timeout_s=30)
     try:
         yield proc, session, tmp
     finally:

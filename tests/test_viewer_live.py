@@ -53,12 +53,27 @@ def test_view_follows_plug_and_unplug(live: tuple[LiveView, zenoh.Session]) -> N
     assert "j3_casing_out" not in view.scene.shown_links
     assert [s.label for s in view.panel.sliders] == ["joint_1", "joint_2"]
 
+    # Info of the two-joint chain, then a plug: the old info must not be shown for the new arm.
+    put(
+        session,
+        keys.model_info(ROBOT),
+        ModelInfo("mod2-old", 2, ("joint_1", "joint_2"), sequence="H1-L1"),
+    )
+    wait_for(lambda: "mod2-old" in view.panel.summary, what="model id of the 2-joint arm")
+
     # A plug: modelgen puts the URDF of the longer chain; the scene now has its links.
     session.put(key, _urdf("H1-H4-L4"), encoding=zenoh.Encoding("application/xml"))
     wait_for(lambda: "H1-H4-L4" in view.panel.summary, what="plugged arm in the panel")
     assert view.scene.arm is not None and view.scene.arm.dof == 3
     assert {"j3_casing_out", "j3_link", "j2_link"} <= set(view.scene.shown_links)
     assert len(view.panel.sliders) == 3
+    assert "mod2-old" not in view.panel.summary
+
+    # A URDF that cannot be read is rejected; the arm shown stays.
+    rejected = view.service.rejected
+    session.put(key, "<robot name='broken'><link name='a'/><joint name='j'/></robot>")
+    wait_for(lambda: view.service.rejected == rejected + 1, what="bad URDF rejected")
+    assert view.scene.arm is not None and view.scene.arm.dof == 3
 
     # An unplug back to two joints drops the third joint's links again.
     session.put(key, _urdf("H1-L1"), encoding=zenoh.Encoding("application/xml"))
@@ -73,27 +88,54 @@ def test_joint_states_status_info_and_scene_are_shown(live: tuple[LiveView, zeno
     wait_for(lambda: view.scene.arm is not None, what="model")
 
     # Names in another order than the model's: the viewer maps them by name.
-    _put_json(session, keys.bus_joint_states(ROBOT), {
-        "stamp_ns": 1, "name": ["joint_3", "joint_1", "joint_2"],
-        "position": [0.3, 0.1, 0.2], "velocity": [], "effort": [],
-    })
+    _put_json(
+        session,
+        keys.bus_joint_states(ROBOT),
+        {
+            "stamp_ns": 1,
+            "name": ["joint_3", "joint_1", "joint_2"],
+            "position": [0.3, 0.1, 0.2],
+            "velocity": [],
+            "effort": [],
+        },
+    )
     wait_for(lambda: np.allclose(view.scene.q_rad, [0.1, 0.2, 0.3]), what="joint motion")
 
     put(session, keys.bus_status(ROBOT), Status("executing", "trajectory 1", model_id(seq)))
     wait_for(lambda: "executing: trajectory 1" in view.panel.summary, what="bus status")
 
-    info = ModelInfo(model_id(seq), 3, ("joint_1", "joint_2", "joint_3"),
-                     static_torque_margins=(0.25, {"nominal": 0.5, "peak": 0.8}, 1.5))
+    info = ModelInfo(
+        model_id(seq),
+        3,
+        ("joint_1", "joint_2", "joint_3"),
+        static_torque_margins=(0.25, {"nominal": 0.5, "peak": 0.8}, 1.5),
+    )
     put(session, keys.model_info(ROBOT), info)
     wait_for(lambda: "| joint_2 | nominal 0.5, peak 0.8 |" in view.panel.margins, what="margins")
     assert model_id(seq) in view.panel.summary
 
-    scene = Scene.from_dict({"obstacles": [
-        {"name": "table", "shape": "box", "pose": {"position": [0.4, 0, -0.05]},
-         "size": [0.6, 0.6, 0.1]},
-        {"name": "post", "shape": "cylinder", "pose": {"position": [0.3, 0.3, 0.2],
-         "orientation": [0, 0, 0.7071068, 0.7071068]}, "radius": 0.03, "length": 0.4},
-    ]})
+    scene = Scene.from_dict(
+        {
+            "obstacles": [
+                {
+                    "name": "table",
+                    "shape": "box",
+                    "pose": {"position": [0.4, 0, -0.05]},
+                    "size": [0.6, 0.6, 0.1],
+                },
+                {
+                    "name": "post",
+                    "shape": "cylinder",
+                    "pose": {
+                        "position": [0.3, 0.3, 0.2],
+                        "orientation": [0, 0, 0.7071068, 0.7071068],
+                    },
+                    "radius": 0.03,
+                    "length": 0.4,
+                },
+            ]
+        }
+    )
     put(session, keys.scene(ROBOT), scene)
     wait_for(lambda: view.scene.obstacle_names == ("table", "post"), what="obstacles")
 
@@ -101,25 +143,44 @@ def test_joint_states_status_info_and_scene_are_shown(live: tuple[LiveView, zeno
     rejected = view.service.rejected
     session.put(keys.bus_joint_states(ROBOT), b'{"stamp_ns": "soon"}')
     wait_for(lambda: view.service.rejected == rejected + 1, what="rejection")
-    _put_json(session, keys.bus_joint_states(ROBOT), {
-        "stamp_ns": 2, "name": ["joint_1", "joint_2", "joint_3"],
-        "position": [0.0, -0.4, 0.0], "velocity": [], "effort": [],
-    })
+    _put_json(
+        session,
+        keys.bus_joint_states(ROBOT),
+        {
+            "stamp_ns": 2,
+            "name": ["joint_1", "joint_2", "joint_3"],
+            "position": [0.0, -0.4, 0.0],
+            "velocity": [],
+            "effort": [],
+        },
+    )
     wait_for(lambda: np.allclose(view.scene.q_rad, [0.0, -0.4, 0.0]), what="motion after junk")
 
 
 def _trajectory(arm: ArmModel, mid: str, goal: list[float]) -> Trajectory:
-    points = [{"t": 0.5 * i, "q": list(np.asarray(goal) * i / 4), "v": [0.0] * arm.dof,
-               "a": [0.0] * arm.dof} for i in range(5)]
-    return Trajectory.from_dict({"model_id": mid, "joint_names": list(arm.joint_names),
-                                 "points": points})
+    points = [
+        {
+            "t": 0.5 * i,
+            "q": list(np.asarray(goal) * i / 4),
+            "v": [0.0] * arm.dof,
+            "a": [0.0] * arm.dof,
+        }
+        for i in range(5)
+    ]
+    return Trajectory.from_dict(
+        {"model_id": mid, "joint_names": list(arm.joint_names), "points": points}
+    )
 
 
 def test_trajectory_is_drawn_as_the_tool_trace(live: tuple[LiveView, zenoh.Session]) -> None:
     view, session = live
     seq = parse_sequence("H1-H4-L4")
     session.put(keys.model_urdf(ROBOT), sequence_to_urdf(seq))
-    put(session, keys.model_info(ROBOT), ModelInfo(model_id(seq), 3, ("joint_1", "joint_2", "joint_3")))
+    put(
+        session,
+        keys.model_info(ROBOT),
+        ModelInfo(model_id(seq), 3, ("joint_1", "joint_2", "joint_3")),
+    )
     wait_for(lambda: view.scene.arm is not None and view.model_id == model_id(seq), what="model")
     arm = view.scene.arm
     assert arm is not None
@@ -181,7 +242,9 @@ def test_view_started_late_fetches_the_latest_model(
     session = zenoh_session()
     with Service(session, ROBOT, "modelgen", handle_signals=False) as modelgen:
         latest = modelgen.latest(f"{keys.prefix(ROBOT)}/model/*")
-        latest.publish({keys.model_urdf(ROBOT): (_urdf("H1-L3(pivot=90,port=45)-L1"), "application/xml")})
+        latest.publish(
+            {keys.model_urdf(ROBOT): (_urdf("H1-L3(pivot=90,port=45)-L1"), "application/xml")}
+        )
         server = start_server(0)
         with Service(zenoh_session(), ROBOT, "viewer", handle_signals=False) as service:
             view = LiveView(service, server)

@@ -87,7 +87,7 @@ class LiveView:
         frames = self.panel.joint_frames
         frames.on_update(lambda _event: setattr(self.scene, "show_joint_frames", frames.value))
         assert self.panel.plan_button is not None and self.panel.stop_button is not None
-        self.panel.plan_button.on_click(service.guard("plan", lambda _event: self.plan()))
+        self.panel.plan_button.on_click(service.guard("plan", lambda _event: self._plan_clicked()))
         self.panel.stop_button.on_click(service.guard("stop", lambda _event: self.stop()))
 
     # -- start-up --------------------------------------------------------------------------------
@@ -96,12 +96,18 @@ class LiveView:
         robot = self.service.robot
         handlers: list[tuple[Callable[[zenoh.Sample], None], zenoh.Handler[zenoh.Reply]]] = [
             (self._on_urdf, self.service.session.get(keys.model_urdf(robot), timeout=timeout_s)),
-            (_decoding(ModelInfo, self._on_info),
-             self.service.session.get(keys.model_info(robot), timeout=timeout_s)),
-            (_decoding(Sequence, self._on_sequence),
-             self.service.session.get(keys.discovery_sequence(robot), timeout=timeout_s)),
-            (_decoding(Scene, self._on_scene),
-             self.service.session.get(keys.scene(robot), timeout=timeout_s)),
+            (
+                _decoding(ModelInfo, self._on_info),
+                self.service.session.get(keys.model_info(robot), timeout=timeout_s),
+            ),
+            (
+                _decoding(Sequence, self._on_sequence),
+                self.service.session.get(keys.discovery_sequence(robot), timeout=timeout_s),
+            ),
+            (
+                _decoding(Scene, self._on_scene),
+                self.service.session.get(keys.scene(robot), timeout=timeout_s),
+            ),
         ]
         for handle, replies in handlers:
             for reply in replies:
@@ -122,7 +128,11 @@ class LiveView:
 
     def _show(self, arm: ArmModel | None) -> None:
         with self._lock:
-            q = self._q if arm is not None and self._q is not None and len(self._q) == arm.dof else None
+            q = (
+                self._q
+                if arm is not None and self._q is not None and len(self._q) == arm.dof
+                else None
+            )
             if arm is not None and q is None:
                 self._q = None
         self.scene.show_model(arm, q)
@@ -207,14 +217,20 @@ class LiveView:
         self.panel.say("planning...")
         try:
             trajectory = request(
-                self.service.session, keys.planner_plan(self.service.robot), Trajectory,
-                PlanRequest(goal=goal, execute=True), timeout_s=self.plan_timeout_s,
+                self.service.session,
+                keys.planner_plan(self.service.robot),
+                Trajectory,
+                PlanRequest(goal=goal, execute=True),
+                timeout_s=self.plan_timeout_s,
             )
         except ReplyError as exc:
             self.panel.say(f"plan failed: {exc}")
             return None
         self.show_plan(trajectory)
         return trajectory
+
+    def _plan_clicked(self) -> None:
+        self.plan()
 
     def stop(self) -> None:
         put(self.service.session, keys.bus_stop(self.service.robot), Stop(reason="viewer"))
@@ -225,8 +241,12 @@ class LiveView:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--port", type=int, default=8080,
-                        help="HTTP port on 127.0.0.1 (default: 8080; 0 picks a free one)")
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=8080,
+        help="HTTP port on 127.0.0.1 (default: 8080; 0 picks a free one)",
+    )
 
 
 def main(conf: zenoh.Config, args: argparse.Namespace) -> int:

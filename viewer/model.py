@@ -58,8 +58,9 @@ class ArmModel:
             )
         found = _SEQUENCE_COMMENT.search(urdf)
         tool_id = model.getFrameId(TOOL_FRAME) if model.existFrame(TOOL_FRAME) else None
-        return cls(urdf, model.name, found.group(1) if found else None, names, lower, upper,
-                   model, tool_id)
+        return cls(
+            urdf, model.name, found.group(1) if found else None, names, lower, upper, model, tool_id
+        )
 
 
 def order_q(arm: ArmModel, names: Seq[str], positions: Seq[float]) -> NDArray[np.float64]:
@@ -80,7 +81,9 @@ def order_q(arm: ArmModel, names: Seq[str], positions: Seq[float]) -> NDArray[np
 def _check(arm: ArmModel, q: ArrayLike) -> NDArray[np.float64]:
     q_rad = np.asarray(q, dtype=float).reshape(-1)
     if q_rad.shape != (arm.dof,):
-        raise MessageError(f"expected {arm.dof} joint angles for {arm.robot_name}, got {q_rad.size}")
+        raise MessageError(
+            f"expected {arm.dof} joint angles for {arm.robot_name}, got {q_rad.size}"
+        )
     return q_rad
 
 

@@ -30,7 +30,9 @@ def _number(value: Any) -> str:
 def _margin_cell(value: Any) -> str:
     # model/info leaves the shape of a margin open: a number, or a record of numbers.
     if isinstance(value, Mapping):
-        return ", ".join(f"{k} {_number(v)}" for k, v in value.items() if not isinstance(v, Mapping | list))
+        return ", ".join(
+            f"{k} {_number(v)}" for k, v in value.items() if not isinstance(v, Mapping | list)
+        )
     return _number(value)
 
 
@@ -139,8 +141,13 @@ class Panel:
             for i, name in enumerate(arm.joint_names):
                 lo, hi = math.degrees(arm.lower_rad[i]), math.degrees(arm.upper_rad[i])
                 value = float(np.clip(math.degrees(q[i]), lo, hi))
-                slider = self._gui.add_slider(name, min=round(lo, 1), max=round(hi, 1), step=1.0,
-                                              initial_value=round(value, 1))
+                slider = self._gui.add_slider(
+                    name,
+                    min=round(lo, 1),
+                    max=round(hi, 1),
+                    step=1.0,
+                    initial_value=round(value, 1),
+                )
                 slider.on_update(self._moved)
                 self.sliders.append(slider)
 

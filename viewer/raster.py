@@ -79,7 +79,7 @@ def frame_camera(
     distance = margin * radius / math.sin(half_fov)
     az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
     direction = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
-    camera = Camera(tuple(centre + distance * direction), tuple(centre), fov_deg=fov_deg)  # type: ignore[arg-type]
+    camera = Camera(tuple(centre + distance * direction), tuple(centre), fov_deg=fov_deg)
     # The bounding sphere is loose for a long thin arm: recentre on the points' screen box
     # and move closer until that box fills the view (a few fixed-point steps suffice).
     height_px = 1000.0
@@ -91,10 +91,10 @@ def frame_camera(
         right, up, _ = camera.basis()
         focal = (height_px / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
         mean_depth = float(depth.mean())
-        shift = (((sx0 + sx1) / 2 - width_px / 2) * right - ((sy0 + sy1) / 2 - height_px / 2) * up)
+        shift = ((sx0 + sx1) / 2 - width_px / 2) * right - ((sy0 + sy1) / 2 - height_px / 2) * up
         target = np.asarray(camera.target_m) + shift * mean_depth / focal
         distance *= max(fill, 0.05)
-        camera = Camera(tuple(target + distance * direction), tuple(target), fov_deg=fov_deg)  # type: ignore[arg-type]
+        camera = Camera(tuple(target + distance * direction), tuple(target), fov_deg=fov_deg)
     return camera
 
 
@@ -119,11 +119,18 @@ def _project(camera: Camera, points_m: Array, width: int, height: int) -> tuple[
     return np.stack([sx, sy], axis=-1), depth
 
 
-def _covered(tri_px: Array, width: int, height: int) -> tuple[NDArray[np.intp], NDArray[np.intp],
-                                                            Array] | None:
+def _covered(
+    tri_px: Array, width: int, height: int
+) -> tuple[NDArray[np.intp], NDArray[np.intp], Array] | None:
     """Pixels whose centres lie in a screen triangle: (rows, cols, barycentrics (k, 3))."""
-    x0, x1 = max(int(math.floor(tri_px[:, 0].min())), 0), min(int(math.ceil(tri_px[:, 0].max())), width - 1)
-    y0, y1 = max(int(math.floor(tri_px[:, 1].min())), 0), min(int(math.ceil(tri_px[:, 1].max())), height - 1)
+    x0, x1 = (
+        max(math.floor(tri_px[:, 0].min()), 0),
+        min(math.ceil(tri_px[:, 0].max()), width - 1),
+    )
+    y0, y1 = (
+        max(math.floor(tri_px[:, 1].min()), 0),
+        min(math.ceil(tri_px[:, 1].max()), height - 1),
+    )
     if x0 > x1 or y0 > y1:
         return None
     (ax, ay), (bx, by), (cx, cy) = tri_px

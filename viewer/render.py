@@ -46,8 +46,11 @@ def load_urdf(urdf_text: str) -> yourdfpy.URDF:
     """A yourdfpy URDF with its visual scene built from the primitives (no mesh files)."""
     try:
         return yourdfpy.URDF.load(
-            io.StringIO(urdf_text), build_scene_graph=True, load_meshes=True,
-            build_collision_scene_graph=False, load_collision_meshes=False,
+            io.StringIO(urdf_text),
+            build_scene_graph=True,
+            load_meshes=True,
+            build_collision_scene_graph=False,
+            load_collision_meshes=False,
         )
     except Exception as exc:  # yourdfpy raises lxml, KeyError, ValueError... on bad XML
         raise ViewerError(f"the URDF cannot be read: {type(exc).__name__}: {exc}") from None
@@ -59,7 +62,9 @@ def _check_q(urdf: yourdfpy.URDF, q: ArrayLike | None) -> NDArray[np.float64]:
         return np.zeros(n)
     q_rad = np.asarray(q, dtype=float).reshape(-1)
     if q_rad.shape != (n,):
-        raise ViewerError(f"expected {n} joint angles (rad) for {urdf.robot.name}, got {q_rad.size}")
+        raise ViewerError(
+            f"expected {n} joint angles (rad) for {urdf.robot.name}, got {q_rad.size}"
+        )
     if not np.isfinite(q_rad).all():
         raise ViewerError(f"joint angles must be finite, got {q_rad.tolist()}")
     return q_rad
@@ -85,8 +90,10 @@ def arm_triangles(
     return np.concatenate(tris), np.concatenate(colours), np.concatenate(parts)
 
 
-def _ground(points_m: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """A checkered square of tiles at z = 0 under the arm: triangles and colours."""
+def _ground(
+    points_m: NDArray[np.float64], z_m: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """A checkered square of tiles at height ``z_m`` under the arm: triangles and colours."""
     lo, hi = points_m[:, :2].min(axis=0), points_m[:, :2].max(axis=0)
     half = max(float((hi - lo).max()) * 0.75, 0.25)
     centre = (lo + hi) / 2.0
@@ -96,7 +103,7 @@ def _ground(points_m: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray
     for ix in range(first[0], last[0]):
         for iy in range(first[1], last[1]):
             x0, y0, x1, y1 = ix * _TILE_M, iy * _TILE_M, (ix + 1) * _TILE_M, (iy + 1) * _TILE_M
-            a, b, c, d = (x0, y0, 0.0), (x1, y0, 0.0), (x1, y1, 0.0), (x0, y1, 0.0)
+            a, b, c, d = (x0, y0, z_m), (x1, y0, z_m), (x1, y1, z_m), (x0, y1, z_m)
             tone = 0.93 if (ix + iy) % 2 == 0 else 0.86
             tris += [(a, b, c), (a, c, d)]
             colours += [(tone, tone, tone + 0.01)] * 2
@@ -126,13 +133,18 @@ def render_urdf(
     """An RGB image (height, width, 3) of the URDF's robot at ``q`` (rad; zeros by default)."""
     for label, side in (("width", width), ("height", height)):
         if isinstance(side, bool) or not isinstance(side, int) or not 16 <= side <= _MAX_SIDE_PX:
-            raise ViewerError(f"image {label} must be an integer in 16..{_MAX_SIDE_PX} px, got {side!r}")
+            raise ViewerError(
+                f"image {label} must be an integer in 16..{_MAX_SIDE_PX} px, got {side!r}"
+            )
     urdf = load_urdf(urdf_text)
     arm, arm_rgb, arm_part = arm_triangles(urdf, q)
     if len(arm) == 0:
         raise ViewerError(f"{urdf.robot.name} has no visual geometry to render")
     points = arm.reshape(-1, 3)
-    floor, floor_rgb = _ground(points)
+    # The floor is the base's mounting plane, z = 0, unless the arm reaches below it (a pose
+    # that would hit the table): then it goes down to the lowest point, so nothing is hidden.
+    floor_z = min(0.0, float(points[:, 2].min()))
+    floor, floor_rgb = _ground(points, floor_z)
     w, h = width * _SUPERSAMPLE, height * _SUPERSAMPLE
     camera = frame_camera(points, azimuth_deg, elevation_deg, aspect=w / h)
 
@@ -148,7 +160,7 @@ def render_urdf(
 
     # Drop shadow: the arm flattened straight down onto the floor, darkening floor pixels only.
     flat = arm.copy()
-    flat[..., 2] = 0.0
+    flat[..., 2] = floor_z
     shadow = shadow_mask(flat, camera, w, h) & (frame.part == _GROUND_ID)
     frame.rgb[shadow] *= 0.72
     _outline(frame.rgb, frame.part)
@@ -166,5 +178,10 @@ def render_sequence(
 ) -> NDArray[np.uint8]:
     """An RGB image of a parsed sequence, built with :func:`common.urdf.sequence_to_urdf`."""
     return render_urdf(
-        sequence_to_urdf(sequence, catalogue=catalogue), q, width, height, azimuth_deg, elevation_deg
+        sequence_to_urdf(sequence, catalogue=catalogue),
+        q,
+        width,
+        height,
+        azimuth_deg,
+        elevation_deg,
     )

@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 from viser.extras import ViserUrdf
 
 from common.messages import Obstacle
-from viewer.model import ArmModel, joint_frames
+from viewer.model import ArmModel, joint_frames, tool_trace
 from viewer.render import load_urdf
 
 __all__ = ["DRAW_RATE_HZ", "ArmScene", "obstacle_mesh", "start_server"]
@@ -40,7 +40,9 @@ def obstacle_mesh(obstacle: Obstacle) -> trimesh.Trimesh:
         return trimesh.creation.box(extents=obstacle.size)
     if obstacle.shape == "cylinder":
         assert obstacle.radius is not None and obstacle.length is not None
-        return trimesh.creation.cylinder(radius=obstacle.radius, height=obstacle.length, sections=32)
+        return trimesh.creation.cylinder(
+            radius=obstacle.radius, height=obstacle.length, sections=32
+        )
     assert obstacle.radius is not None
     return trimesh.creation.icosphere(subdivisions=2, radius=obstacle.radius)
 
@@ -61,6 +63,7 @@ class ArmScene:
         self._pending: NDArray[np.float64] | None = None
         self._frames: viser.BatchedAxesHandle | None = None
         self._show_frames = False
+        self._frame_positions_m: NDArray[np.float64] | None = None
         self._obstacles: list[viser.MeshHandle] = []
         self._obstacle_names: tuple[str, ...] = ()
         self._trace: list[viser.SceneNodeHandle] = []
@@ -85,6 +88,11 @@ class ArmScene:
     def q_rad(self) -> NDArray[np.float64]:
         """The joint angles drawn last (rad)."""
         return self._q_rad.copy()
+
+    @property
+    def joint_frame_positions_m(self) -> NDArray[np.float64] | None:
+        """Origins (n, 3) in metres of the joint frame axes drawn now, or None when hidden."""
+        return None if self._frame_positions_m is None else self._frame_positions_m.copy()
 
     @property
     def obstacle_names(self) -> tuple[str, ...]:
@@ -142,7 +150,9 @@ class ArmScene:
             if self._ghost is None:
                 self._ghost_root = self.server.scene.add_frame("/goal", show_axes=False)
                 self._ghost = ViserUrdf(
-                    self.server, load_urdf(self._arm.urdf), root_node_name="/goal",
+                    self.server,
+                    load_urdf(self._arm.urdf),
+                    root_node_name="/goal",
                     mesh_color_override=_GOAL_RGBA,
                 )
             self._ghost.update_cfg(np.asarray(q, dtype=float))
@@ -169,8 +179,13 @@ class ArmScene:
                 x, y, z, w = obstacle.pose.orientation
                 self._obstacles.append(
                     self.server.scene.add_mesh_simple(
-                        f"/obstacles/{i}", mesh.vertices, mesh.faces, color=_OBSTACLE_RGB,
-                        opacity=0.7, position=obstacle.pose.position, wxyz=(w, x, y, z),
+                        f"/obstacles/{i}",
+                        mesh.vertices,
+                        mesh.faces,
+                        color=_OBSTACLE_RGB,
+                        opacity=0.7,
+                        position=obstacle.pose.position,
+                        wxyz=(w, x, y, z),
                     )
                 )
             self._obstacle_names = tuple(o.name for o in obstacles)
@@ -225,18 +240,26 @@ class ArmScene:
         if self._frames is not None:
             self._frames.remove()
             self._frames = None
+        self._frame_positions_m = None
         if not self._show_frames or self._arm is None or self._arm.dof == 0:
             return
         positions, wxyz = joint_frames(self._arm, self._q_rad)
+        self._frame_positions_m = positions
         self._frames = self.server.scene.add_batched_axes(
-            "/frames", batched_wxyzs=wxyz, batched_positions=positions,
-            axes_length=0.06, axes_radius=0.003,
+            "/frames",
+            batched_wxyzs=wxyz,
+            batched_positions=positions,
+            axes_length=0.06,
+            axes_radius=0.003,
         )
 
     def _frame_camera(self, arm: ArmModel) -> None:
         # Where a new browser tab looks first: at the arm's zero pose from the front right.
-        positions, _ = joint_frames(arm, np.zeros(arm.dof))
+        q0 = np.zeros(arm.dof)
+        positions, _ = joint_frames(arm, q0)
         points = np.vstack([np.zeros(3), positions])
+        if arm.tool_frame_id is not None:
+            points = np.vstack([points, tool_trace(arm, [q0])])
         centre = (points.min(axis=0) + points.max(axis=0)) / 2.0
         size = max(float(np.ptp(points, axis=0).max()), 0.3)
         self.server.initial_camera.look_at = tuple(centre)

@@ -8,6 +8,7 @@ the machine, and our machines may send only to loopback.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import can
 import zenoh
@@ -30,17 +31,26 @@ def _interface(value: str) -> str:
 
 def add_can_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("CAN")
-    group.add_argument("--can-interface", type=_interface, default="zenoh", metavar="NAME",
-                       help="python-can interface name (default: zenoh; e.g. socketcan, virtual)")
-    group.add_argument("--can-channel", default=None, metavar="CHANNEL",
-                       help="python-can channel (default for zenoh: moirs/{robot}/can)")
+    group.add_argument(
+        "--can-interface",
+        type=_interface,
+        default="zenoh",
+        metavar="NAME",
+        help="python-can interface name (default: zenoh; e.g. socketcan, virtual)",
+    )
+    group.add_argument(
+        "--can-channel",
+        default=None,
+        metavar="CHANNEL",
+        help="python-can channel (default for zenoh: moirs/{robot}/can)",
+    )
 
 
 def open_can_bus(args: argparse.Namespace, session: zenoh.Session | None = None) -> can.BusABC:
     """The bus the flags name; the ``zenoh`` interface shares ``session`` when given."""
     interface = _interface(args.can_interface)
     channel = args.can_channel or (keys.can(args.robot) if interface == "zenoh" else None)
-    kwargs: dict[str, object] = {}
+    kwargs: dict[str, Any] = {}
     if interface == "zenoh" and session is not None:
         kwargs["zenoh_session"] = session
     try:

@@ -66,10 +66,14 @@ def load_table(rates: tuple[int, ...] = (100, 250, 500, 1000), max_joints: int =
     lines = [header + " |", "|---" * (3 + len(rates)) + "|"]
     for n in range(1, max_joints + 1):
         loads = [cycle_load(r, n) for r in rates]
-        cells = [f"{c.frames_per_second} f/s, {c.load:.0%}" + (" ✗" if c.load > 1 else "")
-                 for c in loads]
-        lines.append(f"| {n} | {loads[0].frames_per_cycle} | {loads[0].bits_per_cycle} | "
-                     + " | ".join(cells) + " |")
+        cells = [
+            f"{c.frames_per_second} f/s, {c.load:.0%}" + (" ✗" if c.load > 1 else "") for c in loads
+        ]
+        lines.append(
+            f"| {n} | {loads[0].frames_per_cycle} | {loads[0].bits_per_cycle} | "
+            + " | ".join(cells)
+            + " |"
+        )
     return "\n".join(lines)
 
 

@@ -23,27 +23,85 @@ from canopen.objectdictionary import ODRecord, ODVariable, datatypes
 from common.exceptions import CanProtocolError
 
 __all__ = [
-    "COB_EMCY", "COB_HEARTBEAT", "COB_LSS_RX", "COB_LSS_TX", "COB_NMT", "COB_RPDO1",
-    "COB_RPDO2", "COB_SDO_RX", "COB_SDO_TX", "COB_SYNC", "COB_TPDO1", "COB_TPDO2",
-    "COMMUNICATION_CYCLE_PERIOD", "CONTROLWORD", "CS_CONFIGURE_NODE_ID",
-    "CS_IDENTIFY_NON_CONFIGURED_REMOTE_SLAVE", "CS_IDENTIFY_NON_CONFIGURED_SLAVE",
-    "CS_INQUIRE_NODE_ID", "CS_INQUIRE_PRODUCT_CODE", "CS_INQUIRE_REVISION_NUMBER",
-    "CS_INQUIRE_SERIAL_NUMBER", "CS_INQUIRE_VENDOR_ID", "CS_STORE_CONFIGURATION",
-    "CS_SWITCH_STATE_GLOBAL", "DEFAULT_HEARTBEAT_MS", "DESCRIPTOR", "DESCRIPTOR_KIND",
-    "DESCRIPTOR_LINK_TYPE", "DESCRIPTOR_PIVOT", "DESCRIPTOR_PORT", "DESCRIPTOR_UNIT_TYPE",
-    "DEVICE_NAME", "DEVICE_TYPE", "DEVICE_TYPE_CIA402_SERVO", "ERROR_REGISTER",
-    "IDENTITY", "IDENTITY_PRODUCT_CODE", "IDENTITY_REVISION_NUMBER", "IDENTITY_SERIAL_NUMBER",
-    "IDENTITY_VENDOR_ID", "INTERPOLATION_TIME_PERIOD", "LINK_NONE", "LINK_PLA_220",
-    "LSS_CONFIGURATION_STATE", "LSS_WAITING_STATE", "MODES_OF_OPERATION",
-    "MODES_OF_OPERATION_DISPLAY", "MODE_CSP", "MOTOR_RATED_TORQUE", "NODE_ID_UNCONFIGURED",
-    "POSITION_ACTUAL_VALUE", "POSITION_UNITS_PER_RAD", "PRODUCER_HEARTBEAT_TIME",
-    "PRODUCT_CODES", "REVISION_NUMBER", "RPDO1_COMMUNICATION", "RPDO1_MAPPING",
-    "RPDO2_COMMUNICATION", "RPDO2_MAPPING", "STATUSWORD", "SUPPORTED_DRIVE_MODES",
-    "SYNC_COB_ID", "TARGET_POSITION", "TORQUE_ACTUAL_VALUE", "TPDO1_COMMUNICATION",
-    "TPDO1_MAPPING", "TPDO2_COMMUNICATION", "TPDO2_MAPPING", "TRANSMISSION_TYPE_SYNC",
-    "TRANSMISSION_TYPE_EVENT", "VELOCITY_ACTUAL_VALUE", "VELOCITY_UNITS_PER_RAD_S",
-    "VENDOR_ID", "ModuleDescriptor", "ModuleIdentity", "PdoMap", "PDO_MAPS",
-    "build_object_dictionary", "kind_of_product_code",
+    "COB_EMCY",
+    "COB_HEARTBEAT",
+    "COB_LSS_RX",
+    "COB_LSS_TX",
+    "COB_NMT",
+    "COB_RPDO1",
+    "COB_RPDO2",
+    "COB_SDO_RX",
+    "COB_SDO_TX",
+    "COB_SYNC",
+    "COB_TPDO1",
+    "COB_TPDO2",
+    "COMMUNICATION_CYCLE_PERIOD",
+    "CONTROLWORD",
+    "CS_CONFIGURE_NODE_ID",
+    "CS_IDENTIFY_NON_CONFIGURED_REMOTE_SLAVE",
+    "CS_IDENTIFY_NON_CONFIGURED_SLAVE",
+    "CS_INQUIRE_NODE_ID",
+    "CS_INQUIRE_PRODUCT_CODE",
+    "CS_INQUIRE_REVISION_NUMBER",
+    "CS_INQUIRE_SERIAL_NUMBER",
+    "CS_INQUIRE_VENDOR_ID",
+    "CS_STORE_CONFIGURATION",
+    "CS_SWITCH_STATE_GLOBAL",
+    "DEFAULT_HEARTBEAT_MS",
+    "DESCRIPTOR",
+    "DESCRIPTOR_KIND",
+    "DESCRIPTOR_LINK_TYPE",
+    "DESCRIPTOR_PIVOT",
+    "DESCRIPTOR_PORT",
+    "DESCRIPTOR_UNIT_TYPE",
+    "DEVICE_NAME",
+    "DEVICE_TYPE",
+    "DEVICE_TYPE_CIA402_SERVO",
+    "ERROR_REGISTER",
+    "IDENTITY",
+    "IDENTITY_PRODUCT_CODE",
+    "IDENTITY_REVISION_NUMBER",
+    "IDENTITY_SERIAL_NUMBER",
+    "IDENTITY_VENDOR_ID",
+    "INTERPOLATION_TIME_PERIOD",
+    "LINK_NONE",
+    "LINK_PLA_220",
+    "LSS_CONFIGURATION_STATE",
+    "LSS_WAITING_STATE",
+    "MODES_OF_OPERATION",
+    "MODES_OF_OPERATION_DISPLAY",
+    "MODE_CSP",
+    "MOTOR_RATED_TORQUE",
+    "NODE_ID_UNCONFIGURED",
+    "PDO_MAPS",
+    "POSITION_ACTUAL_VALUE",
+    "POSITION_UNITS_PER_RAD",
+    "PRODUCER_HEARTBEAT_TIME",
+    "PRODUCT_CODES",
+    "REVISION_NUMBER",
+    "RPDO1_COMMUNICATION",
+    "RPDO1_MAPPING",
+    "RPDO2_COMMUNICATION",
+    "RPDO2_MAPPING",
+    "STATUSWORD",
+    "SUPPORTED_DRIVE_MODES",
+    "SYNC_COB_ID",
+    "TARGET_POSITION",
+    "TORQUE_ACTUAL_VALUE",
+    "TPDO1_COMMUNICATION",
+    "TPDO1_MAPPING",
+    "TPDO2_COMMUNICATION",
+    "TPDO2_MAPPING",
+    "TRANSMISSION_TYPE_EVENT",
+    "TRANSMISSION_TYPE_SYNC",
+    "VELOCITY_ACTUAL_VALUE",
+    "VELOCITY_UNITS_PER_RAD_S",
+    "VENDOR_ID",
+    "ModuleDescriptor",
+    "ModuleIdentity",
+    "PdoMap",
+    "build_object_dictionary",
+    "kind_of_product_code",
 ]
 
 # -- CiA 301 communication objects (COB-IDs, 11-bit; node-relative ones add the node id) ----
@@ -167,7 +225,9 @@ class ModuleDescriptor:
     link_type: int = LINK_NONE
 
     @classmethod
-    def from_unit(cls, kind: str, unit_type: int, pivot_deg: float, port_deg: float) -> ModuleDescriptor:
+    def from_unit(
+        cls, kind: str, unit_type: int, pivot_deg: float, port_deg: float
+    ) -> ModuleDescriptor:
         link = LINK_PLA_220 if unit_type in (3, 4) else LINK_NONE
         return cls(kind, unit_type, round(pivot_deg * 100), round(port_deg * 100), link)
 
@@ -198,19 +258,46 @@ class PdoMap:
 #: the default mapping (docs/can-protocol.md §PDO): RPDO1 target, TPDO1 position+velocity,
 #: TPDO2 torque+statusword, all on SYNC; RPDO2 carries the controlword on change.
 PDO_MAPS: dict[str, PdoMap] = {
-    "RPDO1": PdoMap(RPDO1_COMMUNICATION, RPDO1_MAPPING, COB_RPDO1, TRANSMISSION_TYPE_SYNC,
-                    ((TARGET_POSITION, 0, 32),)),
-    "RPDO2": PdoMap(RPDO2_COMMUNICATION, RPDO2_MAPPING, COB_RPDO2, TRANSMISSION_TYPE_EVENT,
-                    ((CONTROLWORD, 0, 16),)),
-    "TPDO1": PdoMap(TPDO1_COMMUNICATION, TPDO1_MAPPING, COB_TPDO1, TRANSMISSION_TYPE_SYNC,
-                    ((POSITION_ACTUAL_VALUE, 0, 32), (VELOCITY_ACTUAL_VALUE, 0, 32))),
-    "TPDO2": PdoMap(TPDO2_COMMUNICATION, TPDO2_MAPPING, COB_TPDO2, TRANSMISSION_TYPE_SYNC,
-                    ((TORQUE_ACTUAL_VALUE, 0, 16), (STATUSWORD, 0, 16))),
+    "RPDO1": PdoMap(
+        RPDO1_COMMUNICATION,
+        RPDO1_MAPPING,
+        COB_RPDO1,
+        TRANSMISSION_TYPE_SYNC,
+        ((TARGET_POSITION, 0, 32),),
+    ),
+    "RPDO2": PdoMap(
+        RPDO2_COMMUNICATION,
+        RPDO2_MAPPING,
+        COB_RPDO2,
+        TRANSMISSION_TYPE_EVENT,
+        ((CONTROLWORD, 0, 16),),
+    ),
+    "TPDO1": PdoMap(
+        TPDO1_COMMUNICATION,
+        TPDO1_MAPPING,
+        COB_TPDO1,
+        TRANSMISSION_TYPE_SYNC,
+        ((POSITION_ACTUAL_VALUE, 0, 32), (VELOCITY_ACTUAL_VALUE, 0, 32)),
+    ),
+    "TPDO2": PdoMap(
+        TPDO2_COMMUNICATION,
+        TPDO2_MAPPING,
+        COB_TPDO2,
+        TRANSMISSION_TYPE_SYNC,
+        ((TORQUE_ACTUAL_VALUE, 0, 16), (STATUSWORD, 0, 16)),
+    ),
 }
 
 
-def _var(index: int, sub: int, name: str, data_type: int, default: int | str, access: str = "rw",
-         pdo: bool = False) -> ODVariable:
+def _var(
+    index: int,
+    sub: int,
+    name: str,
+    data_type: int,
+    default: int | str,
+    access: str = "rw",
+    pdo: bool = False,
+) -> ODVariable:
     var = ODVariable(name, index, sub)
     var.data_type = data_type
     var.access_type = access
@@ -230,10 +317,14 @@ def _record(index: int, name: str, members: list[ODVariable]) -> ODRecord:
 
 def _pdo_objects(pdo: PdoMap, node_id: int) -> list[ODRecord]:
     u8, u32 = datatypes.UNSIGNED8, datatypes.UNSIGNED32
-    comm = _record(pdo.communication, f"PDO communication 0x{pdo.communication:04X}", [
-        _var(pdo.communication, 1, "COB-ID", u32, pdo.cob_base + node_id),
-        _var(pdo.communication, 2, "Transmission type", u8, pdo.transmission_type),
-    ])
+    comm = _record(
+        pdo.communication,
+        f"PDO communication 0x{pdo.communication:04X}",
+        [
+            _var(pdo.communication, 1, "COB-ID", u32, pdo.cob_base + node_id),
+            _var(pdo.communication, 2, "Transmission type", u8, pdo.transmission_type),
+        ],
+    )
     mapped = [
         _var(pdo.mapping, i + 1, f"Mapped object {i + 1}", u32, (index << 16) | (sub << 8) | bits)
         for i, (index, sub, bits) in enumerate(pdo.entries)
@@ -248,7 +339,7 @@ def build_object_dictionary(
     node_id: int = 0,
     heartbeat_ms: int = DEFAULT_HEARTBEAT_MS,
 ) -> canopen.ObjectDictionary:
-    """The dictionary of one joint module; without identity/descriptor, a generic one for a master."""
+    """One joint module's dictionary; without identity or descriptor, a generic one."""
     kind = descriptor.kind if descriptor else "H"
     identity = identity or ModuleIdentity(VENDOR_ID, PRODUCT_CODES[kind], REVISION_NUMBER, 0)
     descriptor = descriptor or ModuleDescriptor(kind, 1)
@@ -260,41 +351,98 @@ def build_object_dictionary(
     od.add_object(_var(ERROR_REGISTER, 0, "Error register", u8, 0, "ro"))
     od.add_object(_var(SYNC_COB_ID, 0, "COB-ID SYNC", u32, COB_SYNC))
     od.add_object(_var(COMMUNICATION_CYCLE_PERIOD, 0, "Communication cycle period", u32, 0))
-    od.add_object(_var(DEVICE_NAME, 0, "Manufacturer device name", datatypes.VISIBLE_STRING,
-                       f"moirs {kind} joint", "const"))
+    od.add_object(
+        _var(
+            DEVICE_NAME,
+            0,
+            "Manufacturer device name",
+            datatypes.VISIBLE_STRING,
+            f"moirs {kind} joint",
+            "const",
+        )
+    )
     od.add_object(_var(PRODUCER_HEARTBEAT_TIME, 0, "Producer heartbeat time", u16, heartbeat_ms))
-    od.add_object(_record(IDENTITY, "Identity object", [
-        _var(IDENTITY, IDENTITY_VENDOR_ID, "Vendor-ID", u32, identity.vendor_id, "ro"),
-        _var(IDENTITY, IDENTITY_PRODUCT_CODE, "Product code", u32, identity.product_code, "ro"),
-        _var(IDENTITY, IDENTITY_REVISION_NUMBER, "Revision number", u32,
-             identity.revision_number, "ro"),
-        _var(IDENTITY, IDENTITY_SERIAL_NUMBER, "Serial number", u32, identity.serial_number, "ro"),
-    ]))
+    od.add_object(
+        _record(
+            IDENTITY,
+            "Identity object",
+            [
+                _var(IDENTITY, IDENTITY_VENDOR_ID, "Vendor-ID", u32, identity.vendor_id, "ro"),
+                _var(
+                    IDENTITY,
+                    IDENTITY_PRODUCT_CODE,
+                    "Product code",
+                    u32,
+                    identity.product_code,
+                    "ro",
+                ),
+                _var(
+                    IDENTITY,
+                    IDENTITY_REVISION_NUMBER,
+                    "Revision number",
+                    u32,
+                    identity.revision_number,
+                    "ro",
+                ),
+                _var(
+                    IDENTITY,
+                    IDENTITY_SERIAL_NUMBER,
+                    "Serial number",
+                    u32,
+                    identity.serial_number,
+                    "ro",
+                ),
+            ],
+        )
+    )
     for pdo in PDO_MAPS.values():
         for obj in _pdo_objects(pdo, node_id):
             od.add_object(obj)
-    od.add_object(_record(DESCRIPTOR, "Module descriptor", [
-        _var(DESCRIPTOR, DESCRIPTOR_KIND, "Kind", u8, ord(descriptor.kind)),
-        _var(DESCRIPTOR, DESCRIPTOR_UNIT_TYPE, "Unit type", u8, descriptor.unit_type),
-        _var(DESCRIPTOR, DESCRIPTOR_PIVOT, "Pivot twist", i32, descriptor.pivot_cdeg),
-        _var(DESCRIPTOR, DESCRIPTOR_PORT, "Port twist", i32, descriptor.port_cdeg),
-        _var(DESCRIPTOR, DESCRIPTOR_LINK_TYPE, "Link type", u8, descriptor.link_type),
-    ]))
+    od.add_object(
+        _record(
+            DESCRIPTOR,
+            "Module descriptor",
+            [
+                _var(DESCRIPTOR, DESCRIPTOR_KIND, "Kind", u8, ord(descriptor.kind)),
+                _var(DESCRIPTOR, DESCRIPTOR_UNIT_TYPE, "Unit type", u8, descriptor.unit_type),
+                _var(DESCRIPTOR, DESCRIPTOR_PIVOT, "Pivot twist", i32, descriptor.pivot_cdeg),
+                _var(DESCRIPTOR, DESCRIPTOR_PORT, "Port twist", i32, descriptor.port_cdeg),
+                _var(DESCRIPTOR, DESCRIPTOR_LINK_TYPE, "Link type", u8, descriptor.link_type),
+            ],
+        )
+    )
     od.add_object(_var(CONTROLWORD, 0, "Controlword", u16, 0, "rw", pdo=True))
     od.add_object(_var(STATUSWORD, 0, "Statusword", u16, 0, "ro", pdo=True))
     od.add_object(_var(MODES_OF_OPERATION, 0, "Modes of operation", i8, MODE_CSP, "rw", pdo=True))
-    od.add_object(_var(MODES_OF_OPERATION_DISPLAY, 0, "Modes of operation display", i8,
-                       MODE_CSP, "ro", pdo=True))
+    od.add_object(
+        _var(
+            MODES_OF_OPERATION_DISPLAY,
+            0,
+            "Modes of operation display",
+            i8,
+            MODE_CSP,
+            "ro",
+            pdo=True,
+        )
+    )
     od.add_object(_var(POSITION_ACTUAL_VALUE, 0, "Position actual value", i32, 0, "ro", True))
     od.add_object(_var(VELOCITY_ACTUAL_VALUE, 0, "Velocity actual value", i32, 0, "ro", True))
-    od.add_object(_var(MOTOR_RATED_TORQUE, 0, "Motor rated torque", u32,
-                       _RATED_TORQUE_MNM.get(kind, 0), "ro"))
+    od.add_object(
+        _var(MOTOR_RATED_TORQUE, 0, "Motor rated torque", u32, _RATED_TORQUE_MNM.get(kind, 0), "ro")
+    )
     od.add_object(_var(TORQUE_ACTUAL_VALUE, 0, "Torque actual value", i16, 0, "ro", pdo=True))
     od.add_object(_var(TARGET_POSITION, 0, "Target position", i32, 0, "rw", pdo=True))
-    od.add_object(_record(INTERPOLATION_TIME_PERIOD, "Interpolation time period", [
-        _var(INTERPOLATION_TIME_PERIOD, 1, "Interpolation time period value", u8, 4),
-        _var(INTERPOLATION_TIME_PERIOD, 2, "Interpolation time index", i8, -3),
-    ]))
-    od.add_object(_var(SUPPORTED_DRIVE_MODES, 0, "Supported drive modes", u32, 1 << (MODE_CSP - 1),
-                       "ro"))
+    od.add_object(
+        _record(
+            INTERPOLATION_TIME_PERIOD,
+            "Interpolation time period",
+            [
+                _var(INTERPOLATION_TIME_PERIOD, 1, "Interpolation time period value", u8, 4),
+                _var(INTERPOLATION_TIME_PERIOD, 2, "Interpolation time index", i8, -3),
+            ],
+        )
+    )
+    od.add_object(
+        _var(SUPPORTED_DRIVE_MODES, 0, "Supported drive modes", u32, 1 << (MODE_CSP - 1), "ro")
+    )
     return od

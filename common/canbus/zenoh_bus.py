@@ -24,6 +24,7 @@ fall back to ``$MOIRS_ZENOH_MODE``/``$MOIRS_ZENOH_CONNECT`` (comma-separated) an
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import queue
@@ -37,8 +38,7 @@ import zenoh
 from common.exceptions import CanProtocolError
 from common.zenoh_conf import make_config
 
-__all__ = ["CONNECT_ENV", "DEFAULT_CHANNEL", "MODE_ENV", "ZenohBus", "decode_frame",
-           "encode_frame"]
+__all__ = ["CONNECT_ENV", "DEFAULT_CHANNEL", "MODE_ENV", "ZenohBus", "decode_frame", "encode_frame"]
 
 log = logging.getLogger("moirs.can.zenoh")
 
@@ -83,7 +83,9 @@ def decode_frame(payload: bytes) -> tuple[int, can.Message]:
             f"arbitration id 0x{can_id:X} does not fit a {'29' if extended else '11'}-bit id"
         )
     if (len(data) not in _FD_LENGTHS) if fd else len(data) > 8:
-        raise CanProtocolError(f"{len(data)} data bytes is not a valid {'FD' if fd else 'CAN'} length")
+        raise CanProtocolError(
+            f"{len(data)} data bytes is not a valid {'FD' if fd else 'CAN'} length"
+        )
     remote = bool(flags & _RTR)
     msg = can.Message(
         timestamp=time.time(),
@@ -116,9 +118,14 @@ def _session_config(
     mode = mode or os.environ.get(MODE_ENV) or None
     if connect is None and os.environ.get(CONNECT_ENV):
         connect = [e.strip() for e in os.environ[CONNECT_ENV].split(",") if e.strip()]
-    as_list = (lambda v: [v] if isinstance(v, str) else v)  # noqa: E731
-    return make_config(mode=mode, connect=as_list(connect), listen=as_list(listen),
-                       config_file=zenoh_config, use_env=True)
+    as_list = lambda v: [v] if isinstance(v, str) else v  # noqa: E731
+    return make_config(
+        mode=mode,
+        connect=as_list(connect),
+        listen=as_list(listen),
+        config_file=zenoh_config,
+        use_env=True,
+    )
 
 
 class ZenohBus(can.BusABC):
@@ -165,7 +172,9 @@ class ZenohBus(can.BusABC):
                 conf = _session_config(zenoh_config, zenoh_mode, zenoh_connect, zenoh_listen)
                 zenoh_session = zenoh.open(conf)
         except (zenoh.ZError, ValueError) as exc:
-            raise can.CanInitializationError(f"zenoh CAN bus: cannot open a session: {exc}") from None
+            raise can.CanInitializationError(
+                f"zenoh CAN bus: cannot open a session: {exc}"
+            ) from None
         self.session = zenoh_session
         # Express: a CAN frame is tiny and latency matters more than batching; BLOCK: a full
         # queue holds the sender back, as arbitration does on a real bus, rather than losing frames.
@@ -216,7 +225,11 @@ class ZenohBus(can.BusABC):
         """ERROR while a client session has no router to carry frames, else ACTIVE."""
         if self.session.is_closed():
             return can.BusState.ERROR
-        if self._own_session and not self.session.info.routers_zid() and not self.session.info.peers_zid():
+        if (
+            self._own_session
+            and not self.session.info.routers_zid()
+            and not self.session.info.peers_zid()
+        ):
             return can.BusState.ERROR
         return can.BusState.ACTIVE
 
@@ -229,10 +242,8 @@ class ZenohBus(can.BusABC):
             return
         super().shutdown()
         for entity in (self._subscriber, self._publisher):
-            try:
+            with contextlib.suppress(zenoh.ZError):
                 entity.undeclare()
-            except zenoh.ZError:
-                pass
         if self._own_session and not self.session.is_closed():
             self.session.close()
 

@@ -1,4 +1,8 @@
-"""``moirs render SEQUENCE -o FILE.png``: a picture of a sequence, with no display and no GPU."""
+"""``moirs render SEQUENCE -o FILE.png``: a picture of a sequence, with no display and no GPU.
+
+An arm that breaks an assembly rule is still drawn, with a warning: a picture is how one
+shows a sub-assembly such as the paper's L1-L4-L1 wrist, or a bad chain in an issue report.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,9 @@ import math
 import sys
 from pathlib import Path
 
-from moirs.commands._common import load_sequence
+from common.assembly import grid_warnings, rule_violations
+from common.catalogue import Catalogue, default_catalogue, load_catalogue
+from common.sequence import Sequence, parse_sequence
 
 __all__ = ["add_arguments", "run"]
 
@@ -19,27 +25,56 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", type=Path, required=True, help="PNG file to write")
     parser.add_argument("--width", type=int, default=800, help="pixels (default: 800)")
     parser.add_argument("--height", type=int, default=600, help="pixels (default: 600)")
-    parser.add_argument("--q", type=float, nargs="+", metavar="Q",
-                        help="joint angles, one per joint, in rad (default: all zero)")
+    parser.add_argument(
+        "--q",
+        type=float,
+        nargs="+",
+        metavar="Q",
+        help="joint angles, one per joint, in rad (default: all zero)",
+    )
     parser.add_argument("--degrees", action="store_true", help="read --q in degrees")
-    parser.add_argument("--azimuth", type=float, default=DEFAULT_AZIMUTH_DEG,
-                        help=f"camera azimuth about z from +x, deg (default: {DEFAULT_AZIMUTH_DEG})")
-    parser.add_argument("--elevation", type=float, default=DEFAULT_ELEVATION_DEG,
-                        help=f"camera elevation, deg (default: {DEFAULT_ELEVATION_DEG})")
-    parser.add_argument("--catalogue", action="append", default=[], metavar="FILE",
-                        help="extra catalogue data file (repeatable)")
+    parser.add_argument(
+        "--azimuth",
+        type=float,
+        default=DEFAULT_AZIMUTH_DEG,
+        help=f"camera azimuth about z from +x, deg (default: {DEFAULT_AZIMUTH_DEG})",
+    )
+    parser.add_argument(
+        "--elevation",
+        type=float,
+        default=DEFAULT_ELEVATION_DEG,
+        help=f"camera elevation, deg (default: {DEFAULT_ELEVATION_DEG})",
+    )
+    parser.add_argument(
+        "--catalogue",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="extra catalogue data file (repeatable)",
+    )
+
+
+def _load(text: str, extra_catalogues: list[str]) -> tuple[Sequence, Catalogue]:
+    catalogue = load_catalogue(extra_catalogues) if extra_catalogues else default_catalogue()
+    sequence = parse_sequence(text, catalogue)
+    for violation in rule_violations(sequence, catalogue):
+        print(f"warning: {violation.message} (drawn anyway)", file=sys.stderr)
+    for warning in grid_warnings(sequence, catalogue):
+        print(f"warning: {warning.message}", file=sys.stderr)
+    return sequence, catalogue
 
 
 def run(args: argparse.Namespace) -> int:
     from viewer.raster import write_png
     from viewer.render import render_sequence
 
-    sequence, catalogue = load_sequence(args.sequence, args.catalogue)
+    sequence, catalogue = _load(args.sequence, args.catalogue)
     q = args.q
     if q is not None and args.degrees:
         q = [math.radians(x) for x in q]
-    image = render_sequence(sequence, q, args.width, args.height, args.azimuth, args.elevation,
-                            catalogue=catalogue)
+    image = render_sequence(
+        sequence, q, args.width, args.height, args.azimuth, args.elevation, catalogue=catalogue
+    )
     write_png(args.output, image)
     print(f"wrote {args.output} ({args.width} x {args.height})", file=sys.stderr)
     return 0

@@ -20,10 +20,18 @@ def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
     from viewer import live
 
     live.add_arguments(parser)
-    parser.add_argument("--sequence", metavar="SEQ",
-                        help="show this sequence with joint sliders, with no services running")
-    parser.add_argument("--catalogue", action="append", default=[], metavar="FILE",
-                        help="extra catalogue data file (repeatable; with --sequence)")
+    parser.add_argument(
+        "--sequence",
+        metavar="SEQ",
+        help="show this sequence with joint sliders, with no services running",
+    )
+    parser.add_argument(
+        "--catalogue",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="extra catalogue data file (repeatable; with --sequence)",
+    )
 
 
 def _live_main(conf: object, args: argparse.Namespace) -> int:
@@ -42,8 +50,10 @@ def _run_static(args: argparse.Namespace) -> int:
     sequence, catalogue = load_sequence(args.sequence, args.catalogue)
     server = start_server(args.port)
     view = StaticView(server, sequence, catalogue)
-    print(f"moirs view: {args.sequence} on http://127.0.0.1:{server.get_port()}/ (Ctrl-C stops)",
-          flush=True)
+    print(
+        f"moirs view: {args.sequence} on http://127.0.0.1:{server.get_port()}/ (Ctrl-C stops)",
+        flush=True,
+    )
     try:
         threading.Event().wait()
     except KeyboardInterrupt:

@@ -49,11 +49,12 @@ class LssMaster:
     def close(self) -> None:
         self.network.unsubscribe(COB_LSS_RX, self._on_reply)
 
-    def _on_reply(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_reply(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) != 8:
             self.malformed += 1
-            log.warning("ignored an LSS reply of %d bytes (expected 8): %s", len(data),
-                        bytes(data).hex())
+            log.warning(
+                "ignored an LSS reply of %d bytes (expected 8): %s", len(data), bytes(data).hex()
+            )
             return
         self._replies.put(bytes(data))
 

@@ -97,7 +97,7 @@ class ChainScanner:
         self.lss.close()
 
     # -- heartbeats ---------------------------------------------------------------------------
-    def _on_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) != 1:
             self.malformed += 1
             log.warning("ignored a heartbeat of %d bytes on 0x%03X (expected 1)", len(data), can_id)
@@ -124,8 +124,14 @@ class ChainScanner:
             self._nodes[node_id] = node
         return node
 
-    def _read(self, node_id: int, index: int, sub: int | None, tries: int,
-              before_retry: Callable[[], None] | None = None) -> int | None:
+    def _read(
+        self,
+        node_id: int,
+        index: int,
+        sub: int | None,
+        tries: int,
+        before_retry: Callable[[], None] | None = None,
+    ) -> int | None:
         node = self._remote(node_id)
         for attempt in range(tries):
             if attempt and before_retry is not None:
@@ -144,8 +150,13 @@ class ChainScanner:
                 log.warning("node %d sent a malformed SDO reply: %s", node_id, exc)
         return None
 
-    def read_module(self, position: int, node_id: int, tries: int,
-                    before_retry: Callable[[], None] | None = None) -> DetectedModule | None:
+    def read_module(
+        self,
+        position: int,
+        node_id: int,
+        tries: int,
+        before_retry: Callable[[], None] | None = None,
+    ) -> DetectedModule | None:
         """Identity and descriptor of ``node_id``; None if it does not answer ``tries`` times."""
         vendor = self._read(node_id, IDENTITY, IDENTITY_VENDOR_ID, tries, before_retry)
         if vendor is None:
@@ -185,8 +196,9 @@ class ChainScanner:
             self._remote(node_id).sdo[PRODUCER_HEARTBEAT_TIME].raw = DEFAULT_HEARTBEAT_MS
             heartbeat_ms = DEFAULT_HEARTBEAT_MS
         identity = ModuleIdentity(vendor, values["product"], values["revision"], values["serial"])
-        descriptor = ModuleDescriptor(kind, values["unit"], values["pivot"], values["port"],
-                                      values["link"])
+        descriptor = ModuleDescriptor(
+            kind, values["unit"], values["pivot"], values["port"], values["link"]
+        )
         self._since[node_id] = time.monotonic_ns()
         return DetectedModule(position, node_id, identity, descriptor, heartbeat_ms)
 
@@ -212,17 +224,22 @@ class ChainScanner:
             if not self._last_still_addressed():
                 return None
             if not self.lss.assign_node_id(node_id, tries=self.SDO_TRIES):
-                log.warning("an unconfigured module answered the probe but not node id %d",
-                            node_id)
+                log.warning("an unconfigured module answered the probe but not node id %d", node_id)
                 return None
-            module = self.read_module(position, node_id, self.SDO_TRIES,
-                                      before_retry=self.lss.activate)
+            module = self.read_module(
+                position, node_id, self.SDO_TRIES, before_retry=self.lss.activate
+            )
             if module is None:
                 log.warning("node %d took its id but does not answer SDO", node_id)
                 return None
         self.modules.append(module)
-        log.info("module %d: node %d %s serial %s", position, node_id, module.unit,
-                 module.identity.serial)
+        log.info(
+            "module %d: node %d %s serial %s",
+            position,
+            node_id,
+            module.unit,
+            module.identity.serial,
+        )
         return module
 
     def _last_still_addressed(self) -> bool:

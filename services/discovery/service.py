@@ -43,9 +43,13 @@ def sequence_message(modules: list[DetectedModule]) -> SequenceMessage | None:
         model_id=model_id(seq),
         modules=tuple(
             Module(
-                position=m.position, node_id=m.node_id, kind=m.descriptor.kind,
-                unit=m.descriptor.unit_type, pivot=m.descriptor.pivot_deg,
-                port=m.descriptor.port_deg, serial=m.identity.serial,
+                position=m.position,
+                node_id=m.node_id,
+                kind=m.descriptor.kind,
+                unit=m.descriptor.unit_type,
+                pivot=m.descriptor.pivot_deg,
+                port=m.descriptor.port_deg,
+                serial=m.identity.serial,
                 extra={"product_code": m.identity.product_code, "heartbeat_ms": m.heartbeat_ms},
             )
             for m in modules

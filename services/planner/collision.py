@@ -6,9 +6,11 @@ body and the model's disabled pairs (SRDF), and every robot-obstacle pair.
 
 The measure is a *clearance*: the smallest distance over the checked pairs minus that pair's
 padding (``padding_m`` to obstacles, ``self_padding_m`` between links). A state is valid when
-its clearance is positive. To make that cheap, every geometry is covered by a few bounding
-spheres, and numpy gives a lower bound of every pair's distance at once; coal computes the
-exact distance only for pairs whose bound is within ``EXACT_BAND_M`` of their padding.
+its clearance is positive. To make that cheap, numpy first bounds every pair's distance from
+below at once (a bounding sphere per robot geometry for self pairs; a few spheres along each
+long geometry against the exact obstacle shapes), then coal computes exact distances in the
+order of those bounds for the pairs whose bound is small (``REFINE_BELOW_M``): the
+clearance is exact where it matters (near contact) and a cheap lower bound elsewhere.
 
 Motions are checked by conservative advancement along the straight joint-space segment.
 ``reach_m[j]`` bounds the distance from joint j's axis to any point it moves, so a joint
@@ -35,10 +37,10 @@ from common.messages import Scene
 from common.scene import obstacle_geometry
 from services.planner.model import PlanningModel
 
-__all__ = ["EXACT_BAND_M", "CollisionChecker", "CollisionOptions"]
+__all__ = ["REFINE_BELOW_M", "CollisionChecker", "CollisionOptions"]
 
-#: pairs whose lower bound is within this of their padding get an exact coal distance
-EXACT_BAND_M = 0.03
+#: clearances below this are computed exactly with coal; above it, numpy's bound is used
+REFINE_BELOW_M = 0.01
 _Array = NDArray[np.float64]
 
 
@@ -64,8 +66,11 @@ class CollisionOptions:
         return max(min(self.resolution_m, self.padding_m, self.self_padding_m), 1e-3)
 
 
-def _spheres(shape: coal.CollisionGeometry) -> list[tuple[_Array, float]]:
-    """Bounding spheres (centre in the shape frame, radius) covering a shape."""
+def _spheres(shape: coal.CollisionGeometry, split: bool = True) -> list[tuple[_Array, float]]:
+    """Bounding spheres (centre in the shape frame, radius) covering a shape.
+
+    With ``split`` a long box or cylinder gets several, one per near-cubic piece.
+    """
     if isinstance(shape, coal.Sphere):
         return [(np.zeros(3), float(shape.radius))]
     if isinstance(shape, coal.Box):
@@ -81,7 +86,7 @@ def _spheres(shape: coal.CollisionGeometry) -> list[tuple[_Array, float]]:
         return [((low + high) / 2, float(np.linalg.norm(high - low) / 2))]
     # Cut a long shape along its axis into near-cubic pieces, one sphere around each.
     widest_other = float(np.delete(half, axis).max())
-    pieces = max(1, math.ceil(half[axis] / max(widest_other, 1e-3)))
+    pieces = max(1, math.ceil(half[axis] / max(widest_other, 1e-3))) if split else 1
     piece = half.copy()
     piece[axis] = half[axis] / pieces
     if isinstance(shape, coal.Cylinder):
@@ -193,6 +198,16 @@ class CollisionChecker:
         self._obstacle_pair_index = np.zeros((self._n_robot, n_obs), dtype=int)
         for k, (a, o) in enumerate(self._obstacle_pairs):
             self._obstacle_pair_index[a, order[o]] = self._n_self + k
+        # The margin vector of _lower_bounds: self pairs, then (geometry, obstacle) row-major.
+        self._margin_pair = np.concatenate(
+            [np.arange(self._n_self), self._obstacle_pair_index.ravel()]
+        ).astype(int)
+        n_obstacle_pairs = self._margin_pair.size - self._n_self
+        self._margin_padding = np.concatenate(
+            [np.full(self._n_self, self.options.self_padding_m),
+             np.full(n_obstacle_pairs, self.options.padding_m)]
+        )
+        self._margin_name = [self._pair_names[int(i)] for i in self._margin_pair]
 
     def _reach(self) -> _Array:
         """``reach_m[i]``: bound on the distance from joint i+1's origin to what it moves."""
@@ -233,90 +248,81 @@ class CollisionChecker:
         return out
 
     # -- states ---------------------------------------------------------------------------
-    def _sphere_centres(self, q: _Array) -> _Array:
+    def _lower_bounds(self, q: _Array) -> _Array:
+        """Lower bounds of every checked pair's margin (distance minus padding), metres."""
         pin.forwardKinematics(self.model, self.data, q)
-        rot = np.array([m.rotation for m in self.data.oMi])
-        pos = np.array([m.translation for m in self.data.oMi])
-        return np.einsum("kij,kj->ki", rot[self._sj], self._sc) + pos[self._sj]
-
-    def _obstacle_bounds(self, centres: _Array) -> _Array:
-        """(robot geometry, obstacle) lower bounds of the distance, obstacle order as built."""
+        oMi = np.array([m.homogeneous for m in self.data.oMi])
+        gH = np.take(oMi, self._gj, axis=0)
+        gc = np.einsum("sij,sj->si", gH[:, :3, :3], self._gc) + gH[:, :3, 3]
+        gap = np.take(gc, self._self_pairs[:, 0], axis=0) - np.take(gc, self._self_pairs[:, 1], axis=0)
+        self_lb = np.sqrt(np.einsum("ij,ij->i", gap, gap)) - self._self_radii
+        if not self._obstacle_order:
+            return self_lb - self.options.self_padding_m
+        sH = np.take(oMi, self._sj, axis=0)
+        centres = np.einsum("sij,sj->si", sH[:, :3, :3], self._sc) + sH[:, :3, 3]
         parts = []
         for kind, arrays in enumerate(self._shape_arrays):
             if arrays is None:
                 continue
             rot, trans, size = arrays
-            # Sphere centres in each obstacle's frame: (spheres, obstacles, 3).
-            local = np.einsum("oji,soj->soi", rot, centres[:, None, :] - trans[None, :, :])
+            # Sphere centres in each obstacle's frame: (obstacles, spheres, 3).
+            local = np.matmul(centres[None, :, :] - trans[:, None, :], rot)
             if kind == 0:
-                outside = np.maximum(np.abs(local) - size[None, :, :], 0.0)
-                dist = np.linalg.norm(outside, axis=2)
+                outside = np.maximum(np.abs(local) - size[:, None, :], 0.0)
+                dist = np.sqrt(np.einsum("osi,osi->os", outside, outside))
             elif kind == 1:
-                radial = np.maximum(np.linalg.norm(local[..., :2], axis=2) - size[None, :, 0], 0)
-                axial = np.maximum(np.abs(local[..., 2]) - size[None, :, 1], 0.0)
+                radial = np.sqrt(np.einsum("osi,osi->os", local[..., :2], local[..., :2]))
+                radial = np.maximum(radial - size[:, None, 0], 0.0)
+                axial = np.maximum(np.abs(local[..., 2]) - size[:, None, 1], 0.0)
                 dist = np.hypot(radial, axial)
             else:
-                dist = np.maximum(np.linalg.norm(local, axis=2) - size[None, :, 0], 0.0)
-            parts.append(dist - self._sr[:, None])
-        per_sphere = np.concatenate(parts, axis=1)
-        return np.minimum.reduceat(per_sphere, self._sphere_start, axis=0)
-
-    def _pair_bounds(self, centres: _Array) -> tuple[_Array, _Array]:
-        """Lower bounds of self-pair distances, and of (geometry, obstacle) distances."""
-        if self._n_self:
-            gap = np.linalg.norm(centres[self._sa] - centres[self._sb], axis=1)
-            gap -= self._sr[self._sa] + self._sr[self._sb]
-            self_lb = np.minimum.reduceat(gap, self._self_starts)
-        else:
-            self_lb = np.zeros(0)
-        obstacle_lb = (
-            self._obstacle_bounds(centres) if self._obstacle_order else np.zeros((self._n_robot, 0))
-        )
-        return self_lb, obstacle_lb
-
-    def _exact(self, pair_indices: _Array) -> _Array:
-        pin.updateGeometryPlacements(self.model, self.data, self.geom, self.gdata)
-        return np.array(
-            [pin.computeDistance(self.geom, self.gdata, int(i)).min_distance for i in pair_indices]
+                dist = np.sqrt(np.einsum("osi,osi->os", local, local)) - size[:, None, 0]
+            parts.append(dist)
+        per_sphere = np.concatenate(parts, axis=0).T - self._sr[:, None]
+        obstacle_lb = np.minimum.reduceat(per_sphere, self._sphere_start, axis=0)
+        return np.concatenate(
+            [self_lb - self.options.self_padding_m, obstacle_lb.ravel() - self.options.padding_m]
         )
 
-    def clearance(self, q: ArrayLike) -> float:
-        """Smallest pair distance minus its padding, metres; positive means collision-free."""
-        qa = np.asarray(q, dtype=float)
-        opt = self.options
-        self_lb, obstacle_lb = self._pair_bounds(self._sphere_centres(qa))
-        self_margin = self_lb - opt.self_padding_m
-        obs_margin = obstacle_lb - opt.padding_m
-        close_self = np.flatnonzero(self_margin < EXACT_BAND_M)
-        close_obs = np.argwhere(obs_margin < EXACT_BAND_M)
-        if close_self.size or close_obs.size:
-            pairs = np.concatenate([close_self, self._obstacle_pair_index[tuple(close_obs.T)]])
-            exact = self._exact(pairs)
-            self_margin[close_self] = exact[: close_self.size] - opt.self_padding_m
-            obs_margin[tuple(close_obs.T)] = exact[close_self.size :] - opt.padding_m
-        best = math.inf
-        if self_margin.size:
-            best = float(self_margin.min())
-        if obs_margin.size:
-            best = min(best, float(obs_margin.min()))
-        return best
+    def _exact_margin(self, k: int) -> float:
+        d = pin.computeDistance(self.geom, self.gdata, int(self._margin_pair[k])).min_distance
+        return float(d) - float(self._margin_padding[k])
+
+    def clearance(self, q: ArrayLike, *, exact_below_m: float = REFINE_BELOW_M) -> float:
+        """A lower bound of the clearance at ``q``: the smallest pair distance minus padding.
+
+        It is exact wherever the clearance is below ``exact_below_m`` (in particular its
+        sign is always right): pairs whose numpy bound is under that get coal's exact
+        distance, the others keep their bound. Positive means collision-free.
+        """
+        bounds = self._lower_bounds(np.asarray(q, dtype=float))
+        close = np.flatnonzero(bounds < exact_below_m)
+        if close.size:
+            pin.updateGeometryPlacements(self.model, self.data, self.geom, self.gdata)
+            for k in close[np.argsort(bounds[close])]:
+                bounds[k] = self._exact_margin(int(k))
+                if bounds[k] <= 0.0:
+                    return float(bounds[k])
+        return float(bounds.min()) if bounds.size else math.inf
 
     def is_valid(self, q: ArrayLike) -> bool:
         """Within the joint limits and collision-free (with padding)."""
         qa = np.asarray(q, dtype=float)
-        return self.pm.limits.within(qa) and self.clearance(qa) > 0.0
+        return self.pm.limits.within(qa) and self.clearance(qa, exact_below_m=0.0) > 0.0
 
     def contacts(self, q: ArrayLike) -> list[str]:
-        """Names of the pairs closer than their padding, for error messages (exact, slow)."""
-        qa = np.asarray(q, dtype=float)
-        pin.forwardKinematics(self.model, self.data, qa)
+        """Pairs closer than their padding at ``q``, for error messages (exact, slow)."""
+        pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        pin.updateGeometryPlacements(self.model, self.data, self.geom, self.gdata)
         out = []
-        distances = self._exact(np.arange(len(self._pair_names)))
-        for i, d in enumerate(distances):
-            padding = self.options.self_padding_m if i < self._n_self else self.options.padding_m
-            if d <= padding:
-                out.append(f"{self._pair_names[i]} ({d * 1000:.1f} mm, padding "
-                           f"{padding * 1000:.0f} mm)")
+        for k in range(len(self._margin_pair)):
+            margin = self._exact_margin(k)
+            if margin <= 0.0:
+                pad = self._margin_padding[k]
+                out.append(
+                    f"{self._margin_name[k]} ({(margin + pad) * 1000:.1f} mm apart, padding "
+                    f"{pad * 1000:.0f} mm)"
+                )
         return out
 
     # -- motions --------------------------------------------------------------------------

@@ -1,0 +1,309 @@
+"""The CAN side of the actuator bus: bring the CiA 402 drives up, stream, listen, watch.
+
+:class:`DriveBus` is the CANopen master of one model's drives (node ``i + 1`` is joint ``i``):
+
+- :meth:`DriveBus.bring_up`: per node, over SDO, mode 8 (0x6060), the interpolation period
+  (0x60C2), the following-error window and time-out (0x6065, 0x6066); NMT *start*; then the
+  402 power state machine to *Operation enabled* (0x6040 commands, 0x6041 checked);
+- :meth:`DriveBus.send_cycle`: one RPDO1 (target position 0x607A) per node, then the SYNC;
+- TPDO1 (position, velocity) and TPDO2 (torque, statusword) fill :class:`Feedback`; once every
+  node's pair of the cycle is in, ``on_feedback`` is called (it publishes the joint states);
+- watchdogs: a heartbeat silent for :data:`HEARTBEAT_TIMEOUT_FACTOR` periods, a boot-up, an
+  EMCY, a statusword in Fault or with the following-error bit each queue a :class:`DriveFault`.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+import canopen
+import numpy as np
+from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+
+from common.canbus import cia402
+from common.canbus.cia402 import State, Statusword
+from common.canbus.objects import (
+    COB_EMCY,
+    COB_HEARTBEAT,
+    COB_RPDO1,
+    COB_SYNC,
+    COB_TPDO1,
+    COB_TPDO2,
+    CONTROLWORD,
+    DEFAULT_HEARTBEAT_MS,
+    INTERPOLATION_TIME_PERIOD,
+    MODE_CSP,
+    MODES_OF_OPERATION,
+    MOTOR_RATED_TORQUE,
+    POSITION_UNITS_PER_RAD,
+    PRODUCER_HEARTBEAT_TIME,
+    STATUSWORD,
+    VELOCITY_UNITS_PER_RAD_S,
+)
+from common.exceptions import CanProtocolError
+from services.actuator_bus.motion import BusModel
+
+__all__ = ["HEARTBEAT_TIMEOUT_FACTOR", "DriveBus", "DriveFault", "Feedback",
+           "interpolation_period"]
+
+log = logging.getLogger("moirs.actuator_bus.drives")
+
+#: a heartbeat is lost after this many producer periods (CiA 301 practice: > 1)
+HEARTBEAT_TIMEOUT_FACTOR = 1.5
+_SDO_TIMEOUT_S = 0.1
+_STATE_MACHINE_STEPS = 8
+_TARGET = struct.Struct("<i")
+_POS_VEL = struct.Struct("<ii")
+_TORQUE_STATUS = struct.Struct("<hH")
+
+
+@dataclass(frozen=True, slots=True)
+class DriveFault:
+    """Joint ``joint`` (0-based) failed; ``lost``: it is gone from the bus, not just faulted."""
+
+    joint: int
+    reason: str
+    lost: bool
+
+
+class Feedback:
+    """The latest TPDO values per joint, in SI units; ``stamp_ns`` of the cycle's last TPDO."""
+
+    def __init__(self, n: int) -> None:
+        self.position = np.zeros(n)
+        self.velocity = np.zeros(n)
+        self.effort = np.zeros(n)
+        self.statusword = np.zeros(n, dtype=np.int64)
+        self.stamp_ns = 0
+        self.cycles = 0  # complete feedback cycles received
+
+
+def interpolation_period(period_s: float) -> tuple[int, int]:
+    """0x60C2 as ``(value, index)``, period = value * 10**index s, the finest with value <= 255."""
+    for index in range(-6, 1):
+        value = round(period_s / 10.0**index)
+        if 1 <= value <= 255 and abs(value * 10.0**index - period_s) <= 0.01 * period_s:
+            return value, index
+    raise ValueError(f"interpolation period {period_s!r} s does not fit 0x60C2 "
+                     "(1 µs to 255 s, within 1 %)")
+
+
+class DriveBus:
+    """CANopen master of one model's drives on ``bus`` (see the module docstring)."""
+
+    def __init__(self, bus: can.BusABC, *, on_feedback: Callable[[Feedback], None] | None = None,
+                 ) -> None:
+        self.network = canopen.Network(bus)
+        self.network.connect()
+        self.on_feedback = on_feedback
+        self.model: BusModel | None = None
+        self.feedback = Feedback(0)
+        self.faults: list[DriveFault] = []
+        self._lock = threading.Lock()
+        self._nodes: dict[int, canopen.RemoteNode] = {}
+        self._od = canopen.ObjectDictionary()
+        self._subscribed: list[tuple[int, Callable[[int, bytearray, float], None]]] = []
+        self._rated_nm = np.zeros(0)
+        self._heartbeat_ns = np.zeros(0, dtype=np.int64)
+        self._heartbeat_period_ns = np.zeros(0, dtype=np.int64)
+        self._seen = np.zeros((0, 2), dtype=bool)  # per joint: TPDO1, TPDO2 of this cycle in
+        #: joints whose TPDOs complete a cycle (a lost module's are not waited for)
+        self.expected = np.zeros(0, dtype=bool)
+        self._reported: set[int] = set()
+        self._rpdo_ids: list[int] = []
+
+    def close(self) -> None:
+        self._unsubscribe()
+        self.network.disconnect()
+
+    # -- the model ----------------------------------------------------------------------------
+    def _unsubscribe(self) -> None:
+        for cob_id, callback in self._subscribed:
+            self.network.unsubscribe(cob_id, callback)
+        self._subscribed.clear()
+
+    def _subscribe(self, cob_id: int, callback: Callable[[int, bytearray, float], None]) -> None:
+        self.network.subscribe(cob_id, callback)
+        self._subscribed.append((cob_id, callback))
+
+    def attach(self, model: BusModel) -> None:
+        """Listen to ``model``'s nodes (TPDOs, EMCY, heartbeats); forget the previous model's."""
+        self._unsubscribe()
+        n = model.dof
+        with self._lock:
+            self.model = model
+            self.feedback = Feedback(n)
+            self.faults = []
+            self._reported = set()
+            self._rated_nm = np.ones(n)
+            self._heartbeat_ns = np.full(n, time.monotonic_ns(), dtype=np.int64)
+            self._heartbeat_period_ns = np.full(n, DEFAULT_HEARTBEAT_MS * 1_000_000,
+                                                dtype=np.int64)
+            self._seen = np.zeros((n, 2), dtype=bool)
+            self.expected = np.ones(n, dtype=bool)
+            self._rpdo_ids = [COB_RPDO1 + node_id for node_id in model.node_ids]
+        for j, node_id in enumerate(model.node_ids):
+            if node_id not in self._nodes:
+                node = canopen.RemoteNode(node_id, self._od)
+                node.sdo.RESPONSE_TIMEOUT = _SDO_TIMEOUT_S
+                self.network.add_node(node)
+                self._nodes[node_id] = node
+            self._subscribe(COB_TPDO1 + node_id, self._tpdo_handler(j, 0))
+            self._subscribe(COB_TPDO2 + node_id, self._tpdo_handler(j, 1))
+            self._subscribe(COB_EMCY + node_id, self._emcy_handler(j))
+            self._subscribe(COB_HEARTBEAT + node_id, self._heartbeat_handler(j))
+
+    # -- bring-up -----------------------------------------------------------------------------
+    def _sdo(self, joint: int, what: str, action: Callable[[canopen.RemoteNode], object]) -> object:
+        assert self.model is not None
+        node = self._nodes[self.model.node_ids[joint]]
+        try:
+            return action(node)
+        except (SdoAbortedError, SdoCommunicationError) as exc:
+            raise CanProtocolError(f"{self.model.module_label(joint)}: {what}: {exc}") from None
+
+    def bring_up(self, period_s: float, following_error_rad: float,
+                 following_error_timeout_ms: int) -> None:
+        """Configure and enable every drive of the attached model; raises CanProtocolError."""
+        model = self.model
+        if model is None:
+            raise CanProtocolError("no model attached")
+        value, index = interpolation_period(period_s)
+        window = round(following_error_rad * POSITION_UNITS_PER_RAD)
+        for j in range(model.dof):
+            def write(ix: int, sub: int, data: bytes, what: str) -> None:
+                self._sdo(j, f"write {what}",
+                          lambda node: node.sdo.download(ix, sub, data))
+
+            write(MODES_OF_OPERATION, 0, struct.pack("<b", MODE_CSP), "mode 8 to 0x6060")
+            write(INTERPOLATION_TIME_PERIOD, 1, struct.pack("<B", value), "0x60C2:1")
+            write(INTERPOLATION_TIME_PERIOD, 2, struct.pack("<b", index), "0x60C2:2")
+            write(cia402.FOLLOWING_ERROR_WINDOW, 0, struct.pack("<I", window), "0x6065")
+            write(cia402.FOLLOWING_ERROR_TIMEOUT, 0, struct.pack("<H", following_error_timeout_ms),
+                  "0x6066")
+            rated = self._upload(j, MOTOR_RATED_TORQUE, "<I")
+            heartbeat_ms = self._upload(j, PRODUCER_HEARTBEAT_TIME, "<H") or DEFAULT_HEARTBEAT_MS
+            with self._lock:
+                self._rated_nm[j] = rated / 1000.0 if rated else 1.0
+                self._heartbeat_period_ns[j] = heartbeat_ms * 1_000_000
+            self._nodes[model.node_ids[j]].nmt.state = "OPERATIONAL"
+            self._enable(j)
+        log.info("drives of %s (%s) in Operation enabled, CSP, %g ms cycle", model.model_id,
+                 model.sequence, period_s * 1e3)
+
+    def _upload(self, joint: int, index: int, fmt: str) -> int:
+        data = self._sdo(joint, f"read 0x{index:04X}", lambda node: node.sdo.upload(index, 0))
+        return int(struct.unpack_from(fmt, data)[0])  # type: ignore[arg-type]
+
+    def _enable(self, joint: int) -> None:
+        assert self.model is not None
+        state = State.NOT_READY_TO_SWITCH_ON
+        for _ in range(_STATE_MACHINE_STEPS):
+            state = cia402.state_of(self._upload(joint, STATUSWORD, "<H"))
+            command = cia402.command_towards(state)
+            if command is None:
+                return
+            self._sdo(joint, f"{command.name} in {state.label}", lambda node: node.sdo.download(
+                CONTROLWORD, 0, struct.pack("<H", int(command))))
+        raise CanProtocolError(
+            f"{self.model.module_label(joint)} did not reach Operation enabled "
+            f"(stuck in {state.label})"
+        )
+
+    # -- the cycle ----------------------------------------------------------------------------
+    def send_cycle(self, targets_rad: np.ndarray | None, enabled: np.ndarray | None = None) -> None:
+        """RPDO1 per enabled joint (no RPDOs when ``targets_rad`` is None), then the SYNC."""
+        send = self.network.send_message
+        if targets_rad is not None:
+            for j, cob_id in enumerate(self._rpdo_ids):
+                if enabled is None or enabled[j]:
+                    send(cob_id, _TARGET.pack(round(targets_rad[j] * POSITION_UNITS_PER_RAD)))
+        send(COB_SYNC, b"")
+
+    def _tpdo_handler(self, j: int, which: int) -> Callable[[int, bytearray, float], None]:
+        def on_tpdo(can_id: int, data: bytearray, timestamp: float) -> None:
+            fb = self.feedback
+            if j >= len(fb.position):
+                return
+            if which == 0 and len(data) == 8:
+                p, v = _POS_VEL.unpack(data)
+                fb.position[j] = p / POSITION_UNITS_PER_RAD
+                fb.velocity[j] = v / VELOCITY_UNITS_PER_RAD_S
+            elif which == 1 and len(data) == 4:
+                t, sw = _TORQUE_STATUS.unpack(data)
+                fb.effort[j] = t * self._rated_nm[j] / 1000.0
+                fb.statusword[j] = sw
+                self._check_statusword(j, sw)
+            else:
+                return
+            seen = self._seen
+            seen[j, which] = True
+            if seen[self.expected].all():
+                seen[:] = False
+                fb.stamp_ns = int(timestamp * 1e9)
+                fb.cycles += 1
+                if self.on_feedback is not None:
+                    self.on_feedback(fb)
+
+        return on_tpdo
+
+    # -- watchdogs ----------------------------------------------------------------------------
+    def _fault(self, joint: int, reason: str, lost: bool) -> None:
+        with self._lock:
+            if joint in self._reported or self.model is None:
+                return
+            self._reported.add(joint)
+            self.faults.append(DriveFault(joint, f"{self.model.module_label(joint)}: {reason}",
+                                          lost))
+
+    def _check_statusword(self, j: int, sw: int) -> None:
+        if j in self._reported:
+            return
+        if sw & Statusword.FAULT:
+            what = "following error" if sw & Statusword.FOLLOWING_ERROR else "drive fault"
+            self._fault(j, f"{what} (statusword 0x{sw:04X})", lost=False)
+
+    def _emcy_handler(self, j: int) -> Callable[[int, bytearray, float], None]:
+        def on_emcy(can_id: int, data: bytearray, timestamp: float) -> None:
+            try:
+                emcy = cia402.decode_emergency(can_id - COB_EMCY, bytes(data))
+            except ValueError as exc:
+                log.warning("malformed EMCY: %s", exc)
+                return
+            if emcy.code != cia402.EMCY_NO_ERROR:
+                self._fault(j, emcy.describe(), lost=False)
+
+        return on_emcy
+
+    def _heartbeat_handler(self, j: int) -> Callable[[int, bytearray, float], None]:
+        def on_heartbeat(can_id: int, data: bytearray, timestamp: float) -> None:
+            if j < len(self._heartbeat_ns):
+                self._heartbeat_ns[j] = time.monotonic_ns()
+            if len(data) == 1 and data[0] == 0 and self.model is not None:
+                self._fault(j, "rebooted (boot-up message)", lost=True)
+
+        return on_heartbeat
+
+    def drop(self, joint: int) -> None:
+        """Stop waiting for ``joint``'s TPDOs (its module is gone)."""
+        self.expected[joint] = False
+
+    def check_heartbeats(self, now_ns: int) -> None:
+        """Queue a lost-module fault for every heartbeat silent beyond its timeout."""
+        silent = now_ns - self._heartbeat_ns
+        limit = (self._heartbeat_period_ns * HEARTBEAT_TIMEOUT_FACTOR).astype(np.int64)
+        for j in np.flatnonzero((silent > limit) & self.expected):
+            self._fault(int(j), f"lost: no heartbeat for {silent[j] / 1e6:.0f} ms "
+                                f"(period {self._heartbeat_period_ns[j] / 1e6:.0f} ms; unplugged?)",
+                        lost=True)
+
+    def take_faults(self) -> list[DriveFault]:
+        with self._lock:
+            faults, self.faults = self.faults, []
+        return faults

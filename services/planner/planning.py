@@ -1,0 +1,140 @@
+"""Joint-space path planning with OMPL (2.x, nanobind bindings).
+
+The state space is a ``RealVectorStateSpace`` bounded by the joint limits; a state is valid
+when :meth:`CollisionChecker.is_valid` says so, and a motion when
+:meth:`CollisionChecker.motion_valid` does (conservative advancement, not OMPL's fixed-step
+discrete check). Before OMPL runs, the straight segment from start to goal is tried: in an
+uncluttered cell most queries end there.
+
+OMPL draws every random number from generators seeded from one global seed. Setting it with
+``ompl.util.RNG.setSeed`` before the planner and the simplifier are made makes a run
+repeatable (OMPL logs an error when it is set a second time in a process, yet it does
+re-seed; we silence OMPL's log). The path is then simplified by greedy shortcutting
+(:func:`shortcut`), which is deterministic and bounded by the number of waypoints, not by a
+clock, so that machine speed does not change the result either.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from common.exceptions import PlanningError
+from services.planner.collision import CollisionChecker
+
+__all__ = ["PLANNERS", "PathResult", "plan_path", "shortcut"]
+
+_Array = NDArray[np.float64]
+#: planners selectable by name (OMPL's class names); RRTConnect is the default
+PLANNERS = ("RRTConnect", "RRT", "RRTstar", "PRM", "KPIECE1", "BKPIECE1", "LBKPIECE1", "BITstar")
+
+ou.setLogLevel(ou.LOG_NONE)
+
+
+@dataclass(frozen=True)
+class PathResult:
+    """A collision-free joint-space polyline (waypoints, rad) and how it was found."""
+
+    waypoints: _Array
+    planner: str
+    planning_time_s: float
+
+
+class _MotionValidator(ob.MotionValidator):
+    def __init__(self, si: ob.SpaceInformation, checker: CollisionChecker, n: int) -> None:
+        super().__init__(si)
+        self._checker = checker
+        self._n = n
+
+    def checkMotion(self, s1: ob.State, s2: ob.State, *args: object) -> bool:  # noqa: N802
+        a = np.array([s1[i] for i in range(self._n)])
+        b = np.array([s2[i] for i in range(self._n)])
+        return self._checker.motion_valid(a, b, check_start=False)
+
+
+def _solve_ompl(
+    checker: CollisionChecker,
+    q_start: _Array,
+    q_goal: _Array,
+    planner_name: str,
+    timeout_s: float,
+    seed: int,
+) -> _Array:
+    n = q_start.size
+    limits = checker.pm.limits
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for i in range(n):
+        bounds.setLow(i, float(limits.lower_rad[i]))
+        bounds.setHigh(i, float(limits.upper_rad[i]))
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+    si.setStateValidityChecker(
+        lambda s: checker.is_valid(np.array([s[i] for i in range(n)]))
+    )
+    validator = _MotionValidator(si, checker, n)
+    si.setMotionValidator(validator)
+    si.setup()
+    # OMPL 0 means "pick a random seed"; keep the request's seed space >= 1.
+    ou.RNG.setSeed(int(seed) + 1)
+    setup = og.SimpleSetup(si)
+    start, goal = space.allocState(), space.allocState()
+    for i in range(n):
+        start[i], goal[i] = float(q_start[i]), float(q_goal[i])
+    setup.setStartAndGoalStates(start, goal)
+    setup.setPlanner(getattr(og, planner_name)(si))
+    status = setup.solve(timeout_s)
+    if not setup.haveExactSolutionPath():
+        raise PlanningError(
+            "timeout",
+            f"{planner_name} found no collision-free path within {timeout_s} s ({status})",
+        )
+    path = setup.getSolutionPath()
+    return np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
+
+
+def shortcut(checker: CollisionChecker, waypoints: _Array) -> _Array:
+    """Greedy shortcutting: from each kept waypoint, jump to the farthest one in plain sight.
+
+    Deterministic, and at most quadratic in the (small) number of waypoints.
+    """
+    kept, i, last = [waypoints[0]], 0, len(waypoints) - 1
+    while i < last:
+        j = last
+        while j > i + 1 and not checker.motion_valid(waypoints[i], waypoints[j], check_start=False):
+            j -= 1
+        kept.append(waypoints[j])
+        i = j
+    return np.array(kept)
+
+
+def plan_path(
+    checker: CollisionChecker,
+    q_start: _Array,
+    q_goal: _Array,
+    *,
+    planner: str = "RRTConnect",
+    timeout_s: float = 1.0,
+    seed: int = 0,
+) -> PathResult:
+    """A collision-free path from ``q_start`` to ``q_goal`` (both must be valid)."""
+    if planner not in PLANNERS:
+        raise PlanningError(
+            "bad_request", f"planner {planner!r} is not one of {', '.join(PLANNERS)}"
+        )
+    t0 = time.perf_counter()
+    if checker.motion_valid(q_start, q_goal, check_start=False):
+        waypoints = np.array([q_start, q_goal])
+        used = "direct"
+    else:
+        waypoints = shortcut(checker, _solve_ompl(checker, q_start, q_goal, planner, timeout_s, seed))
+        # OMPL's states are doubles already; pin the ends to the exact inputs.
+        waypoints[0], waypoints[-1] = q_start, q_goal
+        used = planner
+    return PathResult(waypoints, used, time.perf_counter() - t0)

@@ -1,0 +1,257 @@
+"""Timing a joint-space path: jerk-limited, without stopping at every waypoint, torque-checked.
+
+ruckig's community edition times one motion between two full states (position, velocity,
+acceleration), time-optimally under per-joint velocity, acceleration and jerk limits; it
+cannot pass through intermediate waypoints. So the path is timed as a chain of ruckig
+segments, one per path segment, whose boundary states carry *blend velocities*:
+
+1. Each segment gets a rest-to-rest duration ``T_k`` (ruckig, phase-synchronized: a
+   straight line in joint space).
+2. At an interior waypoint, joint j keeps moving when it moves the same way on both sides:
+   its velocity is the smaller of the two segments' mean velocities ``dq/T``, capped by the
+   velocity limit and by ``sqrt(a_max |dq|)`` on either side (room to brake). A joint that
+   turns round stops there. Durations and velocities are refined twice with the new
+   boundary states.
+3. Segments between two resting waypoints are exact straight lines (phase sync), i.e. the
+   checked path. Segments with a moving end deviate from the polyline by a blend; each
+   such segment is checked for joint limits (ruckig's position extrema) and collisions
+   (conservative advancement in time). A failing segment gets both its ends stopped and
+   its neighbours re-timed, until all pass; in the worst case every waypoint stops and the
+   trajectory is the checked polyline.
+
+Then pinocchio's RNEA gives the torques along the sampled trajectory, with the payload as
+a point mass at the tool frame. Slowing a trajectory down by ``k`` (``t -> k t``) leaves the
+gravity torque and divides the rest by ``k²``, so the smallest ``k`` that brings every joint
+under ``torque_limit_ratio`` times its peak torque is computed exactly. If gravity alone is
+over the limit, no timing helps and the plan is refused.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+from common.exceptions import PlanningError
+from services.planner.collision import CollisionChecker
+from services.planner.model import JointLimits, PlanningModel
+
+__all__ = ["TimedTrajectory", "blend_velocities", "payload_model", "time_path"]
+
+_Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TimedTrajectory:
+    """Samples at ``t_s`` (s from the start) of q (rad), v (rad/s), a (rad/s²), tau (N·m)."""
+
+    t_s: _Array
+    q: _Array
+    v: _Array
+    a: _Array
+    tau_nm: _Array
+    duration_s: float
+    time_scale: float
+    max_torque_ratio: float
+    stops: int
+    stats: dict[str, float] = field(default_factory=dict)
+
+
+def _ruckig_segment(
+    limits: JointLimits, p0: _Array, v0: _Array, p1: _Array, v1: _Array
+) -> Trajectory:
+    n = p0.size
+    inp = InputParameter(n)
+    inp.current_position, inp.current_velocity = p0.tolist(), v0.tolist()
+    inp.current_acceleration = [0.0] * n
+    inp.target_position, inp.target_velocity = p1.tolist(), v1.tolist()
+    inp.target_acceleration = [0.0] * n
+    inp.max_velocity = limits.velocity_rad_s.tolist()
+    inp.max_acceleration = limits.acceleration_rad_s2.tolist()
+    inp.max_jerk = limits.jerk_rad_s3.tolist()
+    inp.synchronization = Synchronization.Phase  # straight lines whenever possible
+    traj = Trajectory(n)
+    result = Ruckig(n).calculate(inp, traj)
+    if result not in (Result.Working, Result.Finished):
+        raise PlanningError("internal", f"ruckig could not time a segment: {result}")
+    return traj
+
+
+def blend_velocities(
+    waypoints: _Array, limits: JointLimits, durations_s: _Array
+) -> _Array:
+    """Velocities at the waypoints (zero at both ends) for segment durations ``durations_s``."""
+    delta = np.diff(waypoints, axis=0)
+    mean = delta / np.maximum(durations_s, 1e-9)[:, None]
+    v = np.zeros_like(waypoints)
+    if len(waypoints) < 3:
+        return v
+    before, after = mean[:-1], mean[1:]
+    same_way = np.sign(before) * np.sign(after) > 0
+    speed = np.minimum(np.abs(before), np.abs(after))
+    room = np.sqrt(limits.acceleration_rad_s2 * np.minimum(np.abs(delta[:-1]), np.abs(delta[1:])))
+    speed = np.minimum(np.minimum(speed, limits.velocity_rad_s), room)
+    v[1:-1] = np.where(same_way, np.sign(after) * speed, 0.0)
+    return v
+
+
+def _segments(waypoints: _Array, v: _Array, limits: JointLimits) -> list[Trajectory]:
+    return [
+        _ruckig_segment(limits, waypoints[k], v[k], waypoints[k + 1], v[k + 1])
+        for k in range(len(waypoints) - 1)
+    ]
+
+
+def _segment_valid(
+    traj: Trajectory, limits: JointLimits, checker: CollisionChecker | None
+) -> bool:
+    for j, extrema in enumerate(traj.position_extrema):
+        if extrema.min < limits.lower_rad[j] - 1e-9 or extrema.max > limits.upper_rad[j] + 1e-9:
+            return False
+    if checker is None:
+        return True
+    # Conservative advancement in time: no point moves faster than v_max · reach.
+    speed_bound = float(limits.velocity_rad_s @ checker.reach_m)
+    step_m, t, duration = checker.options.step_m, 0.0, traj.duration
+    while t < duration:
+        q = np.asarray(traj.at_time(t)[0])
+        c = checker.clearance(q)
+        if c <= 0.0:
+            return False
+        t += max(c, step_m) / speed_bound
+    return checker.clearance(np.asarray(traj.at_time(duration)[0])) > 0.0
+
+
+def _blend(
+    waypoints: _Array, limits: JointLimits, checker: CollisionChecker | None
+) -> tuple[list[Trajectory], int]:
+    """Chained segments with blend velocities, every moving segment checked; and #stops."""
+    zero = np.zeros_like(waypoints)
+    segments = _segments(waypoints, zero, limits)
+    if len(waypoints) < 3:
+        return segments, 0
+    v = zero
+    for _ in range(3):
+        durations = np.array([s.duration for s in segments])
+        v = blend_velocities(waypoints, limits, durations)
+        segments = _segments(waypoints, v, limits)
+    moving = np.any(v != 0.0, axis=1)
+    checked = [False] * len(segments)
+    while True:
+        bad = None
+        for k, seg in enumerate(segments):
+            if checked[k] or not (moving[k] or moving[k + 1]):
+                continue
+            if _segment_valid(seg, limits, checker):
+                checked[k] = True
+            else:
+                bad = k
+                break
+        if bad is None:
+            break
+        for w in (bad, bad + 1):
+            v[w] = 0.0
+            moving[w] = False
+        for k in range(max(bad - 1, 0), min(bad + 2, len(segments))):
+            segments[k] = _ruckig_segment(limits, waypoints[k], v[k], waypoints[k + 1], v[k + 1])
+            checked[k] = False
+    stops = int(np.sum(~moving[1:-1]))
+    return segments, stops
+
+
+def payload_model(pm: PlanningModel, payload_kg: float) -> pin.Model:
+    """A copy of the model with a point mass at the tool frame."""
+    model = pin.Model(pm.model)
+    if payload_kg > 0:
+        frame = model.frames[pm.tool_frame_id]
+        inertia = pin.Inertia(payload_kg, np.zeros(3), np.zeros((3, 3)))
+        model.appendBodyToJoint(frame.parentJoint, inertia, frame.placement)
+    return model
+
+
+def _sample(
+    segments: list[Trajectory], scale: float, dt_s: float
+) -> tuple[_Array, _Array, _Array, _Array]:
+    ends = np.cumsum([s.duration for s in segments])
+    total = float(ends[-1]) * scale
+    t_s = np.arange(0.0, total, dt_s)
+    t_s = np.append(t_s, total) if total - t_s[-1] > 1e-9 else t_s
+    q, v, a = [], [], []
+    for t in t_s:
+        u = min(t / scale, float(ends[-1]))
+        k = min(int(np.searchsorted(ends, u)), len(segments) - 1)
+        start = float(ends[k - 1]) if k else 0.0
+        p_, v_, a_ = segments[k].at_time(u - start)
+        q.append(p_)
+        v.append(np.asarray(v_) / scale)
+        a.append(np.asarray(a_) / scale**2)
+    return t_s, np.array(q), np.array(v), np.array(a)
+
+
+def _torques(model: pin.Model, q: _Array, v: _Array, a: _Array) -> tuple[_Array, _Array]:
+    data = model.createData()
+    zero = np.zeros(model.nv)
+    tau = np.array([pin.rnea(model, data, q[i], v[i], a[i]) for i in range(len(q))])
+    gravity = np.array([pin.rnea(model, data, q[i], zero, zero) for i in range(len(q))])
+    return tau, gravity
+
+
+def _torque_scale(
+    tau: _Array, gravity: _Array, limit: _Array, names: tuple[str, ...], t_s: _Array
+) -> float:
+    """Smallest k >= 1 with |g + (tau - g)/k²| <= limit at every sample and joint."""
+    over = np.abs(gravity) >= limit
+    if np.any(over):
+        i, j = np.argwhere(over)[0]
+        raise PlanningError(
+            "unreachable",
+            f"holding the arm at t={t_s[i]:.2f} s needs {abs(gravity[i, j]):.2f} N·m at "
+            f"{names[j]}, over its limit of {limit[j]:.2f} N·m (peak torque): no timing "
+            "can fix that; lower the payload or choose another goal",
+        )
+    dynamic = tau - gravity
+    room = np.where(dynamic > 0, limit - gravity, limit + gravity)  # > 0 here
+    k2 = float(np.max(np.abs(dynamic) / room))
+    return max(1.0, math.sqrt(k2) * (1.0 + 1e-6))
+
+
+def time_path(
+    pm: PlanningModel,
+    waypoints: _Array,
+    *,
+    checker: CollisionChecker | None = None,
+    payload_kg: float = 0.0,
+    dt_s: float = 0.01,
+    torque_limit_ratio: float = 1.0,
+) -> TimedTrajectory:
+    """Time a collision-free polyline; see the module docstring for the method."""
+    t0 = time.perf_counter()
+    limits = pm.limits
+    points = np.asarray(waypoints, dtype=float)
+    segments, stops = _blend(points, limits, checker)
+    t_s, q, v, a = _sample(segments, 1.0, dt_s)
+    model = payload_model(pm, payload_kg)
+    tau, gravity = _torques(model, q, v, a)
+    limit = limits.effort_nm * torque_limit_ratio
+    scale = _torque_scale(tau, gravity, limit, pm.joint_names, t_s)
+    if scale > 1.0:
+        t_s, q, v, a = _sample(segments, scale, dt_s)
+        tau, _ = _torques(model, q, v, a)
+    ratio = float(np.max(np.abs(tau) / limits.effort_nm)) if len(tau) else 0.0
+    return TimedTrajectory(
+        t_s=t_s,
+        q=q,
+        v=v,
+        a=a,
+        tau_nm=tau,
+        duration_s=float(t_s[-1]),
+        time_scale=scale,
+        max_torque_ratio=ratio,
+        stops=stops,
+        stats={"timing_time_s": time.perf_counter() - t0},
+    )
