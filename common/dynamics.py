@@ -104,10 +104,17 @@ def gravity_torque(
 
 
 def center_of_mass(robot: Robot, q: ArrayLike, payload_kg: float = 0.0) -> tuple[float, _Array]:
-    """Total mass (kg) and centre of mass (m, base frame) at q."""
+    """Total mass (kg) and centre of mass (m, base frame) at q, base-fixed parts included.
+
+    (``pin.centerOfMass`` leaves out the universe body, which here carries unit 1's twist
+    unit, input casing and actuator.)
+    """
     model, data = dynamic_model(robot, payload_kg)
-    com = pin.centerOfMass(model, data, _q(robot, q))
-    return float(data.mass[0]), np.asarray(com).copy()
+    pin.forwardKinematics(model, data, _q(robot, q))
+    masses = np.array([model.inertias[j].mass for j in range(model.njoints)])
+    points = np.array([data.oMi[j].act(model.inertias[j].lever) for j in range(model.njoints)])
+    total = float(masses.sum())
+    return total, masses @ points / total
 
 
 def batch_joint_placements(model: pin.Model, q: _Array) -> tuple[_Array, _Array]:
@@ -208,8 +215,8 @@ class JointMargin:
             )
         if not self.epsilon_ok and self.torque_ok:
             return (
-                f"{self.joint}: the epsilon rule forbids it ({self.same_kind_from_here} {self.kind} "
-                f"modules > epsilon={self.epsilon}), but the worst holding torque "
+                f"{self.joint}: the epsilon rule forbids it ({self.same_kind_from_here} "
+                f"{self.kind} modules > epsilon={self.epsilon}), but the worst holding torque "
                 f"{self.worst_torque_nm:.2f} N m is within the nominal {self.nominal_nm:g} N m"
             )
         return None
@@ -272,7 +279,10 @@ def torque_margins(
     lower, upper = robot.model.lowerPositionLimit, robot.model.upperPositionLimit
     rng = np.random.default_rng(seed)
     poses = np.vstack(
-        [_stretched_poses(robot, gravity, seed), rng.uniform(lower, upper, (random_samples, robot.nq))]
+        [
+            _stretched_poses(robot, gravity, seed),
+            rng.uniform(lower, upper, (random_samples, robot.nq)),
+        ]
     )
     g0, gp = _batch_gravity(robot, poses, gravity)
     tau = np.abs(g0 + payload_kg * gp)

@@ -102,7 +102,9 @@ def arm_limits(
             )
         )
     seq = kinematics.sequence
-    return ArmLimits(format_sequence(seq), model_id(seq), tuple(joints), acceleration_time_s, jerk_time_s)
+    return ArmLimits(
+        format_sequence(seq), model_id(seq), tuple(joints), acceleration_time_s, jerk_time_s
+    )
 
 
 def limits_to_yaml(limits: ArmLimits) -> str:
@@ -114,7 +116,10 @@ def limits_to_yaml(limits: ArmLimits) -> str:
             "acceleration_time_s": limits.acceleration_time_s,
             "jerk_time_s": limits.jerk_time_s,
         },
-        "controller": {"type": "decentralized_position_pid", "joints": [j.name for j in limits.joints]},
+        "controller": {
+            "type": "decentralized_position_pid",
+            "joints": [j.name for j in limits.joints],
+        },
         "joints": [
             {
                 "name": j.name,
@@ -131,7 +136,9 @@ def limits_to_yaml(limits: ArmLimits) -> str:
         ],
     }
     header = "# moirs limits and controller file; units in the key names (rad, s, N m)\n"
-    return header + yaml.safe_dump(doc, sort_keys=False)
+    # The C emitter when PyYAML has it: 10x faster, same text.
+    dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+    return header + yaml.dump(doc, Dumper=dumper, sort_keys=False)
 
 
 def _get(mapping: Any, key: str, where: str) -> Any:
@@ -172,9 +179,13 @@ def limits_from_yaml(text: str) -> ArmLimits:
                 lower_rad=_num(_get(pos, "lower", f"{w}.position_rad"), f"{w}.position_rad.lower"),
                 upper_rad=_num(_get(pos, "upper", f"{w}.position_rad"), f"{w}.position_rad.upper"),
                 velocity_rad_s=_num(_get(raw, "velocity_rad_s", w), f"{w}.velocity_rad_s"),
-                acceleration_rad_s2=_num(_get(raw, "acceleration_rad_s2", w), f"{w}.acceleration_rad_s2"),
+                acceleration_rad_s2=_num(
+                    _get(raw, "acceleration_rad_s2", w), f"{w}.acceleration_rad_s2"
+                ),
                 jerk_rad_s3=_num(_get(raw, "jerk_rad_s3", w), f"{w}.jerk_rad_s3"),
-                nominal_torque_nm=_num(_get(torque, "nominal", f"{w}.torque_nm"), f"{w}.torque_nm.nominal"),
+                nominal_torque_nm=_num(
+                    _get(torque, "nominal", f"{w}.torque_nm"), f"{w}.torque_nm.nominal"
+                ),
                 peak_torque_nm=_num(_get(torque, "peak", f"{w}.torque_nm"), f"{w}.torque_nm.peak"),
                 pid=tuple(_num(_get(pid, k, f"{w}.pid"), f"{w}.pid.{k}") for k in "pid"),  # type: ignore[arg-type]
             )
@@ -183,6 +194,8 @@ def limits_from_yaml(text: str) -> ArmLimits:
         sequence=str(_get(doc, "sequence", "limits file")),
         model_id=str(_get(doc, "model_id", "limits file")),
         joints=tuple(joints),
-        acceleration_time_s=_num(_get(defaults, "acceleration_time_s", "defaults"), "defaults.acceleration_time_s"),
+        acceleration_time_s=_num(
+            _get(defaults, "acceleration_time_s", "defaults"), "defaults.acceleration_time_s"
+        ),
         jerk_time_s=_num(_get(defaults, "jerk_time_s", "defaults"), "defaults.jerk_time_s"),
     )

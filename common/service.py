@@ -328,6 +328,18 @@ class LatestValues:
                 self._service.session.put(key, data, encoding=zenoh.Encoding(encoding))
         return changed
 
+    def clear(self) -> list[str]:
+        """Forget every value and delete its key, so subscribers see the model go away.
+
+        Returns the keys that were deleted; queries get the ``empty_kind`` error again.
+        """
+        with self._lock:
+            gone = list(self._snapshot)
+            self._snapshot = {}
+            for key in gone:
+                self._service.session.delete(key)
+        return gone
+
     def get(self, key: str) -> tuple[bytes, str] | None:
         with self._lock:
             return self._snapshot.get(key)

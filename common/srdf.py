@@ -115,21 +115,33 @@ def _round_about_z(obj: pin.GeometryObject, frame: pin.SE3) -> bool:
     return on_axis and along
 
 
+def _roundness(robot: Robot) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per geometry: round about its own joint's z axis; round about the next joint's z axis."""
+    model, objects = robot.model, robot.collision_model.geometryObjects
+    own = np.array([_round_about_z(o, pin.SE3.Identity()) for o in objects], dtype=bool)
+    nxt = np.array(
+        [
+            o.parentJoint + 1 < model.njoints
+            and model.parents[o.parentJoint + 1] == o.parentJoint
+            and _round_about_z(o, model.jointPlacements[o.parentJoint + 1].inverse())
+            for o in objects
+        ],
+        dtype=bool,
+    )
+    return own, nxt
+
+
 def _spins_in_place(
-    robot: Robot, g1: NDArray[np.int64], g2: NDArray[np.int64], b1: int, b2: int
+    round_own: NDArray[np.bool_],
+    round_next: NDArray[np.bool_],
+    lo: NDArray[np.int64],
+    hi: NDArray[np.int64],
+    b_lo: int,
+    b_hi: int,
 ) -> bool:
-    """True if links on bodies b1, b2 move only by a spin that leaves their distance alone."""
-    lo, hi = (g1, g2) if b1 < b2 else (g2, g1)
-    a, b = int(min(b1, b2)), int(max(b1, b2))
-    if b != a + 1 or robot.model.parents[b] != a:
-        return False
-    objects = robot.collision_model.geometryObjects
-    # The distal link turns about joint b's axis; the proximal one sits in joint b's
-    # parent frame, which reaches joint b's frame through jointPlacements[b].
-    distal = all(_round_about_z(objects[int(g)], pin.SE3.Identity()) for g in hi)
-    joint_M_parent = robot.model.jointPlacements[b].inverse()
-    proximal = all(_round_about_z(objects[int(g)], joint_M_parent) for g in lo)
-    return distal or proximal
+    """True if links on bodies b_lo < b_hi = b_lo + 1 move only by a spin about joint b_hi's
+    axis that leaves their distance alone: one of them is round about that axis."""
+    return b_hi == b_lo + 1 and (bool(round_own[hi].all()) or bool(round_next[lo].all()))
 
 
 def _link_parents(model: pin.Model, geometric: set[str]) -> dict[str, str]:
@@ -212,12 +224,18 @@ def collision_matrix(
     # One sphere per link around its geometries' spheres: the first, cheapest filter.
     link_centre = np.stack([centre[gs].mean(axis=0) for gs in geoms])
     link_radius = np.array(
-        [(np.linalg.norm(centre[gs] - c, axis=1) + radius[gs]).max() for gs, c in zip(geoms, link_centre, strict=True)]
+        [
+            (np.linalg.norm(centre[gs] - c, axis=1) + radius[gs]).max()
+            for gs, c in zip(geoms, link_centre, strict=True)
+        ]
     )
     link_body = body_of[[gs[0] for gs in geoms]]
     link_world = np.einsum("nlab,lb->nla", rot[:, link_body], link_centre) + pos[:, link_body]
-    offsets = np.array([np.linalg.norm(model.jointPlacements[j].translation) for j in range(model.njoints)])
-    ctx = _Context(_Checker(robot, q), q, world, radius, offsets, body_of, padding_m)
+    offsets = np.array(
+        [np.linalg.norm(model.jointPlacements[j].translation) for j in range(model.njoints)]
+    )
+    round_own, round_next = _roundness(robot)
+    ctx = _Context(_Checker(robot, q), q, world, radius, offsets, body_of, padding_m, round_next)
     trials = min(always_trials, samples)
 
     disabled: list[DisabledPair] = []
@@ -226,14 +244,20 @@ def collision_matrix(
     for i, l1 in enumerate(links):
         for j in range(i + 1, len(links)):
             l2 = links[j]
-            gap = np.linalg.norm(link_world[:, i] - link_world[:, j], axis=1)
-            near = np.flatnonzero(gap < link_radius[i] + link_radius[j] + padding_m)
+            diff = link_world[:, i] - link_world[:, j]
+            reach2 = (link_radius[i] + link_radius[j] + padding_m) ** 2
+            near = np.flatnonzero(np.einsum("na,na->n", diff, diff) < reach2)
             g1, g2 = (geoms[i], geoms[j]) if link_body[i] <= link_body[j] else (geoms[j], geoms[i])
             is_adjacent = frozenset((l1, l2)) in adjacent
             # One rigid body, or one joint between and a link round about that joint's axis:
             # the distance is the same in every pose, so the home pose decides.
             same_body = link_body[i] == link_body[j] or _spins_in_place(
-                robot, geoms[i], geoms[j], link_body[i], link_body[j]
+                round_own,
+                round_next,
+                g1,
+                g2,
+                int(min(link_body[i], link_body[j])),
+                int(max(link_body[i], link_body[j])),
             )
             # Adjacent and same-body pairs need only the home pose (sample 0).
             events = ctx.events(g1, g2, near[near == 0] if is_adjacent or same_body else near)
@@ -276,13 +300,19 @@ class _Context:
     offsets: _Array
     body_of: NDArray[np.int64]
     padding_m: float
+    round_next: NDArray[np.bool_]
 
-    def events(self, g1: NDArray[np.int64], g2: NDArray[np.int64], near: NDArray[np.int64]) -> _Events:
+    def events(
+        self, g1: NDArray[np.int64], g2: NDArray[np.int64], near: NDArray[np.int64]
+    ) -> _Events:
         if near.size == 0:
             return []
-        diff = self.world[np.ix_(near, g1)][:, :, None, :] - self.world[np.ix_(near, g2)][:, None, :, :]
-        gap = np.linalg.norm(diff, axis=-1) - self.radius[g1][:, None] - self.radius[g2][None, :]
-        close = gap < self.padding_m
+        diff = (
+            self.world[np.ix_(near, g1)][:, :, None, :]
+            - self.world[np.ix_(near, g2)][:, None, :, :]
+        )
+        reach = self.radius[g1][:, None] + self.radius[g2][None, :] + self.padding_m
+        close = np.einsum("nabk,nabk->nab", diff, diff) < reach * reach
         return [
             (int(g), int(h), near[close[:, a, b]])
             for a, g in enumerate(g1)
@@ -297,7 +327,7 @@ class _Context:
         )
 
     def classify(self, events: _Events, always_fraction: float, trials: int) -> str | None:
-        """"Always", "Never" or None (sometimes in collision: keep the pair enabled)."""
+        """ "Always", "Never" or None (sometimes in collision: keep the pair enabled)."""
         if not events:
             return "Never"
         near = np.zeros(self.q.shape[0], dtype=bool)
@@ -325,22 +355,33 @@ def _collides(ctx: _Context, g: int, h: int, ev: NDArray[np.int64]) -> bool:
     """True if geometries g (proximal) and h come within the padding at a sample in ``ev``."""
     a, b = int(ctx.body_of[g]), int(ctx.body_of[h])
     obj = ctx.checker.objects[h]
-    tip = float(np.linalg.norm(obj.placement.translation)) + ctx.radius[h]
-    # Joint k (a < k <= b) moves h's points by at most rho_k per radian: the chain from
-    # joint k's origin to h's farthest point is no longer than the sum of its offsets.
-    rho = np.array([ctx.offsets[k + 1 : b + 1].sum() + tip for k in range(a + 1, b + 1)])
+    c = obj.placement.translation
+    # Joint k (a < k <= b) moves h's points by at most rho_k per radian: their distance from
+    # joint k's axis, bounded by the chain of offsets from joint k's origin to h's farthest
+    # point; for joint b itself, exactly by h's distance from that joint's z axis.
+    rho = np.array(
+        [
+            ctx.offsets[k + 1 : b + 1].sum() + float(np.linalg.norm(c)) + ctx.radius[h]
+            for k in range(a + 1, b)
+        ]
+        + [float(np.hypot(c[0], c[1])) + ctx.radius[h]]
+    )
+    # A proximal part round about joint a+1's axis does not see that joint turn at all.
+    model = ctx.checker.model
+    if ctx.round_next[g] and model.parents[a + 1] == a:
+        rho[0] = 0.0
     qs = ctx.q[ev][:, a:b]  # q index k-1 is joint k
-    todo = np.ones(ev.size, dtype=bool)
-    while True:
-        left = np.flatnonzero(todo)
-        if left.size == 0:
-            return False
-        first = int(left[0])
+    left = np.arange(ev.size)
+    while left.size:
+        first = left[0]
         d = ctx.checker.distance(g, h, int(ev[first]))
         if d < ctx.padding_m:
             return True
-        todo[left[np.abs(qs[left] - qs[first]) @ rho < d - ctx.padding_m]] = False
-        todo[first] = False
+        # Every sample within the certificate of this one is free as well.
+        keep = np.abs(qs[left] - qs[first]) @ rho >= d - ctx.padding_m
+        keep[0] = False
+        left = left[keep]
+    return False
 
 
 def srdf_xml(robot: Robot, matrix: CollisionMatrix, home_q: _Array | None = None) -> str:

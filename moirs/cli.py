@@ -24,6 +24,8 @@ __all__ = ["COMMANDS", "main"]
 COMMANDS: dict[str, tuple[str, str]] = {
     "up": ("moirs.commands.up", "the whole system on the simulated arm, with a Zenoh router"),
     "urdf": ("moirs.commands.urdf", "URDF of a sequence"),
+    "info": ("moirs.commands.info", "kinematics and dynamics summary of a sequence"),
+    "dh2seq": ("moirs.commands.dh2seq", "a DH table to a sequence, with its fidelity"),
     "discovery": ("services.discovery.cli", "enumerate the CAN chain and publish its sequence"),
     "sim": ("simulator.cli", "simulate a chain of joint modules on a CAN bus"),
     "actuator-bus": ("services.actuator_bus.cli", "stream trajectories to the CiA 402 drives"),
@@ -32,6 +34,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("services.recorder.replay_cli", "republish an MCAP recording into Zenoh"),
     "view": ("moirs.commands.view", "the arm in the browser: live, or a static --sequence"),
     "render": ("moirs.commands.render", "PNG picture of a sequence, with no display or GPU"),
+    "planner": ("services.planner.cli", "run the motion-planning service"),
+    "plan": ("moirs.commands.plan", "plan (and optionally execute) a motion via the planner"),
 }
 
 

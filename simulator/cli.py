@@ -12,6 +12,7 @@ from common.sequence import Sequence, parse_sequence
 from common.service import Service, service_cli
 from simulator.chain import Faults, SimChain
 from simulator.control import SimControl
+from simulator.twin import ArmTwin
 
 __all__ = ["DEFAULT_SEQUENCE", "add_arguments", "main", "run"]
 
@@ -76,6 +77,13 @@ def _add_sim_arguments(parser: argparse.ArgumentParser) -> None:
         help="fault: delay each frame, either way, by MS",
     )
     parser.add_argument("--seed", type=int, default=None, help="seed of the drop decisions")
+    parser.add_argument(
+        "--payload-kg",
+        type=_non_negative,
+        default=0.0,
+        metavar="KG",
+        help="a payload at the tool, in the arm's dynamics (default: 0)",
+    )
     add_can_arguments(parser)
 
 
@@ -83,7 +91,18 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
     faults = Faults(drop_rate=args.drop_rate, delay_s=args.delay_ms / 1000, seed=args.seed)
     with zenoh.open(conf) as session, Service(session, args.robot, "sim") as svc:
         bus = open_can_bus(args, session)
-        with SimChain(bus, args.sequence, faults=faults, heartbeat_ms=args.heartbeat_ms) as chain:
+        twin = ArmTwin(payload_kg=args.payload_kg)  # the arm's dynamics behind the drives
+        with (
+            SimChain(
+                bus,
+                args.sequence,
+                faults=faults,
+                heartbeat_ms=args.heartbeat_ms,
+                drive_factory=twin.drive_factory,
+            ) as chain,
+            twin,
+        ):
+            twin.bind(chain)
             SimControl(svc, chain)
             svc.log.info("simulating %s", args.sequence)
             svc.wait()

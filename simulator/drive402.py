@@ -99,9 +99,14 @@ def _add_variable(
     var = ODVariable(name, index, 0)
     var.data_type = data_type
     var.access_type = access
-    var.default = default  # type: ignore[assignment]
+    var.default = default
     var.pdo_mappable = access == "ro"
     od.add_object(var)
+
+
+def _local(node: canopen.LocalNode, index: int, sub: int, fmt: str) -> int:
+    """An integer object of the node's own dictionary (stored value or default)."""
+    return int(struct.unpack_from(fmt, node.get_data(index, sub))[0])
 
 
 class Drive402:
@@ -117,7 +122,8 @@ class Drive402:
         self.window = round(DEFAULT_FOLLOWING_ERROR_WINDOW_RAD * POSITION_UNITS_PER_RAD)
         self.timeout_ms = DEFAULT_FOLLOWING_ERROR_TIMEOUT_MS
         self.period_s = self._period_of(node)
-        self.rated_torque_nm = node.sdo[MOTOR_RATED_TORQUE].raw / 1000.0
+        self.node_id = int(node.id or 0)
+        self.rated_torque_nm = _local(node, MOTOR_RATED_TORQUE, 0, "<I") / 1000.0
         self._controlword = 0
         self._over_since_ns: int | None = None
         self._every = {TPDO1_COMMUNICATION: 1, TPDO2_COMMUNICATION: 1}
@@ -136,14 +142,14 @@ class Drive402:
         node.add_read_callback(self._on_read)
         network = node.network
         network.subscribe(COB_SYNC, self._on_sync)
-        network.subscribe(COB_RPDO1 + node.id, self._on_rpdo1)
-        network.subscribe(COB_RPDO2 + node.id, self._on_rpdo2)
+        network.subscribe(COB_RPDO1 + self.node_id, self._on_rpdo1)
+        network.subscribe(COB_RPDO2 + self.node_id, self._on_rpdo2)
 
     @staticmethod
     def _period_of(node: canopen.LocalNode) -> float:
-        value = node.sdo[INTERPOLATION_TIME_PERIOD][1].raw
-        index = node.sdo[INTERPOLATION_TIME_PERIOD][2].raw
-        return float(value) * 10.0 ** int(index)
+        value = _local(node, INTERPOLATION_TIME_PERIOD, 1, "<B")
+        index = _local(node, INTERPOLATION_TIME_PERIOD, 2, "<b")
+        return float(value) * 10.0**index
 
     # -- statusword and the state machine -----------------------------------------------------
     @property
@@ -159,7 +165,7 @@ class Drive402:
         self._controlword = controlword
         if self.state is before:
             return
-        log.debug("node %d: %s -> %s", self.node.id, before.label, self.state.label)
+        log.debug("node %d: %s -> %s", self.node_id, before.label, self.state.label)
         if self.state is State.OPERATION_ENABLED:
             q, _, _ = self.axis.actual()
             self.target = round(q * POSITION_UNITS_PER_RAD)  # CSP starts where the axis is
@@ -181,7 +187,7 @@ class Drive402:
 
     def _emergency(self, code: int, register: int) -> None:
         self.node.data_store.setdefault(ERROR_REGISTER, {})[0] = bytes([register])
-        emcy = Emergency(self.node.id, code, register)
+        emcy = Emergency(self.node_id, code, register)
         self.node.network.send_message(emcy.cob_id, cia402.encode_emergency(emcy))
 
     # -- SDO ----------------------------------------------------------------------------------
@@ -200,11 +206,13 @@ class Drive402:
         elif index == cia402.FOLLOWING_ERROR_TIMEOUT:
             self.timeout_ms = struct.unpack_from("<H", data)[0]
         elif index == INTERPOLATION_TIME_PERIOD and subindex in (1, 2):
-            value = data[0] if subindex == 1 else self.node.sdo[INTERPOLATION_TIME_PERIOD][1].raw
+            value = (
+                data[0] if subindex == 1 else _local(self.node, INTERPOLATION_TIME_PERIOD, 1, "<B")
+            )
             power = (
                 struct.unpack_from("<b", data)[0]
                 if subindex == 2
-                else (self.node.sdo[INTERPOLATION_TIME_PERIOD][2].raw)
+                else _local(self.node, INTERPOLATION_TIME_PERIOD, 2, "<b")
             )
             period = float(value) * 10.0 ** int(power)
             if not period > 0:
@@ -240,15 +248,15 @@ class Drive402:
     def _operational(self) -> bool:
         return self.node.nmt.state == "OPERATIONAL"
 
-    def _on_rpdo1(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_rpdo1(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) >= 4 and self._operational():
             self.target = struct.unpack_from("<i", data)[0]
 
-    def _on_rpdo2(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_rpdo2(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) >= 2 and self._operational():
             self._apply_controlword(struct.unpack_from("<H", data)[0])
 
-    def _on_sync(self, can_id: int, data: bytes, timestamp: float) -> None:
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if not self._operational():
             return
         if self.state is State.OPERATION_ENABLED:
@@ -258,7 +266,7 @@ class Drive402:
             self._check_following_error(self.axis.demand_rad() - q)
         self._syncs += 1
         send = self.node.network.send_message
-        node_id = self.node.id
+        node_id = self.node_id
         if self._syncs % self._every[TPDO1_COMMUNICATION] == 0:
             send(
                 COB_TPDO1 + node_id,
@@ -278,6 +286,6 @@ class Drive402:
         if now - self._over_since_ns >= self.timeout_ms * 1_000_000:
             self.following_error = True
             log.warning(
-                "node %d: following error %.3f rad over the window", self.node.id, error_rad
+                "node %d: following error %.3f rad over the window", self.node_id, error_rad
             )
             self.fault(cia402.EMCY_FOLLOWING_ERROR)

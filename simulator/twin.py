@@ -100,7 +100,7 @@ class ArmTwin:
 
     def drive_factory(self, node: canopen.LocalNode) -> Drive402:
         """A drive on joint ``node.id`` (give this to :class:`SimChain` as ``drive_factory``)."""
-        return Drive402(node, _TwinAxis(self, node.id - 1))
+        return Drive402(node, _TwinAxis(self, int(node.id or 1) - 1))
 
     # -- lifetime -----------------------------------------------------------------------------
     def start(self) -> ArmTwin:

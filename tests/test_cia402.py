@@ -86,8 +86,9 @@ def test_command_towards_reaches_operation_enabled(start: State) -> None:
 def drive_node() -> Iterator[tuple[canopen.Network, canopen.RemoteNode, ArmTwin]]:
     channel = f"cia402-{time.monotonic_ns()}"
     twin = ArmTwin()
-    chain = SimChain(can.Bus(interface="virtual", channel=channel), "H1",
-                     drive_factory=twin.drive_factory)
+    chain = SimChain(
+        can.Bus(interface="virtual", channel=channel), "H1", drive_factory=twin.drive_factory
+    )
     twin.bind(chain)
     network = canopen.Network(can.Bus(interface="virtual", channel=channel))
     network.connect()
@@ -116,7 +117,7 @@ def test_drive_refuses_modes_other_than_csp(drive_node) -> None:
 
 
 def test_following_error_faults_with_emcy_and_reset_clears_it(drive_node) -> None:
-    network, node, twin = drive_node
+    network, node, _ = drive_node
     frames: queue.Queue[tuple[int, bytes]] = queue.Queue()
     network.subscribe(COB_EMCY + 1, lambda cob, data, ts: frames.put((cob, bytes(data))))
     node.nmt.state = "OPERATIONAL"
@@ -126,8 +127,7 @@ def test_following_error_faults_with_emcy_and_reset_clears_it(drive_node) -> Non
     node.sdo.download(cia402.FOLLOWING_ERROR_WINDOW, 0, struct.pack("<I", 1000))  # 1 mrad
     node.sdo.download(cia402.FOLLOWING_ERROR_TIMEOUT, 0, struct.pack("<H", 0))
     tpdo2: queue.Queue[int] = queue.Queue()
-    network.subscribe(COB_TPDO2 + 1, lambda cob, data, ts: tpdo2.put(
-        struct.unpack("<hH", data)[1]))
+    network.subscribe(COB_TPDO2 + 1, lambda cob, data, ts: tpdo2.put(struct.unpack("<hH", data)[1]))
     # A target 1 rad away: the servo cannot be there within one cycle.
     network.send_message(COB_RPDO1 + 1, struct.pack("<i", 1_000_000))
     network.send_message(COB_SYNC, b"")

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import re
+import signal
+import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -104,14 +108,34 @@ def test_joint_states_status_info_and_scene_are_shown(live: tuple[LiveView, zeno
     put(session, keys.bus_status(ROBOT), Status("executing", "trajectory 1", model_id(seq)))
     wait_for(lambda: "executing: trajectory 1" in view.panel.summary, what="bus status")
 
-    info = ModelInfo(
-        model_id(seq),
-        3,
-        ("joint_1", "joint_2", "joint_3"),
-        static_torque_margins=(0.25, {"nominal": 0.5, "peak": 0.8}, 1.5),
+    margin = {
+        "joint": "joint_2",
+        "kind": "H",
+        "worst_torque_nm": 7.5,
+        "nominal_nm": 12.0,
+        "peak_nm": 30.5,
+        "margin_nominal": 0.375,
+        "margin_peak": 0.754,
+    }
+    info = ModelInfo.from_dict(
+        {
+            "model_id": model_id(seq),
+            "dof": 3,
+            "joint_names": ["joint_1", "joint_2", "joint_3"],
+            # A record per joint as issue 3's info has, a bare number, one over nominal.
+            "static_torque_margins": [
+                0.25,
+                margin,
+                {**margin, "joint": "joint_3", "margin_nominal": -0.2},
+            ],
+            "torque_check": {"ok_nominal": False, "ok_peak": True, "poses": 10},
+        }
     )
     put(session, keys.model_info(ROBOT), info)
-    wait_for(lambda: "| joint_2 | nominal 0.5, peak 0.8 |" in view.panel.margins, what="margins")
+    wait_for(lambda: "| joint_2 | 7.50 | 38% | 75% |" in view.panel.margins, what="margins")
+    assert "| joint_1 | 0.25 |" in view.panel.margins
+    assert "| joint_3 | 7.50 | -20% ⚠ | 75% |" in view.panel.margins
+    assert "worst pose over nominal" in view.panel.margins
     assert model_id(seq) in view.panel.summary
 
     scene = Scene.from_dict(
@@ -139,8 +163,20 @@ def test_joint_states_status_info_and_scene_are_shown(live: tuple[LiveView, zeno
     put(session, keys.scene(ROBOT), scene)
     wait_for(lambda: view.scene.obstacle_names == ("table", "post"), what="obstacles")
 
-    # A bad payload is counted and dropped; the viewer goes on.
+    # Joint states of another chain (just after a plug) are skipped, not counted as bad.
     rejected = view.service.rejected
+    _put_json(
+        session,
+        keys.bus_joint_states(ROBOT),
+        {
+            "stamp_ns": 2,
+            "name": ["joint_1", "joint_2"],
+            "position": [1.0, 1.0],
+            "velocity": [],
+            "effort": [],
+        },
+    )
+    # A bad payload is counted and dropped; the viewer goes on.
     session.put(keys.bus_joint_states(ROBOT), b'{"stamp_ns": "soon"}')
     wait_for(lambda: view.service.rejected == rejected + 1, what="rejection")
     _put_json(
@@ -155,6 +191,7 @@ def test_joint_states_status_info_and_scene_are_shown(live: tuple[LiveView, zeno
         },
     )
     wait_for(lambda: np.allclose(view.scene.q_rad, [0.0, -0.4, 0.0]), what="motion after junk")
+    assert view.service.rejected == rejected + 1
 
 
 def _trajectory(arm: ArmModel, mid: str, goal: list[float]) -> Trajectory:
@@ -181,7 +218,10 @@ def test_trajectory_is_drawn_as_the_tool_trace(live: tuple[LiveView, zenoh.Sessi
         keys.model_info(ROBOT),
         ModelInfo(model_id(seq), 3, ("joint_1", "joint_2", "joint_3")),
     )
-    wait_for(lambda: view.scene.arm is not None and view.model_id == model_id(seq), what="model")
+    wait_for(
+        lambda: "model: mod3_arm" in view.panel.message and view.model_id == model_id(seq),
+        what="model",
+    )
     arm = view.scene.arm
     assert arm is not None
 
@@ -203,7 +243,7 @@ def test_plan_button_asks_the_planner_with_the_slider_goal(
     view, session = live
     seq = parse_sequence("H1-L1")
     session.put(keys.model_urdf(ROBOT), sequence_to_urdf(seq))
-    wait_for(lambda: view.scene.arm is not None and len(view.panel.sliders) == 2, what="model")
+    wait_for(lambda: "model: mod2_arm" in view.panel.message, what="model")
     arm = view.scene.arm
     assert arm is not None
     requests: list[dict[str, Any]] = []
@@ -256,3 +296,41 @@ def test_view_started_late_fetches_the_latest_model(
             finally:
                 view.close()
                 server.stop()
+
+
+def test_moirs_view_runs_as_a_service_and_stops_on_sigint(
+    zenoh_router: Any, zenoh_session: Callable[[], zenoh.Session], subprocess_env: dict[str, str]
+) -> None:
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "moirs",
+            "view",
+            "--port",
+            "0",
+            "--robot",
+            ROBOT,
+            "--connect",
+            zenoh_router.endpoint,
+        ],
+        env=subprocess_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        session = zenoh_session()
+
+        def alive() -> bool:
+            replies = session.liveliness().get(keys.alive(ROBOT, "viewer"), timeout=0.5)
+            return any(reply.ok is not None for reply in replies)
+
+        wait_for(alive, timeout_s=30.0, what="the viewer's liveliness token")
+        child.send_signal(signal.SIGINT)
+        out, _ = child.communicate(timeout=15)
+        assert child.returncode == 0, out
+        assert re.search(r"moirs view: http://127\.0\.0\.1:\d+/", out), out
+    finally:
+        if child.poll() is None:
+            child.kill()

@@ -71,10 +71,13 @@ class LiveView:
         self.scene = ArmScene(server)
         self.panel = Panel(server, live=True)
         self.plan_timeout_s = plan_timeout_s
-        self._lock = threading.Lock()
+        # One model change or plan drawing at a time: Zenoh runs different subscribers'
+        # callbacks concurrently, and a trace must not be drawn on a half-swapped arm.
+        self._lock = threading.RLock()
         self._q: NDArray[np.float64] | None = None
         self._info: ModelInfo | None = None
         self._discovered: Sequence | None = None
+        self._skipped_names: tuple[str, ...] | None = None
         robot = service.robot
         service.subscribe(keys.model_urdf(robot), self._on_urdf)
         service.subscribe(keys.model_info(robot), self._on_info, ModelInfo)
@@ -135,10 +138,10 @@ class LiveView:
             )
             if arm is not None and q is None:
                 self._q = None
-        self.scene.show_model(arm, q)
-        self.panel.set_joints(arm, q)
-        self._refresh_identity()
-        self.panel.say(f"model: {arm.robot_name}, {arm.dof} joints" if arm else "no model")
+            self.scene.show_model(arm, q)
+            self.panel.set_joints(arm, q)
+            self._refresh_identity()
+            self.panel.say(f"model: {arm.robot_name}, {arm.dof} joints" if arm else "no model")
 
     def _on_info(self, info: ModelInfo, _sample: zenoh.Sample) -> None:
         self._info = info
@@ -178,6 +181,19 @@ class LiveView:
         arm = self.scene.arm
         if arm is None:
             return
+        if not set(arm.joint_names) <= set(state.name):
+            # Normal for a moment after a plug or unplug, while the bus still drives the old
+            # chain: not a bad payload, and at the feedback rate a warning each would flood.
+            if state.name != self._skipped_names:
+                self._skipped_names = state.name
+                self.service.log.info(
+                    "joint states for %s do not match %s's joints %s: not drawn",
+                    list(state.name),
+                    arm.robot_name,
+                    list(arm.joint_names),
+                )
+            return
+        self._skipped_names = None
         q = order_q(arm, state.name, state.position)
         with self._lock:
             self._q = q
@@ -195,6 +211,10 @@ class LiveView:
 
     def show_plan(self, trajectory: Trajectory) -> bool:
         """Draw the tool trace of ``trajectory``; False (and a note) if it is for another model."""
+        with self._lock:
+            return self._show_plan(trajectory)
+
+    def _show_plan(self, trajectory: Trajectory) -> bool:
         arm = self.scene.arm
         if arm is None:
             return False

@@ -27,26 +27,43 @@ def _number(value: Any) -> str:
     return f"{value:.3g}" if isinstance(value, float) else str(value)
 
 
-def _margin_cell(value: Any) -> str:
-    # model/info leaves the shape of a margin open: a number, or a record of numbers.
-    if isinstance(value, Mapping):
-        return ", ".join(
-            f"{k} {_number(v)}" for k, v in value.items() if not isinstance(v, Mapping | list)
-        )
-    return _number(value)
+def _percent(value: Any) -> str:
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return "-"
+    return f"{value:.0%}" + (" ⚠" if value < 0 else "")
+
+
+def _margin_row(name: str, value: Any) -> str:
+    # Issue 3's info gives a record per joint (worst_torque_nm, margin_nominal = 1 - worst /
+    # nominal, margin_peak, torque_ok...); older or other producers may give a bare number.
+    if not isinstance(value, Mapping):
+        return f"| {name} | {_number(value)} | | |"
+    worst = value.get("worst_torque_nm")
+    worst_text = f"{worst:.2f}" if isinstance(worst, int | float) else "-"
+    return (
+        f"| {value.get('joint', name)} | {worst_text} | {_percent(value.get('margin_nominal'))} "
+        f"| {_percent(value.get('margin_peak'))} |"
+    )
 
 
 def format_margins(info: ModelInfo | None) -> str:
     """Markdown table of the static torque margins of ``info``, or a note that there are none."""
     if info is None:
-        return "**Torque margins**: no model info yet"
+        return "**Torque margins**: no model info for this arm yet"
     margins = info.static_torque_margins
     if not margins:
         return "**Torque margins**: not in the model info"
-    rows = ["**Static torque margins**", "", "| joint | margin |", "|---|---|"]
+    rows = ["**Static torque margins**", ""]
+    check = info.extra.get("torque_check")
+    if isinstance(check, Mapping) and "ok_nominal" in check:
+        verdict = "within nominal" if check["ok_nominal"] else "over nominal"
+        if not check.get("ok_peak", True):
+            verdict = "over peak"
+        rows += [f"worst pose {verdict}", ""]
+    rows += ["| joint | worst N·m | nominal | peak |", "|---|---|---|---|"]
     for i, value in enumerate(margins):
         name = info.joint_names[i] if i < len(info.joint_names) else f"#{i + 1}"
-        rows.append(f"| {name} | {_margin_cell(value)} |")
+        rows.append(_margin_row(name, value))
     return "\n".join(rows)
 
 

@@ -120,14 +120,16 @@ class ArmScene:
                 self._root = self.server.scene.add_frame("/arm", show_axes=False)
                 self._view = ViserUrdf(self.server, urdf, root_node_name="/arm")
                 self._frame_camera(arm)
+            q_rad = np.zeros(0 if arm is None else arm.dof)
+            if arm is not None and q is not None:
+                q_rad = np.asarray(q, dtype=float).reshape(-1)
+            if self._view is not None:
+                self._view.update_cfg(q_rad)
             # The arm last, so that a reader who sees the new arm sees its links and angles.
             self._shown_links = links
-            self._q_rad = np.zeros(0)
+            self._q_rad = q_rad
             self._arm = arm
-            if arm is not None:
-                self._apply(np.zeros(arm.dof) if q is None else np.asarray(q, dtype=float))
-            else:
-                self._draw_frames()
+            self._draw_frames()
 
     def set_q(self, q: ArrayLike) -> None:
         """Draw the arm at ``q`` (rad, the arm's joint order) on the next tick."""

@@ -7,7 +7,8 @@ transition function, and the EMCY error codes moirs uses. The power state machin
 
     Not ready --0/1--> Switch on disabled --2 shutdown--> Ready to switch on --3 switch on-->
     Switched on --4 enable operation--> Operation enabled
-    any state --13 fault--> Fault reaction active --14--> Fault --15 fault reset--> Switch on disabled
+    any state --13 fault--> Fault reaction active --14--> Fault
+    Fault --15 fault reset--> Switch on disabled
 
     cw = Controlword.SHUTDOWN; cw = Controlword.SWITCH_ON; cw = Controlword.ENABLE_OPERATION
     state_of(statusword) is State.OPERATION_ENABLED

@@ -8,8 +8,9 @@
 - :meth:`DriveBus.send_cycle`: one RPDO1 (target position 0x607A) per node, then the SYNC;
 - TPDO1 (position, velocity) and TPDO2 (torque, statusword) fill :class:`Feedback`; once every
   node's pair of the cycle is in, ``on_feedback`` is called (it publishes the joint states);
-- watchdogs: a heartbeat silent for :data:`HEARTBEAT_TIMEOUT_FACTOR` periods, a boot-up, an
-  EMCY, a statusword in Fault or with the following-error bit each queue a :class:`DriveFault`.
+- watchdogs: a heartbeat silent for :data:`HEARTBEAT_TIMEOUT_FACTOR` periods or TPDOs silent
+  for a time-out, a boot-up, an EMCY, a statusword in Fault or with the following-error bit:
+  each queues a :class:`DriveFault`.
 """
 
 from __future__ import annotations
@@ -49,14 +50,15 @@ from common.canbus.objects import (
 from common.exceptions import CanProtocolError
 from services.actuator_bus.motion import BusModel
 
-__all__ = ["HEARTBEAT_TIMEOUT_FACTOR", "DriveBus", "DriveFault", "Feedback",
-           "interpolation_period"]
+__all__ = ["HEARTBEAT_TIMEOUT_FACTOR", "DriveBus", "DriveFault", "Feedback", "interpolation_period"]
 
 log = logging.getLogger("moirs.actuator_bus.drives")
 
 #: a heartbeat is lost after this many producer periods (CiA 301 practice: > 1)
 HEARTBEAT_TIMEOUT_FACTOR = 1.5
 _SDO_TIMEOUT_S = 0.1
+_SDO_TRIES = 4
+_SDO_RETRY_S = 0.02
 _STATE_MACHINE_STEPS = 8
 _TARGET = struct.Struct("<i")
 _POS_VEL = struct.Struct("<ii")
@@ -90,15 +92,20 @@ def interpolation_period(period_s: float) -> tuple[int, int]:
         value = round(period_s / 10.0**index)
         if 1 <= value <= 255 and abs(value * 10.0**index - period_s) <= 0.01 * period_s:
             return value, index
-    raise ValueError(f"interpolation period {period_s!r} s does not fit 0x60C2 "
-                     "(1 µs to 255 s, within 1 %)")
+    raise ValueError(
+        f"interpolation period {period_s!r} s does not fit 0x60C2 (1 µs to 255 s, within 1 %)"
+    )
 
 
 class DriveBus:
     """CANopen master of one model's drives on ``bus`` (see the module docstring)."""
 
-    def __init__(self, bus: can.BusABC, *, on_feedback: Callable[[Feedback], None] | None = None,
-                 ) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        *,
+        on_feedback: Callable[[Feedback], None] | None = None,
+    ) -> None:
         self.network = canopen.Network(bus)
         self.network.connect()
         self.on_feedback = on_feedback
@@ -111,6 +118,7 @@ class DriveBus:
         self._subscribed: list[tuple[int, Callable[[int, bytearray, float], None]]] = []
         self._rated_nm = np.zeros(0)
         self._heartbeat_ns = np.zeros(0, dtype=np.int64)
+        self._tpdo_ns = np.zeros(0, dtype=np.int64)
         self._heartbeat_period_ns = np.zeros(0, dtype=np.int64)
         self._seen = np.zeros((0, 2), dtype=bool)  # per joint: TPDO1, TPDO2 of this cycle in
         #: joints whose TPDOs complete a cycle (a lost module's are not waited for)
@@ -143,8 +151,8 @@ class DriveBus:
             self._reported = set()
             self._rated_nm = np.ones(n)
             self._heartbeat_ns = np.full(n, time.monotonic_ns(), dtype=np.int64)
-            self._heartbeat_period_ns = np.full(n, DEFAULT_HEARTBEAT_MS * 1_000_000,
-                                                dtype=np.int64)
+            self._tpdo_ns = self._heartbeat_ns.copy()
+            self._heartbeat_period_ns = np.full(n, DEFAULT_HEARTBEAT_MS * 1_000_000, dtype=np.int64)
             self._seen = np.zeros((n, 2), dtype=bool)
             self.expected = np.ones(n, dtype=bool)
             self._rpdo_ids = [COB_RPDO1 + node_id for node_id in model.node_ids]
@@ -163,13 +171,24 @@ class DriveBus:
     def _sdo(self, joint: int, what: str, action: Callable[[canopen.RemoteNode], object]) -> object:
         assert self.model is not None
         node = self._nodes[self.model.node_ids[joint]]
-        try:
-            return action(node)
-        except (SdoAbortedError, SdoCommunicationError) as exc:
-            raise CanProtocolError(f"{self.model.module_label(joint)}: {what}: {exc}") from None
+        for attempt in range(_SDO_TRIES):
+            try:
+                return action(node)
+            except SdoAbortedError as exc:
+                raise CanProtocolError(f"{self.model.module_label(joint)}: {what}: {exc}") from None
+            except SdoCommunicationError as exc:
+                # Discovery is an SDO client on the same default channel: a reply meant for it
+                # (or a lost frame) is retried, as CiA 301 leaves arbitration to the clients.
+                if attempt + 1 == _SDO_TRIES:
+                    raise CanProtocolError(
+                        f"{self.model.module_label(joint)}: {what}: {exc}"
+                    ) from None
+                time.sleep(_SDO_RETRY_S)
+        raise AssertionError("unreachable")
 
-    def bring_up(self, period_s: float, following_error_rad: float,
-                 following_error_timeout_ms: int) -> None:
+    def bring_up(
+        self, period_s: float, following_error_rad: float, following_error_timeout_ms: int
+    ) -> None:
         """Configure and enable every drive of the attached model; raises CanProtocolError."""
         model = self.model
         if model is None:
@@ -177,16 +196,12 @@ class DriveBus:
         value, index = interpolation_period(period_s)
         window = round(following_error_rad * POSITION_UNITS_PER_RAD)
         for j in range(model.dof):
-            def write(ix: int, sub: int, data: bytes, what: str) -> None:
-                self._sdo(j, f"write {what}",
-                          lambda node: node.sdo.download(ix, sub, data))
-
-            write(MODES_OF_OPERATION, 0, struct.pack("<b", MODE_CSP), "mode 8 to 0x6060")
-            write(INTERPOLATION_TIME_PERIOD, 1, struct.pack("<B", value), "0x60C2:1")
-            write(INTERPOLATION_TIME_PERIOD, 2, struct.pack("<b", index), "0x60C2:2")
-            write(cia402.FOLLOWING_ERROR_WINDOW, 0, struct.pack("<I", window), "0x6065")
-            write(cia402.FOLLOWING_ERROR_TIMEOUT, 0, struct.pack("<H", following_error_timeout_ms),
-                  "0x6066")
+            self._download(j, MODES_OF_OPERATION, 0, struct.pack("<b", MODE_CSP))
+            self._download(j, INTERPOLATION_TIME_PERIOD, 1, struct.pack("<B", value))
+            self._download(j, INTERPOLATION_TIME_PERIOD, 2, struct.pack("<b", index))
+            self._download(j, cia402.FOLLOWING_ERROR_WINDOW, 0, struct.pack("<I", window))
+            timeout = struct.pack("<H", following_error_timeout_ms)
+            self._download(j, cia402.FOLLOWING_ERROR_TIMEOUT, 0, timeout)
             rated = self._upload(j, MOTOR_RATED_TORQUE, "<I")
             heartbeat_ms = self._upload(j, PRODUCER_HEARTBEAT_TIME, "<H") or DEFAULT_HEARTBEAT_MS
             with self._lock:
@@ -194,12 +209,21 @@ class DriveBus:
                 self._heartbeat_period_ns[j] = heartbeat_ms * 1_000_000
             self._nodes[model.node_ids[j]].nmt.state = "OPERATIONAL"
             self._enable(j)
-        log.info("drives of %s (%s) in Operation enabled, CSP, %g ms cycle", model.model_id,
-                 model.sequence, period_s * 1e3)
+        log.info(
+            "drives of %s (%s) in Operation enabled, CSP, %g ms cycle",
+            model.model_id,
+            model.sequence,
+            period_s * 1e3,
+        )
+
+    def _download(self, joint: int, index: int, sub: int, data: bytes, what: str = "") -> None:
+        what = what or f"write 0x{index:04X}:{sub} = {data.hex()}"
+        self._sdo(joint, what, lambda node: node.sdo.download(index, sub, data))
 
     def _upload(self, joint: int, index: int, fmt: str) -> int:
         data = self._sdo(joint, f"read 0x{index:04X}", lambda node: node.sdo.upload(index, 0))
-        return int(struct.unpack_from(fmt, data)[0])  # type: ignore[arg-type]
+        assert isinstance(data, bytes | bytearray)
+        return int(struct.unpack_from(fmt, data)[0])
 
     def _enable(self, joint: int) -> None:
         assert self.model is not None
@@ -209,8 +233,8 @@ class DriveBus:
             command = cia402.command_towards(state)
             if command is None:
                 return
-            self._sdo(joint, f"{command.name} in {state.label}", lambda node: node.sdo.download(
-                CONTROLWORD, 0, struct.pack("<H", int(command))))
+            word = struct.pack("<H", int(command))
+            self._download(joint, CONTROLWORD, 0, word, f"{command.name} in {state.label}")
         raise CanProtocolError(
             f"{self.model.module_label(joint)} did not reach Operation enabled "
             f"(stuck in {state.label})"
@@ -242,6 +266,7 @@ class DriveBus:
                 self._check_statusword(j, sw)
             else:
                 return
+            self._tpdo_ns[j] = time.monotonic_ns()
             seen = self._seen
             seen[j, which] = True
             if seen[self.expected].all():
@@ -259,8 +284,9 @@ class DriveBus:
             if joint in self._reported or self.model is None:
                 return
             self._reported.add(joint)
-            self.faults.append(DriveFault(joint, f"{self.model.module_label(joint)}: {reason}",
-                                          lost))
+            self.faults.append(
+                DriveFault(joint, f"{self.model.module_label(joint)}: {reason}", lost)
+            )
 
     def _check_statusword(self, j: int, sw: int) -> None:
         if j in self._reported:
@@ -294,14 +320,34 @@ class DriveBus:
         """Stop waiting for ``joint``'s TPDOs (its module is gone)."""
         self.expected[joint] = False
 
-    def check_heartbeats(self, now_ns: int) -> None:
-        """Queue a lost-module fault for every heartbeat silent beyond its timeout."""
-        silent = now_ns - self._heartbeat_ns
+    def rearm(self) -> None:
+        """Start the watchdogs afresh (call once the drives are up and streaming)."""
+        now = time.monotonic_ns()
+        self._heartbeat_ns[:] = now
+        self._tpdo_ns[:] = now
+
+    def check_watchdogs(self, now_ns: int, tpdo_timeout_ns: int, cycle_ns: int) -> None:
+        """Queue a lost-module fault for every node silent beyond its timeouts: heartbeat over
+        :data:`HEARTBEAT_TIMEOUT_FACTOR` periods, or no TPDO for ``tpdo_timeout_ns``.
+
+        Unplugging a module takes those behind it off the bus in the same instant, so when one
+        node is lost, every node whose TPDOs have been missing for over two cycles goes with
+        it: the faults then name the first module that is gone, whichever watchdog fired.
+        """
+        silent_hb = now_ns - self._heartbeat_ns
+        silent_pdo = now_ns - self._tpdo_ns
         limit = (self._heartbeat_period_ns * HEARTBEAT_TIMEOUT_FACTOR).astype(np.int64)
-        for j in np.flatnonzero((silent > limit) & self.expected):
-            self._fault(int(j), f"lost: no heartbeat for {silent[j] / 1e6:.0f} ms "
-                                f"(period {self._heartbeat_period_ns[j] / 1e6:.0f} ms; unplugged?)",
-                        lost=True)
+        lost = ((silent_hb > limit) | (silent_pdo > tpdo_timeout_ns)) & self.expected
+        if lost.any():
+            lost |= (silent_pdo > 2.5 * cycle_ns) & self.expected
+        for j in np.flatnonzero(lost):
+            self._fault(
+                int(j),
+                f"lost: no TPDO for {silent_pdo[j] / 1e6:.0f} ms, no heartbeat "
+                f"for {silent_hb[j] / 1e6:.0f} ms (period "
+                f"{self._heartbeat_period_ns[j] / 1e6:.0f} ms): unplugged?",
+                lost=True,
+            )
 
     def take_faults(self) -> list[DriveFault]:
         with self._lock:

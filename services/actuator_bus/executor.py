@@ -85,6 +85,8 @@ class ActuatorBus:
         self._models: queue.Queue[BusModel | None] = queue.Queue()
         self._worker = threading.Thread(target=self._work, daemon=True, name="bus-bringup")
         self.loop = CycleLoop(self.options.period_s, self._on_cycle)
+        # TPDOs silent for 10 cycles (at least 100 ms): the module is gone
+        self._tpdo_timeout_ns = round(max(10 * self.options.period_s, 0.1) * 1e9)
         self._publish()
 
     def start(self) -> ActuatorBus:
@@ -131,11 +133,18 @@ class ActuatorBus:
                     raise TrajectoryRefused(f"refused: in fault ({self.reason})")
                 if self.state != "idle":
                     raise TrajectoryRefused(f"refused: busy ({self.state}); stop first")
-                check_trajectory(self.model, trajectory, self.drives.feedback.position,
-                                 self.options.start_tolerance_rad)
-                self._start(TrajectoryMotion(trajectory))
-                self._set("executing", f"trajectory of {len(trajectory.points)} points, "
-                                       f"{self._motion.duration_s:.2f} s")  # type: ignore[union-attr]
+                check_trajectory(
+                    self.model,
+                    trajectory,
+                    self.drives.feedback.position,
+                    self.options.start_tolerance_rad,
+                )
+                motion = TrajectoryMotion(trajectory)
+                self._start(motion)
+                self._set(
+                    "executing",
+                    f"trajectory of {len(trajectory.points)} points, {motion.duration_s:.2f} s",
+                )
         except TrajectoryRefused as exc:
             with self._lock:
                 reason = str(exc) if str(exc).startswith("refused") else f"refused: {exc}"
@@ -152,9 +161,11 @@ class ActuatorBus:
                 self._stop_motion("stopping", why)
             elif self.state == "fault" and self.model is not None and self._motion_at_rest():
                 if self._lost_joints:
-                    self.reason = (f"{self.reason}; a stop cannot clear it: "
-                                   f"{self.model.module_label(min(self._lost_joints))} is gone, "
-                                   f"waiting for a new model")
+                    self.reason = (
+                        f"{self.reason}; a stop cannot clear it: "
+                        f"{self.model.module_label(min(self._lost_joints))} is gone, "
+                        f"waiting for a new model"
+                    )
                 else:
                     self._models.put(self.model)  # acknowledge: fault reset, enable again
         self._publish()
@@ -165,8 +176,11 @@ class ActuatorBus:
         self._motion_k0 = self._k + 1
 
     def _motion_at_rest(self) -> bool:
-        return self._motion is None or isinstance(self._motion, Hold) or self._motion.done(
-            (self._k - self._motion_k0) * self.options.period_s)
+        return (
+            self._motion is None
+            or isinstance(self._motion, Hold)
+            or self._motion.done((self._k - self._motion_k0) * self.options.period_s)
+        )
 
     def _stop_motion(self, state: str, reason: str) -> None:
         assert self.model is not None
@@ -181,7 +195,9 @@ class ActuatorBus:
         with self._lock:
             self._k = k
             if self._ready:
-                self.drives.check_heartbeats(time.monotonic_ns())
+                self.drives.check_watchdogs(
+                    time.monotonic_ns(), self._tpdo_timeout_ns, self.loop.period_ns
+                )
                 faults = self.drives.take_faults()
                 if faults:
                     self._on_faults(faults)
@@ -195,7 +211,8 @@ class ActuatorBus:
             enabled = self._enabled
         self.drives.send_cycle(targets, enabled)
         if self._published is None or (self.state, self.reason) != (
-            self._published.state, self._published.reason
+            self._published.state,
+            self._published.reason,
         ):
             self._publish()
 
@@ -210,7 +227,7 @@ class ActuatorBus:
             self._set("fault", f"{'; '.join(self._fault_reasons)}; the other joints are at rest")
 
     def _on_faults(self, faults: list[DriveFault]) -> None:
-        for fault in faults:
+        for fault in sorted(faults, key=lambda f: f.joint):
             self._enabled[fault.joint] = False
             if fault.lost:
                 self._lost_joints.add(fault.joint)
@@ -226,14 +243,22 @@ class ActuatorBus:
         # The hot path: JSON by hand, not Message.to_json (its JSON-Schema check costs ~0.6 ms,
         # more than a 500 Hz cycle allows). The shape was validated once in _bring_up.
         live = self.drives.expected
-        if live.all():
-            names, sel = self._names, slice(None)
-        else:
+        sel: slice | np.ndarray = slice(None)
+        names = self._names
+        if not live.all():
             names, sel = tuple(n for n, e in zip(self._names, live, strict=True) if e), live
-        self._publish_joint_state(json.dumps({
-            "stamp_ns": fb.stamp_ns, "name": names, "position": fb.position[sel].tolist(),
-            "velocity": fb.velocity[sel].tolist(), "effort": fb.effort[sel].tolist(),
-        }, separators=(",", ":")).encode())
+        self._publish_joint_state(
+            json.dumps(
+                {
+                    "stamp_ns": fb.stamp_ns,
+                    "name": names,
+                    "position": fb.position[sel].tolist(),
+                    "velocity": fb.velocity[sel].tolist(),
+                    "effort": fb.effort[sel].tolist(),
+                },
+                separators=(",", ":"),
+            ).encode()
+        )
 
     # -- bring-up (worker thread) -------------------------------------------------------------
     def _work(self) -> None:
@@ -274,6 +299,7 @@ class ActuatorBus:
             self._enabled = np.ones(model.dof, dtype=bool)
             self._lost_joints, self._fault_reasons = set(), []
             self.drives.attach(model)
+            self._set(self.state, f"bringing up the drives of {model.sequence}")
         self._publish()
         o = self.options
         self.drives.bring_up(o.period_s, o.following_error_rad, o.following_error_timeout_ms)
@@ -284,13 +310,16 @@ class ActuatorBus:
                 raise MoirsError(f"no TPDO feedback from the drives of {model.model_id}")
             time.sleep(o.period_s / 2)
         fb = self.drives.feedback
-        JointState(fb.stamp_ns, model.joint_names, tuple(fb.position), tuple(fb.velocity),
-                   tuple(fb.effort)).to_json()  # the shape check the hot path skips
+        JointState(
+            fb.stamp_ns, model.joint_names, tuple(fb.position), tuple(fb.velocity), tuple(fb.effort)
+        ).to_json()  # the shape check the hot path skips
         with self._lock:
             self.drives.take_faults()  # what happened before Operation enabled is history
+            self.drives.rearm()
             self._start(Hold(fb.position.copy()))
             self._setpoint = None
             self._ready = True
-            self._set("idle", f"ready: {model.dof} drives of {model.sequence} in CSP at "
-                              f"{o.cycle_hz:g} Hz")
+            self._set(
+                "idle", f"ready: {model.dof} drives of {model.sequence} in CSP at {o.cycle_hz:g} Hz"
+            )
         self._publish()

@@ -95,8 +95,8 @@ def bus_model(
     seq = parse_sequence(sequence) if isinstance(sequence, str) else sequence
     cat = catalogue or default_catalogue()
     n = len(seq.units)
-    names = tuple(info.joint_names) if info is not None else tuple(
-        f"joint_{i + 1}" for i in range(n)
+    names = (
+        tuple(info.joint_names) if info is not None else tuple(f"joint_{i + 1}" for i in range(n))
     )
     if len(names) != n:
         raise MoirsError(f"model {model_id}: {len(names)} joint names for {n} modules")
@@ -104,22 +104,30 @@ def bus_model(
     for i, unit in enumerate(seq.units):
         act = cat.actuators[unit.kind]
         given = dict(info.limits[i]) if info is not None and info.limits else {}
-        limits.append(JointLimits(
-            lower_rad=float(given.get("lower", -act.position_limit_rad)),
-            upper_rad=float(given.get("upper", act.position_limit_rad)),
-            velocity_rad_s=float(given.get("velocity", act.velocity_limit_rad_s)),
-            effort_nm=float(given.get("effort", act.peak_torque_nm)),
-            acceleration_rad_s2=float(given.get("acceleration", DEFAULT_ACCELERATION_RAD_S2)),
-            jerk_rad_s3=float(given.get("jerk", DEFAULT_JERK_RAD_S3)),
-        ))
-    return BusModel(model_id, format_sequence(seq), names, tuple(range(1, n + 1)),
-                    tuple(u.kind for u in seq.units), tuple(limits))
+        limits.append(
+            JointLimits(
+                lower_rad=float(given.get("lower", -act.position_limit_rad)),
+                upper_rad=float(given.get("upper", act.position_limit_rad)),
+                velocity_rad_s=float(given.get("velocity", act.velocity_limit_rad_s)),
+                effort_nm=float(given.get("effort", act.peak_torque_nm)),
+                acceleration_rad_s2=float(given.get("acceleration", DEFAULT_ACCELERATION_RAD_S2)),
+                jerk_rad_s3=float(given.get("jerk", DEFAULT_JERK_RAD_S3)),
+            )
+        )
+    return BusModel(
+        model_id,
+        format_sequence(seq),
+        names,
+        tuple(range(1, n + 1)),
+        tuple(u.kind for u in seq.units),
+        tuple(limits),
+    )
 
 
 def check_trajectory(
     model: BusModel,
     trajectory: Trajectory,
-    q_measured: Sequence[float],
+    q_measured: Sequence[float] | Array,
     start_tolerance_rad: float = DEFAULT_START_TOLERANCE_RAD,
 ) -> None:
     """Raise :class:`TrajectoryRefused` naming the first reason not to execute ``trajectory``."""
@@ -137,8 +145,10 @@ def check_trajectory(
         for j, lim in enumerate(model.limits):
             q, v = point.q[j], point.v[j]
             if not (math.isfinite(q) and math.isfinite(v) and math.isfinite(point.a[j])):
-                raise TrajectoryRefused(f"point {k} ({point.t} s): {model.joint_names[j]} is "
-                                        f"not finite (q={q}, v={v}, a={point.a[j]})")
+                raise TrajectoryRefused(
+                    f"point {k} ({point.t} s): {model.joint_names[j]} is "
+                    f"not finite (q={q}, v={v}, a={point.a[j]})"
+                )
             if not lim.lower_rad - _LIMIT_SLACK <= q <= lim.upper_rad + _LIMIT_SLACK:
                 raise TrajectoryRefused(
                     f"point {k} ({point.t} s): {model.joint_names[j]} q={q:.4f} rad is outside "
@@ -172,7 +182,7 @@ class Motion:
 
 
 class Hold(Motion):
-    def __init__(self, q: Sequence[float]) -> None:
+    def __init__(self, q: Sequence[float] | Array) -> None:
         self.q = np.array(q, dtype=float)
         self._zero = np.zeros_like(self.q)
 
@@ -233,8 +243,9 @@ class StopMotion(Motion):
         ]
         inp.target_velocity = [0.0] * n
         inp.target_acceleration = [0.0] * n
-        inp.max_velocity = [max(lim.velocity_rad_s, abs(float(x)))
-                            for lim, x in zip(limits, v, strict=True)]
+        inp.max_velocity = [
+            max(lim.velocity_rad_s, abs(float(x))) for lim, x in zip(limits, v, strict=True)
+        ]
         inp.max_acceleration = [lim.acceleration_rad_s2 for lim in limits]
         inp.max_jerk = [lim.jerk_rad_s3 for lim in limits]
         self.trajectory = ruckig.Trajectory(n)

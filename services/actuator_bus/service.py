@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import threading
 
+import can
 import zenoh
 
 from common import keys
@@ -29,21 +30,33 @@ SERVICE_NAME = "actuator_bus"
 class BusService:
     """Wires an :class:`ActuatorBus` to the keys of ``service``'s robot."""
 
-    def __init__(self, service: Service, bus: ActuatorBus | None = None, *,
-                 can_bus: object = None, options: BusOptions | None = None) -> None:
+    def __init__(
+        self,
+        service: Service,
+        *,
+        can_bus: can.BusABC,
+        options: BusOptions | None = None,
+    ) -> None:
         self.service = service
         robot = service.robot
-        self._joint_states = service.track(service.session.declare_publisher(
-            keys.bus_joint_states(robot), encoding=zenoh.Encoding(JSON_ENCODING),
-            express=True, congestion_control=zenoh.CongestionControl.DROP))
-        self._status = service.latest(keys.bus_status(robot), empty_kind="no_model",
-                                      empty_message="the actuator bus has not started")
+        self._joint_states = service.track(
+            service.session.declare_publisher(
+                keys.bus_joint_states(robot),
+                encoding=zenoh.Encoding(JSON_ENCODING),
+                express=True,
+                congestion_control=zenoh.CongestionControl.DROP,
+            )
+        )
+        self._status = service.latest(
+            keys.bus_status(robot),
+            empty_kind="no_model",
+            empty_message="the actuator bus has not started",
+        )
         self._status_key = keys.bus_status(robot)
         self._info: ModelInfo | None = None
         self._sequences: dict[str, str] = {}  # model id -> sequence, from discovery
         self._lock = threading.Lock()
-        self.bus = bus or ActuatorBus(can_bus, self._put_status,  # type: ignore[arg-type]
-                                      self._joint_states.put, options)
+        self.bus = ActuatorBus(can_bus, self._put_status, self._joint_states.put, options)
         service.subscribe(keys.model_info(robot), self._on_info, ModelInfo)
         service.subscribe(keys.discovery_sequence(robot), self._on_sequence, Sequence)
         service.subscribe(keys.bus_trajectory(robot), self._on_trajectory, Trajectory)
@@ -88,8 +101,10 @@ class BusService:
             self._info = message
             sequence = message.sequence or self._sequences.get(message.model_id)
         if not sequence:
-            self.service.log.warning("model/info %s has no sequence and discovery has not "
-                                     "named it yet; waiting", message.model_id)
+            self.service.log.warning(
+                "model/info %s has no sequence and discovery has not named it yet; waiting",
+                message.model_id,
+            )
             return
         self.bus.on_model(bus_model(message.model_id, sequence, message))
 
@@ -117,21 +132,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_can_arguments(parser)
     defaults = BusOptions()
     group = parser.add_argument_group("actuator bus")
-    group.add_argument("--cycle-hz", type=_positive, default=defaults.cycle_hz, metavar="HZ",
-                       help=f"SYNC and RPDO rate (default: {defaults.cycle_hz:g})")
-    group.add_argument("--start-tolerance-rad", type=_positive,
-                       default=DEFAULT_START_TOLERANCE_RAD, metavar="RAD",
-                       help="refuse a trajectory that starts farther than this from the "
-                            f"measured position (default: {DEFAULT_START_TOLERANCE_RAD})")
-    group.add_argument("--following-error-rad", type=_positive,
-                       default=defaults.following_error_rad, metavar="RAD",
-                       help="following-error window written to 0x6065 "
-                            f"(default: {defaults.following_error_rad})")
+    group.add_argument(
+        "--cycle-hz",
+        type=_positive,
+        default=defaults.cycle_hz,
+        metavar="HZ",
+        help=f"SYNC and RPDO rate (default: {defaults.cycle_hz:g})",
+    )
+    group.add_argument(
+        "--start-tolerance-rad",
+        type=_positive,
+        default=DEFAULT_START_TOLERANCE_RAD,
+        metavar="RAD",
+        help="refuse a trajectory that starts farther than this from the "
+        f"measured position (default: {DEFAULT_START_TOLERANCE_RAD})",
+    )
+    group.add_argument(
+        "--following-error-rad",
+        type=_positive,
+        default=defaults.following_error_rad,
+        metavar="RAD",
+        help=f"following-error window written to 0x6065 (default: {defaults.following_error_rad})",
+    )
 
 
 def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
-    options = BusOptions(cycle_hz=args.cycle_hz, start_tolerance_rad=args.start_tolerance_rad,
-                         following_error_rad=args.following_error_rad)
+    options = BusOptions(
+        cycle_hz=args.cycle_hz,
+        start_tolerance_rad=args.start_tolerance_rad,
+        following_error_rad=args.following_error_rad,
+    )
     with zenoh.open(conf) as session, Service(session, args.robot, SERVICE_NAME) as svc:
         can_bus = open_can_bus(args, session)
         bus_service = BusService(svc, can_bus=can_bus, options=options).start()

@@ -27,10 +27,12 @@ _RING = 1 << 16
 
 
 class CycleStats:
-    """Lateness of the last cycles (ns), cycles run and cycles missed."""
+    """Per cycle (last 65,536): lateness of the call and of its return (ns, vs the deadline);
+    cycles run, cycles missed."""
 
     def __init__(self) -> None:
         self.lateness_ns = np.zeros(_RING, dtype=np.int64)
+        self.finish_ns = np.zeros(_RING, dtype=np.int64)
         self.cycles = 0
         self.missed = 0
         self.busy_ns = 0  # time spent inside on_cycle
@@ -42,12 +44,18 @@ class CycleStats:
         n = min(self.cycles, _RING)
         return self.lateness_ns[:n] / 1e3
 
+    def finish_us(self) -> np.ndarray:
+        """When each cycle's frames (RPDOs, then the SYNC) were all handed to the bus."""
+        n = min(self.cycles, _RING)
+        return self.finish_ns[:n] / 1e3
+
 
 class CycleLoop:
     """Calls ``on_cycle(k)`` every ``period_s`` on its own thread until :meth:`stop`."""
 
-    def __init__(self, period_s: float, on_cycle: Callable[[int], None], *,
-                 name: str = "bus-cycle") -> None:
+    def __init__(
+        self, period_s: float, on_cycle: Callable[[int], None], *, name: str = "bus-cycle"
+    ) -> None:
         if not period_s > 0:
             raise ValueError(f"cycle period must be > 0 s, got {period_s!r}")
         self.period_ns = round(period_s * 1e9)
@@ -85,12 +93,15 @@ class CycleLoop:
                 k += skipped
                 deadline += skipped * period
                 late -= skipped * period
-            stats.lateness_ns[stats.cycles % _RING] = late
-            stats.cycles += 1
+            slot = stats.cycles % _RING
+            stats.lateness_ns[slot] = late
             try:
                 self.on_cycle(k)
             except Exception:  # the loop must outlive a bad cycle
                 log.exception("cycle %d failed", k)
-            stats.busy_ns += clock() - now
+            done = clock()
+            stats.finish_ns[slot] = done - deadline
+            stats.cycles += 1
+            stats.busy_ns += done - now
             k += 1
             deadline += period

@@ -118,8 +118,12 @@ class Modelgen:
             self._pending = sequence_text
             self._wake.notify()
 
-    def on_sequence(self, message: Sequence, _sample: zenoh.Sample) -> None:
-        self.submit(message.sequence)
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            # Discovery deletes the sequence when the chain is empty: there is no arm.
+            self.submit("")
+            return
+        self.submit(Sequence.from_json(sample.payload.to_bytes()).sequence)
 
     def _run(self) -> None:
         while not self.svc.stop_event.is_set():
@@ -131,7 +135,9 @@ class Modelgen:
 
     def _build_and_publish(self, text: str) -> None:
         if not text.strip():
-            self.svc.log.warning("empty chain: keeping no model until a module is plugged")
+            self.current = None
+            if self.latest.clear():
+                self.svc.log.warning("chain is empty: model withdrawn until a module is plugged")
             return
         wanted = model_id(parse_sequence(text))
         model = self.cache.get(wanted)
@@ -166,7 +172,7 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
     with zenoh.open(conf) as session, Service(session, args.robot, "modelgen") as svc:
         gen = Modelgen(svc)
         gen.start()
-        svc.subscribe(keys.discovery_sequence(args.robot), gen.on_sequence, Sequence)
+        svc.subscribe(keys.discovery_sequence(args.robot), gen.on_sample)
         if args.sequence:
             gen.submit(args.sequence)
         else:

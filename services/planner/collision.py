@@ -12,14 +12,15 @@ long geometry against the exact obstacle shapes), then coal computes exact dista
 order of those bounds for the pairs whose bound is small (``REFINE_BELOW_M``): the
 clearance is exact where it matters (near contact) and a cheap lower bound elsewhere.
 
-Motions are checked by conservative advancement along the straight joint-space segment.
-``reach_m[j]`` bounds the distance from joint j's axis to any point it moves, so a joint
-step ``dq`` moves no point of the arm, relative to any other part or to the scene, more than
-``sum(|dq| * reach_m)``. From a state with clearance ``c`` the check steps that far by
-``max(c, resolution_m)``. So every checked state has a positive clearance and no point moves
-more than ``resolution_m`` between checks where the clearance is small: along the whole
-motion, the true distance stays above ``padding - resolution_m`` (zero or more at the
-defaults). Far from obstacles the steps are long, so a free motion costs a few checks.
+Motions are checked by certified bisection. ``reach_m[j]`` bounds the distance from joint
+j's axis to any point it moves, so a joint step ``dq`` moves no point of the arm, relative
+to any other part or to the scene, more than ``x = sum(|dq| * reach_m)``. Parametrize the
+motion by that bound; between two checked states with margins ``c0, c1 > 0`` and ``x1 - x0
+<= c0 + c1`` no pair can have closed its gap, so the interval is free; longer intervals are
+halved, down to ``step_m`` (``resolution_m``, capped by the paddings). Hence along the whole
+motion the true distance stays above ``padding - step_m / 2``, and far from obstacles a
+motion costs a few states. States are evaluated in vectorized batches (numpy FK of
+:func:`common.dynamics.batch_joint_placements`), one batch per bisection level.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from common.dynamics import batch_joint_placements
 from common.messages import Scene
 from common.scene import obstacle_geometry
 from services.planner.model import PlanningModel
@@ -41,6 +43,8 @@ __all__ = ["REFINE_BELOW_M", "CollisionChecker", "CollisionOptions"]
 
 #: clearances below this are computed exactly with coal; above it, numpy's bound is used
 REFINE_BELOW_M = 0.01
+#: first sampling of a motion: one state per this much displacement bound, metres
+COARSE_STEP_M = 0.04
 _Array = NDArray[np.float64]
 
 
@@ -248,45 +252,60 @@ class CollisionChecker:
         return out
 
     # -- states ---------------------------------------------------------------------------
-    def _lower_bounds(self, q: _Array) -> _Array:
-        """Lower bounds of every checked pair's margin (distance minus padding), metres."""
-        pin.forwardKinematics(self.model, self.data, q)
-        oMi = np.array([m.homogeneous for m in self.data.oMi])
-        gH = np.take(oMi, self._gj, axis=0)
-        gc = np.einsum("sij,sj->si", gH[:, :3, :3], self._gc) + gH[:, :3, 3]
-        gap = np.take(gc, self._self_pairs[:, 0], axis=0) - np.take(gc, self._self_pairs[:, 1], axis=0)
-        self_lb = np.sqrt(np.einsum("ij,ij->i", gap, gap)) - self._self_radii
+    def _bounds(self, rot: _Array, pos: _Array) -> _Array:
+        """Lower bounds (N, pairs) of every checked pair's margin (distance minus padding),
+        from the joint placements ``rot`` (N, njoints, 3, 3) and ``pos`` (N, njoints, 3)."""
+        gc = np.einsum("ngab,gb->nga", rot[:, self._gj], self._gc) + pos[:, self._gj]
+        gap = gc[:, self._self_pairs[:, 0]] - gc[:, self._self_pairs[:, 1]]
+        self_lb = np.sqrt(np.einsum("npi,npi->np", gap, gap)) - self._self_radii
+        self_lb -= self.options.self_padding_m
         if not self._obstacle_order:
-            return self_lb - self.options.self_padding_m
-        sH = np.take(oMi, self._sj, axis=0)
-        centres = np.einsum("sij,sj->si", sH[:, :3, :3], self._sc) + sH[:, :3, 3]
+            return self_lb
+        centres = np.einsum("nsab,sb->nsa", rot[:, self._sj], self._sc) + pos[:, self._sj]
         parts = []
         for kind, arrays in enumerate(self._shape_arrays):
             if arrays is None:
                 continue
-            rot, trans, size = arrays
-            # Sphere centres in each obstacle's frame: (obstacles, spheres, 3).
-            local = np.matmul(centres[None, :, :] - trans[:, None, :], rot)
+            o_rot, o_trans, size = arrays
+            # Sphere centres in each obstacle's frame: (N, obstacles, spheres, 3).
+            local = np.matmul(centres[:, None, :, :] - o_trans[None, :, None, :], o_rot[None])
             if kind == 0:
-                outside = np.maximum(np.abs(local) - size[:, None, :], 0.0)
-                dist = np.sqrt(np.einsum("osi,osi->os", outside, outside))
+                outside = np.maximum(np.abs(local) - size[None, :, None, :], 0.0)
+                dist = np.sqrt(np.einsum("nosi,nosi->nos", outside, outside))
             elif kind == 1:
-                radial = np.sqrt(np.einsum("osi,osi->os", local[..., :2], local[..., :2]))
-                radial = np.maximum(radial - size[:, None, 0], 0.0)
-                axial = np.maximum(np.abs(local[..., 2]) - size[:, None, 1], 0.0)
+                radial = np.sqrt(np.einsum("nosi,nosi->nos", local[..., :2], local[..., :2]))
+                radial = np.maximum(radial - size[None, :, None, 0], 0.0)
+                axial = np.maximum(np.abs(local[..., 2]) - size[None, :, None, 1], 0.0)
                 dist = np.hypot(radial, axial)
             else:
-                dist = np.sqrt(np.einsum("osi,osi->os", local, local)) - size[:, None, 0]
+                dist = np.sqrt(np.einsum("nosi,nosi->nos", local, local)) - size[None, :, None, 0]
             parts.append(dist)
-        per_sphere = np.concatenate(parts, axis=0).T - self._sr[:, None]
-        obstacle_lb = np.minimum.reduceat(per_sphere, self._sphere_start, axis=0)
-        return np.concatenate(
-            [self_lb - self.options.self_padding_m, obstacle_lb.ravel() - self.options.padding_m]
-        )
+        per_sphere = np.concatenate(parts, axis=1).transpose(0, 2, 1) - self._sr[None, :, None]
+        obstacle_lb = np.minimum.reduceat(per_sphere, self._sphere_start, axis=1)
+        obstacle_lb -= self.options.padding_m
+        return np.concatenate([self_lb, obstacle_lb.reshape(len(rot), -1)], axis=1)
+
+    def _lower_bounds(self, q: _Array) -> _Array:
+        """Margin lower bounds at one state (pinocchio's FK: cheaper than the batch for one)."""
+        pin.forwardKinematics(self.model, self.data, q)
+        oMi = np.array([m.homogeneous for m in self.data.oMi])
+        return self._bounds(oMi[None, :, :3, :3], oMi[None, :, :3, 3])[0]
 
     def _exact_margin(self, k: int) -> float:
         d = pin.computeDistance(self.geom, self.gdata, int(self._margin_pair[k])).min_distance
         return float(d) - float(self._margin_padding[k])
+
+    def _refine(self, q: _Array, bounds: _Array, exact_below_m: float) -> float:
+        """Replace small bounds by coal's exact margins (FK at ``q``); the clearance."""
+        close = np.flatnonzero(bounds < exact_below_m)
+        if close.size:
+            pin.forwardKinematics(self.model, self.data, q)
+            pin.updateGeometryPlacements(self.model, self.data, self.geom, self.gdata)
+            for k in close[np.argsort(bounds[close])]:
+                bounds[k] = self._exact_margin(int(k))
+                if bounds[k] <= 0.0:
+                    return float(bounds[k])
+        return float(bounds.min()) if bounds.size else math.inf
 
     def clearance(self, q: ArrayLike, *, exact_below_m: float = REFINE_BELOW_M) -> float:
         """A lower bound of the clearance at ``q``: the smallest pair distance minus padding.
@@ -295,15 +314,18 @@ class CollisionChecker:
         sign is always right): pairs whose numpy bound is under that get coal's exact
         distance, the others keep their bound. Positive means collision-free.
         """
-        bounds = self._lower_bounds(np.asarray(q, dtype=float))
-        close = np.flatnonzero(bounds < exact_below_m)
-        if close.size:
-            pin.updateGeometryPlacements(self.model, self.data, self.geom, self.gdata)
-            for k in close[np.argsort(bounds[close])]:
-                bounds[k] = self._exact_margin(int(k))
-                if bounds[k] <= 0.0:
-                    return float(bounds[k])
-        return float(bounds.min()) if bounds.size else math.inf
+        qa = np.asarray(q, dtype=float)
+        return self._refine(qa, self._lower_bounds(qa), exact_below_m)
+
+    def clearances(self, qs: ArrayLike) -> _Array:
+        """:meth:`clearance` of many states (N, nq) at once: one vectorized bound pass."""
+        q = np.asarray(qs, dtype=float).reshape(-1, self.model.nq)
+        rot, pos = batch_joint_placements(self.model, q)
+        bounds = self._bounds(rot, pos)
+        out = bounds.min(axis=1) if bounds.shape[1] else np.full(len(q), math.inf)
+        for i in np.flatnonzero(out < REFINE_BELOW_M):
+            out[i] = self._refine(q[i], bounds[i], REFINE_BELOW_M)
+        return out
 
     def is_valid(self, q: ArrayLike) -> bool:
         """Within the joint limits and collision-free (with padding)."""
@@ -330,32 +352,49 @@ class CollisionChecker:
         """Bound on how far any point of the arm moves for a joint step ``dq``, metres."""
         return float(np.abs(np.asarray(dq, dtype=float)) @ self.reach_m)
 
-    def motion_valid(self, q1: ArrayLike, q2: ArrayLike, *, check_start: bool = True) -> bool:
-        """Whether the straight joint-space motion q1 -> q2 is valid throughout."""
-        a, b = np.asarray(q1, dtype=float), np.asarray(q2, dtype=float)
-        limits = self.pm.limits
-        if not (limits.within(a) and limits.within(b)):
-            return False  # the box of limits is convex: the segment stays inside
-        if self.clearance(b) <= 0.0:
-            return False
-        length = self.displacement_bound(b - a)
-        s = 0.0
-        if not check_start:
-            # The caller vouches for q1; take the first step from the resolution alone.
-            s = self.options.step_m / length if length > 0 else 1.0
-        step_m = self.options.step_m
-        while s < 1.0:
-            c = self.clearance(a + s * (b - a))
-            if c <= 0.0:
-                return False
-            s += max(c, step_m) / length if length > 0 else 1.0
-        return True
+    def polyline_valid(self, vertices: ArrayLike) -> bool:
+        """Whether the joint-space polyline through ``vertices`` is collision-free throughout.
 
-    def path_valid(self, waypoints: ArrayLike) -> bool:
-        points = np.asarray(waypoints, dtype=float)
-        if not self.is_valid(points[0]):
-            return False
-        return all(
-            self.motion_valid(points[i], points[i + 1], check_start=False)
-            for i in range(len(points) - 1)
+        Certified bisection: the polyline is parametrized by ``x``, the bound on how far any
+        point of the arm has moved; states are checked in batches. An interval between two
+        checked states with margins ``c0, c1 > 0`` is free if ``c0 + c1 >= length`` (no
+        point can close both gaps), or if it is at most ``step_m`` long (then the distance
+        dips at most ``step_m / 2`` below the padding). Others are halved.
+        """
+        points = np.asarray(vertices, dtype=float)
+        limits = self.pm.limits
+        if not all(limits.within(p) for p in points):
+            return False  # the box of limits is convex: the polyline stays inside
+        travelled = np.concatenate(
+            [[0.0], np.cumsum(np.abs(np.diff(points, axis=0)) @ self.reach_m)]
         )
+        length = float(travelled[-1])
+        if length <= 0.0:
+            return bool(self.clearances(points[:1])[0] > 0.0)
+
+        def states(x: _Array) -> _Array:
+            return np.stack(
+                [np.interp(x, travelled, points[:, j]) for j in range(points.shape[1])], axis=1
+            )
+
+        step_m = self.options.step_m
+        xs = np.linspace(0.0, length, max(2, math.ceil(length / COARSE_STEP_M) + 1))
+        c = self.clearances(states(xs))
+        if np.any(c <= 0.0):
+            return False
+        lo, hi, c_lo, c_hi = xs[:-1], xs[1:], c[:-1], c[1:]
+        while True:
+            open_ = (c_lo + c_hi < hi - lo) & (hi - lo > step_m)
+            if not np.any(open_):
+                return True
+            lo, hi, c_lo, c_hi = lo[open_], hi[open_], c_lo[open_], c_hi[open_]
+            mid = (lo + hi) / 2
+            c_mid = self.clearances(states(mid))
+            if np.any(c_mid <= 0.0):
+                return False
+            lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
+            c_lo, c_hi = np.concatenate([c_lo, c_mid]), np.concatenate([c_mid, c_hi])
+
+    def motion_valid(self, q1: ArrayLike, q2: ArrayLike) -> bool:
+        """Whether the straight joint-space motion q1 -> q2 is valid throughout."""
+        return self.polyline_valid(np.array([q1, q2], dtype=float))

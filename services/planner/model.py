@@ -5,8 +5,9 @@ under the model id that ``model/info`` names. :func:`model_from_sequence` is the
 for tests and benchmarks.
 
 Joint limits: position, velocity (from the rated rpm) and effort (peak torque) come from the
-URDF; acceleration and jerk from :mod:`common.limits` when it is there, else from the
-documented defaults ``ACCELERATION_PER_S`` and ``JERK_PER_S2`` times the velocity limit.
+URDF; acceleration and jerk from modelgen's limits file (``model/limits``) when given, else
+from :mod:`common.limits`' defaults (full speed in 0.5 s, full acceleration in 0.2 s).
+Self-collision skips the SRDF's disabled pairs.
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from common.exceptions import MessageError
+from common.limits import ACCELERATION_TIME_S, JERK_TIME_S, limits_from_yaml
+from common.robot import build_robot
 from common.sequence import Sequence, model_id, parse_sequence
+from common.srdf import build_srdf
 from common.urdf import sequence_to_urdf
 
 __all__ = [
-    "ACCELERATION_PER_S",
-    "JERK_PER_S2",
     "JointLimits",
     "PlanningModel",
     "invariant_pairs",
@@ -34,10 +36,6 @@ __all__ = [
 ]
 
 TOOL_FRAME = "tool"
-#: default acceleration limit, rad/s², as a multiple of the velocity limit (reach it in 0.5 s)
-ACCELERATION_PER_S = 2.0
-#: default jerk limit, rad/s³, as a multiple of the velocity limit (full acceleration in 0.2 s)
-JERK_PER_S2 = 10.0
 
 LinkPair = tuple[str, str]
 
@@ -67,6 +65,7 @@ class PlanningModel:
 
     model_id: str
     urdf: str
+    srdf: str | None
     model: pin.Model
     collision_model: pin.GeometryModel
     disabled_pairs: frozenset[LinkPair]
@@ -146,20 +145,32 @@ def invariant_pairs(
     return frozenset(pair for pair, ok in verdict.items() if ok)
 
 
-def _common_limits(model: pin.Model) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _dynamic_limits(
+    model: pin.Model, joint_names: tuple[str, ...], limits_yaml: str | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Acceleration and jerk limits: modelgen's limits file, else :mod:`common.limits`' rule."""
     velocity = np.array(model.velocityLimit, dtype=float)
-    try:  # issue 3's complete model; optional until it lands
-        from common import limits as common_limits  # type: ignore[attr-defined]
-
-        accel = np.asarray(common_limits.acceleration_limits(velocity), dtype=float)
-        jerk = np.asarray(common_limits.jerk_limits(velocity), dtype=float)
-    except (ImportError, AttributeError):
-        accel, jerk = ACCELERATION_PER_S * velocity, JERK_PER_S2 * velocity
+    if limits_yaml is None:
+        accel = velocity / ACCELERATION_TIME_S
+        return accel, accel / JERK_TIME_S
+    arm = limits_from_yaml(limits_yaml)
+    by_name = {j.name: j for j in arm.joints}
+    missing = [n for n in joint_names if n not in by_name]
+    if missing:
+        raise MessageError(f"limits file of model {arm.model_id!r} lacks joints {missing}")
+    accel = np.array([by_name[n].acceleration_rad_s2 for n in joint_names])
+    jerk = np.array([by_name[n].jerk_rad_s3 for n in joint_names])
     return accel, jerk
 
 
-def load_model(urdf: str, model_id_: str, srdf: str | None = None) -> PlanningModel:
-    """A planning model from URDF text; ``srdf`` gives the disabled collision pairs."""
+def load_model(
+    urdf: str, model_id_: str, srdf: str | None = None, limits_yaml: str | None = None
+) -> PlanningModel:
+    """A planning model from URDF text.
+
+    ``srdf`` gives the disabled collision pairs (else :func:`invariant_pairs`);
+    ``limits_yaml`` (modelgen's ``model/limits``) the acceleration and jerk limits.
+    """
     try:
         model = pin.buildModelFromXML(urdf)
         collision = pin.buildGeomFromUrdfString(model, urdf, pin.GeometryType.COLLISION)
@@ -172,7 +183,8 @@ def load_model(urdf: str, model_id_: str, srdf: str | None = None) -> PlanningMo
     disabled = (
         srdf_disabled_pairs(srdf) if srdf is not None else invariant_pairs(model, collision)
     )
-    accel, jerk = _common_limits(model)
+    joint_names = tuple(str(n) for n in list(model.names)[1:])
+    accel, jerk = _dynamic_limits(model, joint_names, limits_yaml)
     limits = JointLimits(
         lower_rad=np.array(model.lowerPositionLimit, dtype=float),
         upper_rad=np.array(model.upperPositionLimit, dtype=float),
@@ -184,16 +196,18 @@ def load_model(urdf: str, model_id_: str, srdf: str | None = None) -> PlanningMo
     return PlanningModel(
         model_id=model_id_,
         urdf=urdf,
+        srdf=srdf,
         model=model,
         collision_model=collision,
         disabled_pairs=disabled,
         limits=limits,
-        joint_names=tuple(str(n) for n in list(model.names)[1:]),
+        joint_names=joint_names,
         tool_frame_id=int(model.getFrameId(TOOL_FRAME)),
     )
 
 
-def model_from_sequence(sequence: str | Sequence, srdf: str | None = None) -> PlanningModel:
-    """The planning model of a sequence, as if modelgen had published its URDF."""
+def model_from_sequence(sequence: str | Sequence) -> PlanningModel:
+    """The planning model of a sequence, with the URDF and SRDF that modelgen publishes."""
     seq = parse_sequence(sequence) if isinstance(sequence, str) else sequence
+    srdf, _ = build_srdf(build_robot(seq))
     return load_model(sequence_to_urdf(seq), model_id(seq), srdf)

@@ -34,7 +34,7 @@ class PlanOptions:
     """Everything a request may tune; see ``docs/planner.md`` for the JSON names."""
 
     planner: str = "RRTConnect"
-    timeout_s: float = 1.0
+    timeout_s: float = 5.0
     seed: int = 0
     payload_kg: float = 0.0
     dt_s: float = 0.01
@@ -83,7 +83,7 @@ def options_from_request(request: PlanRequest) -> PlanOptions:
     )
     return PlanOptions(
         planner=planner,
-        timeout_s=_number(raw, "timeout", 1.0, 1e-3, 60.0),
+        timeout_s=_number(raw, "timeout", 5.0, 1e-3, 60.0),
         seed=seed,
         payload_kg=float(request.payload or 0.0),
         dt_s=_number(raw, "dt", 0.01, 1e-3, 0.5),
@@ -158,7 +158,7 @@ def plan_motion(
         first_guess = start if ik_seed is None else _joints(ik_seed, pm, "seed")
         q_goal = solve_ik(pm, goal, first_guess, seed=options.seed, checker=checker)
     else:
-        q_goal = goal
+        q_goal = _joints(goal, pm, "goal joints")
         if not checker.is_valid(q_goal):
             raise PlanningError(
                 "goal_in_collision",

@@ -2,7 +2,7 @@
 
 The state space is a ``RealVectorStateSpace`` bounded by the joint limits; a state is valid
 when :meth:`CollisionChecker.is_valid` says so, and a motion when
-:meth:`CollisionChecker.motion_valid` does (conservative advancement, not OMPL's fixed-step
+:meth:`CollisionChecker.motion_valid` does (certified bisection, not OMPL's fixed-step
 discrete check). Before OMPL runs, the straight segment from start to goal is tried: in an
 uncluttered cell most queries end there.
 
@@ -34,6 +34,11 @@ _Array = NDArray[np.float64]
 #: planners selectable by name (OMPL's class names); RRTConnect is the default
 PLANNERS = ("RRTConnect", "RRT", "RRTstar", "PRM", "KPIECE1", "BKPIECE1", "LBKPIECE1", "BITstar")
 
+#: longest tree edge, rad. OMPL's default (a fifth of the space's diagonal, ~2 rad for 3
+#: joints of +-170°) makes edges that mostly fail their motion check after a long walk;
+#: 0.75 rad halved the planning time in the farm cell.
+RANGE_RAD = 0.75
+
 ou.setLogLevel(ou.LOG_NONE)
 
 
@@ -55,7 +60,7 @@ class _MotionValidator(ob.MotionValidator):
     def checkMotion(self, s1: ob.State, s2: ob.State, *args: object) -> bool:  # noqa: N802
         a = np.array([s1[i] for i in range(self._n)])
         b = np.array([s2[i] for i in range(self._n)])
-        return self._checker.motion_valid(a, b, check_start=False)
+        return self._checker.motion_valid(a, b)
 
 
 def _solve_ompl(
@@ -88,7 +93,10 @@ def _solve_ompl(
     for i in range(n):
         start[i], goal[i] = float(q_start[i]), float(q_goal[i])
     setup.setStartAndGoalStates(start, goal)
-    setup.setPlanner(getattr(og, planner_name)(si))
+    planner = getattr(og, planner_name)(si)
+    if hasattr(planner, "setRange"):
+        planner.setRange(RANGE_RAD)
+    setup.setPlanner(planner)
     status = setup.solve(timeout_s)
     if not setup.haveExactSolutionPath():
         raise PlanningError(
@@ -107,7 +115,7 @@ def shortcut(checker: CollisionChecker, waypoints: _Array) -> _Array:
     kept, i, last = [waypoints[0]], 0, len(waypoints) - 1
     while i < last:
         j = last
-        while j > i + 1 and not checker.motion_valid(waypoints[i], waypoints[j], check_start=False):
+        while j > i + 1 and not checker.motion_valid(waypoints[i], waypoints[j]):
             j -= 1
         kept.append(waypoints[j])
         i = j
@@ -129,7 +137,7 @@ def plan_path(
             "bad_request", f"planner {planner!r} is not one of {', '.join(PLANNERS)}"
         )
     t0 = time.perf_counter()
-    if checker.motion_valid(q_start, q_goal, check_start=False):
+    if checker.motion_valid(q_start, q_goal):
         waypoints = np.array([q_start, q_goal])
         used = "direct"
     else:

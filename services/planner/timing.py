@@ -15,7 +15,7 @@ segments, one per path segment, whose boundary states carry *blend velocities*:
 3. Segments between two resting waypoints are exact straight lines (phase sync), i.e. the
    checked path. Segments with a moving end deviate from the polyline by a blend; each
    such segment is checked for joint limits (ruckig's position extrema) and collisions
-   (conservative advancement in time). A failing segment gets both its ends stopped and
+   (the collision checker's certified polyline check on 5 ms samples). A failing segment gets both its ends stopped and
    its neighbours re-timed, until all pass; in the worst case every waypoint stops and the
    trajectory is the checked polyline.
 
@@ -44,6 +44,8 @@ from services.planner.model import JointLimits, PlanningModel
 __all__ = ["TimedTrajectory", "blend_velocities", "payload_model", "time_path"]
 
 _Array = NDArray[np.float64]
+#: sampling period of the collision check of blended segments, s
+CHECK_DT_S = 0.005
 
 
 @dataclass(frozen=True)
@@ -115,16 +117,10 @@ def _segment_valid(
             return False
     if checker is None:
         return True
-    # Conservative advancement in time: no point moves faster than v_max · reach.
-    speed_bound = float(limits.velocity_rad_s @ checker.reach_m)
-    step_m, t, duration = checker.options.step_m, 0.0, traj.duration
-    while t < duration:
-        q = np.asarray(traj.at_time(t)[0])
-        c = checker.clearance(q)
-        if c <= 0.0:
-            return False
-        t += max(c, step_m) / speed_bound
-    return checker.clearance(np.asarray(traj.at_time(duration)[0])) > 0.0
+    # The segment sampled every CHECK_DT_S, checked as a polyline: chords at 5 ms stray
+    # from the curve by micrometres, far inside the padding.
+    times = np.append(np.arange(0.0, traj.duration, CHECK_DT_S), traj.duration)
+    return checker.polyline_valid(np.array([traj.at_time(float(t))[0] for t in times]))
 
 
 def _blend(
@@ -190,7 +186,11 @@ def _sample(
         q.append(p_)
         v.append(np.asarray(v_) / scale)
         a.append(np.asarray(a_) / scale**2)
-    return t_s, np.array(q), np.array(v), np.array(a)
+    qs, vs, as_ = np.array(q), np.array(v), np.array(a)
+    # ruckig ends on the target up to rounding; a trajectory that ends at rest ends exactly.
+    vs[[0, -1]] = 0.0
+    as_[[0, -1]] = 0.0
+    return t_s, qs, vs, as_
 
 
 def _torques(model: pin.Model, q: _Array, v: _Array, a: _Array) -> tuple[_Array, _Array]:
@@ -235,13 +235,21 @@ def time_path(
     points = np.asarray(waypoints, dtype=float)
     segments, stops = _blend(points, limits, checker)
     t_s, q, v, a = _sample(segments, 1.0, dt_s)
+    q[0], q[-1] = points[0], points[-1]
     model = payload_model(pm, payload_kg)
     tau, gravity = _torques(model, q, v, a)
     limit = limits.effort_nm * torque_limit_ratio
-    scale = _torque_scale(tau, gravity, limit, pm.joint_names, t_s)
-    if scale > 1.0:
+    scale = 1.0
+    # Slowing down moves the samples along the path; re-check at the new ones (twice at most:
+    # the torque varies smoothly, so the second correction is tiny).
+    for _ in range(3):
+        needed = _torque_scale(tau, gravity, limit, pm.joint_names, t_s)
+        if needed <= 1.0:
+            break
+        scale *= needed
         t_s, q, v, a = _sample(segments, scale, dt_s)
-        tau, _ = _torques(model, q, v, a)
+        q[0], q[-1] = points[0], points[-1]
+        tau, gravity = _torques(model, q, v, a)
     ratio = float(np.max(np.abs(tau) / limits.effort_nm)) if len(tau) else 0.0
     return TimedTrajectory(
         t_s=t_s,

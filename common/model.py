@@ -1,0 +1,87 @@
+"""Everything a planner and a controller need from one sequence, in one call.
+
+::
+
+    model = build_complete_model(parse_sequence("H1-H4(pivot=90)-L4"))
+    model.urdf, model.srdf, model.limits_yaml, model.info
+
+This is what the modelgen service publishes. It takes about 60 ms for a 6-DoF arm
+(bench/bench_model.py); most of it is the SRDF's collision sampling.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any
+
+from common.assembly import check_assembly
+from common.catalogue import Catalogue, default_catalogue
+from common.dh import DHTable
+from common.dh_sequence import sequence_to_dh
+from common.dynamics import TorqueMargins, torque_margins
+from common.limits import ArmLimits, arm_limits, limits_to_yaml
+from common.model_info import info_dict
+from common.robot import Robot, build_robot
+from common.sequence import Sequence
+from common.srdf import CollisionMatrix, collision_matrix, srdf_xml
+
+__all__ = ["CompleteModel", "build_complete_model"]
+
+
+@dataclass(frozen=True)
+class CompleteModel:
+    """The frozen bundle: robot (pinocchio), URDF, SRDF, limits file, DH table and info."""
+
+    robot: Robot
+    urdf: str
+    srdf: str
+    collision_matrix: CollisionMatrix
+    limits: ArmLimits
+    limits_yaml: str
+    dh: DHTable
+    margins: TorqueMargins
+    info: Mapping[str, Any]
+
+    @property
+    def model_id(self) -> str:
+        return self.robot.model_id
+
+
+def build_complete_model(
+    sequence: Sequence,
+    *,
+    name: str = "arm",
+    catalogue: Catalogue | None = None,
+    payload_kg: float = 0.0,
+    samples: int = 2000,
+    seed: int = 0,
+    check_rules: bool = False,
+) -> CompleteModel:
+    """Build the whole model.
+
+    By default an assembly-rule violation is an info warning, not an error: a chain that
+    is physically plugged together still needs a model, and the torque margins say what
+    the rule only estimates. ``check_rules=True`` raises
+    :class:`~common.exceptions.AssemblyError` instead."""
+    cat = catalogue or default_catalogue()
+    if check_rules:
+        check_assembly(sequence, cat)
+    robot = build_robot(sequence, name=name, catalogue=cat)
+    matrix = collision_matrix(robot, samples=samples, seed=seed)
+    limits = arm_limits(robot.kinematics)
+    margins = torque_margins(robot, payload_kg, seed=seed)
+    dh = sequence_to_dh(sequence, cat)
+    info = info_dict(robot, limits, margins, matrix, dh, cat)
+    return CompleteModel(
+        robot=robot,
+        urdf=robot.urdf,
+        srdf=srdf_xml(robot, matrix),
+        collision_matrix=matrix,
+        limits=limits,
+        limits_yaml=limits_to_yaml(limits),
+        dh=dh,
+        margins=margins,
+        info=MappingProxyType(info),
+    )

@@ -1,0 +1,306 @@
+"""The actuator bus against the simulated arm: real CAN frames on a virtual bus, real Zenoh.
+
+One rig for the module (router, simulated chain with its dynamics, the real discovery service,
+the actuator bus, a client): the tests run in order on it, the last one unplugs a module.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+import pytest
+import ruckig
+import zenoh
+
+from common import keys
+from common.canbus.objects import COB_RPDO1, POSITION_UNITS_PER_RAD
+from common.messages import Status, Stop, Trajectory, TrajectoryPoint
+from common.service import Service, put
+from services.actuator_bus.executor import BusOptions
+from services.actuator_bus.motion import DEFAULT_JERK_RAD_S3
+from services.actuator_bus.service import BusService
+from services.discovery.service import Discovery
+from simulator.chain import SimChain
+from simulator.twin import ArmTwin
+
+ROBOT = "abtest"
+SEQUENCE = "H1-L3(pivot=90)-L3"
+CYCLE_HZ = 100.0
+HEARTBEAT_MS = 100
+#: docs/actuator-bus.md §Tracking: the measured path stays this close to the planned one
+TRACKING_BOUND_RAD = 0.03
+GOAL_TOLERANCE_RAD = 0.02
+
+
+@dataclass
+class Rig:
+    chain: SimChain
+    client: zenoh.Session
+    statuses: list[tuple[float, Status]] = field(default_factory=list)
+    states: list[tuple[float, dict]] = field(default_factory=list)
+    rpdo: list[tuple[float, int, float]] = field(default_factory=list)  # t, node, target rad
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def status(self) -> Status:
+        with self.lock:
+            return self.statuses[-1][1]
+
+    def wait_status(
+        self, pred: Callable[[Status], bool], timeout_s: float = 5.0, after: float = 0.0
+    ) -> tuple[float, Status]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                for t, status in self.statuses:
+                    if t >= after and pred(status):
+                        return t, status
+            time.sleep(0.005)
+        raise AssertionError(f"no such status within {timeout_s} s; got {self.statuses[-3:]}")
+
+    def joint_state(self) -> dict:
+        with self.lock:
+            return self.states[-1][1]
+
+    def send(self, trajectory: Trajectory) -> float:
+        t = time.monotonic()
+        put(self.client, keys.bus_trajectory(ROBOT), trajectory)
+        return t
+
+
+@pytest.fixture(scope="module")
+def rig(zenoh_router) -> Iterator[Rig]:
+    channel = f"abtest-{time.monotonic_ns()}"
+    twin = ArmTwin()
+    chain = SimChain(
+        can.Bus(interface="virtual", channel=channel),
+        SEQUENCE,
+        heartbeat_ms=HEARTBEAT_MS,
+        drive_factory=twin.drive_factory,
+    )
+    twin.bind(chain)
+    sessions = [zenoh.open(zenoh_router.client_config()) for _ in range(3)]
+    disc_session, bus_session, client = sessions
+    rig = Rig(chain, client)
+
+    def on_status(sample: zenoh.Sample) -> None:
+        with rig.lock:
+            rig.statuses.append((time.monotonic(), Status.from_json(sample.payload.to_bytes())))
+
+    def on_state(sample: zenoh.Sample) -> None:
+        with rig.lock:
+            rig.states.append((time.monotonic(), json.loads(sample.payload.to_bytes())))
+
+    def on_frame(msg: can.Message) -> None:
+        node = msg.arbitration_id - COB_RPDO1
+        if 1 <= node <= 127 and len(msg.data) == 4:
+            target = int.from_bytes(msg.data, "little", signed=True) / POSITION_UNITS_PER_RAD
+            rig.rpdo.append((msg.timestamp, node, target))
+
+    subs = [
+        client.declare_subscriber(keys.bus_status(ROBOT), on_status),
+        client.declare_subscriber(keys.bus_joint_states(ROBOT), on_state),
+    ]
+    sniffer = can.Bus(interface="virtual", channel=channel)
+    notifier = can.Notifier(sniffer, [on_frame])
+    with (
+        chain,
+        twin,
+        Service(disc_session, ROBOT, "discovery", handle_signals=False) as disc_svc,
+        Service(bus_session, ROBOT, "actuator_bus", handle_signals=False) as bus_svc,
+    ):
+        discovery = Discovery(can.Bus(interface="virtual", channel=channel), disc_svc).start()
+        bus_can = can.Bus(interface="virtual", channel=channel)
+        service = BusService(
+            bus_svc, can_bus=bus_can, options=BusOptions(cycle_hz=CYCLE_HZ)
+        ).start()
+        try:
+            yield rig
+        finally:
+            service.close()
+            discovery.close()
+            bus_can.shutdown()
+    notifier.stop()
+    sniffer.shutdown()
+    for sub in subs:
+        sub.undeclare()
+    for session in sessions:
+        session.close()
+
+
+def _trajectory(
+    model_id: str, q0, q1, *, v_max=1.0, a_max=4.0, j_max=40.0, dt=0.05
+) -> tuple[Trajectory, ruckig.Trajectory]:
+    n = len(q0)
+    inp = ruckig.InputParameter(n)
+    inp.current_position, inp.target_position = list(q0), list(q1)
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v_max] * n, [a_max] * n, [j_max] * n
+    path = ruckig.Trajectory(n)
+    ruckig.Ruckig(n).calculate(inp, path)
+    times = [*np.arange(0.0, path.duration, dt).tolist(), path.duration]
+    points = []
+    for t in times:
+        q, v, a = path.at_time(t)
+        points.append(TrajectoryPoint(t, tuple(q), tuple(v), tuple(a)))
+    names = tuple(f"joint_{i + 1}" for i in range(n))
+    return Trajectory(model_id, names, tuple(points)), path
+
+
+def _ready(rig: Rig, timeout_s: float = 5.0, after: float = 0.0) -> Status:
+    return rig.wait_status(
+        lambda s: s.state == "idle" and s.reason.startswith("ready"), timeout_s, after
+    )[1]
+
+
+def test_drives_come_up_and_joint_states_flow(rig: Rig) -> None:
+    status = _ready(rig)
+    assert status.model_id.startswith("mod3-")
+    time.sleep(0.5)
+    with rig.lock:
+        recent = [s for t, s in rig.states if t > time.monotonic() - 0.5]
+    assert len(recent) > 0.5 * CYCLE_HZ * 0.6  # one joint state per cycle, give or take
+    state = recent[-1]
+    assert state["name"] == ["joint_1", "joint_2", "joint_3"]
+    assert len(state["position"]) == len(state["velocity"]) == len(state["effort"]) == 3
+    assert np.all(np.abs(state["velocity"]) < 1e-3)  # holding still
+
+
+def test_executes_to_the_goal_and_tracks_the_plan(rig: Rig) -> None:
+    model_id = _ready(rig).model_id
+    q0 = rig.joint_state()["position"]
+    goal = [0.8, -0.7, 1.0]
+    trajectory, path = _trajectory(model_id, q0, goal)
+    t_sent = rig.send(trajectory)
+    rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
+    t_done, _ = rig.wait_status(
+        lambda s: s.state == "idle" and s.reason == "trajectory done", path.duration + 3.0, t_sent
+    )
+    time.sleep(0.3)
+    np.testing.assert_allclose(rig.joint_state()["position"], goal, atol=GOAL_TOLERANCE_RAD)
+    # Tracking: each measured sample is near the plan within a few cycles of its time.
+    with rig.lock:
+        during = [(t - t_sent, s["position"]) for t, s in rig.states if t_sent < t < t_done]
+    assert len(during) > path.duration * CYCLE_HZ * 0.6
+    plan = np.array(
+        [
+            path.at_time(min(max(t, 0.0), path.duration))[0]
+            for t in np.arange(-0.1, path.duration + 0.1, 0.002)
+        ]
+    )
+    plan_t = np.arange(-0.1, path.duration + 0.1, 0.002)
+    worst = 0.0
+    for t, q in during:
+        window = plan[(plan_t > t - 0.06) & (plan_t < t + 0.02)]
+        worst = max(worst, float(np.min(np.max(np.abs(window - np.array(q)), axis=1))))
+    assert worst < TRACKING_BOUND_RAD
+
+
+@pytest.mark.parametrize("case", ["stale", "position", "velocity", "start"])
+def test_refuses_with_a_reason(rig: Rig, case: str) -> None:
+    model_id = _ready(rig).model_id if rig.status().state != "idle" else rig.status().model_id
+    q0 = list(rig.joint_state()["position"])
+    trajectory, _ = _trajectory(model_id, q0, [q0[0] + 0.2, q0[1], q0[2]])
+    points = list(trajectory.points)
+    if case == "stale":
+        trajectory = Trajectory("mod3-000000000000", trajectory.joint_names, trajectory.points)
+        expected = "mod3-000000000000"
+    elif case == "position":
+        p = points[-1]
+        points[-1] = TrajectoryPoint(p.t, (3.5, *p.q[1:]), p.v, p.a)  # past 170°
+        trajectory = Trajectory(model_id, trajectory.joint_names, tuple(points))
+        expected = "outside its limits"
+    elif case == "velocity":
+        p = points[1]
+        points[1] = TrajectoryPoint(p.t, p.q, (p.v[0], 5.0, p.v[2]), p.a)  # L: 2.1 rad/s
+        trajectory = Trajectory(model_id, trajectory.joint_names, tuple(points))
+        expected = "velocity limit"
+    else:
+        trajectory, _ = _trajectory(model_id, [q0[0] + 0.3, q0[1], q0[2]], q0)
+        expected = "from the measured position"
+    t_sent = rig.send(trajectory)
+    _, status = rig.wait_status(lambda s: s.reason.startswith("refused"), 2.0, t_sent)
+    assert expected in status.reason
+    assert status.state == "idle"
+    time.sleep(0.05)
+    assert rig.status().state == "idle"  # nothing moved
+
+
+def test_stop_decelerates_within_the_jerk_limit(rig: Rig) -> None:
+    model_id = rig.status().model_id
+    q0 = rig.joint_state()["position"]
+    trajectory, path = _trajectory(model_id, q0, [-0.8, 0.9, -1.0], v_max=0.9)
+    t_sent = rig.send(trajectory)
+    rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
+    time.sleep(0.6)  # at cruise velocity
+    t_stop = time.monotonic()
+    put(rig.client, keys.bus_stop(ROBOT), Stop("test"))
+    rig.wait_status(lambda s: s.state == "stopping", 1.0, t_stop)
+    t_idle, status = rig.wait_status(lambda s: s.state == "idle", 3.0, t_stop)
+    assert status.reason.startswith("stopped")
+    assert t_idle - t_stop < path.duration - 0.6  # it did stop early
+    time.sleep(0.3)
+    assert np.all(np.abs(rig.joint_state()["velocity"]) < 0.01)
+    # The commanded targets (RPDO1 frames on the bus) around the stop: jerk by differences.
+    period = 1.0 / CYCLE_HZ
+    quantisation = 8 / POSITION_UNITS_PER_RAD / period**3  # 1 µrad steps, 3rd difference
+    stop_wall = time.time() - (time.monotonic() - t_stop)
+    for node in (1, 2, 3):
+        q = np.array(
+            [
+                x
+                for t, n, x in list(rig.rpdo)
+                if n == node and t > stop_wall - 0.1 and t < stop_wall + 1.5
+            ]
+        )
+        jerk = np.diff(q, 3) / period**3
+        assert np.max(np.abs(jerk)) <= DEFAULT_JERK_RAD_S3 * 1.05 + quantisation
+
+
+def test_a_new_model_while_executing_stops_then_brings_it_up(rig: Rig) -> None:
+    status = rig.status()
+    q0 = rig.joint_state()["position"]
+    trajectory, _ = _trajectory(status.model_id, q0, [0.5, 0.5, 0.5], v_max=0.5)
+    t_sent = rig.send(trajectory)
+    rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
+    time.sleep(0.3)
+    rig.chain.plug("L1")
+    _, stopping = rig.wait_status(lambda s: s.state == "stopping", 3.0, t_sent)
+    assert "new model" in stopping.reason
+    ready = _ready(rig, 5.0, t_sent)
+    assert ready.model_id.startswith("mod4-")
+    time.sleep(0.1)
+    assert rig.joint_state()["name"] == ["joint_1", "joint_2", "joint_3", "joint_4"]
+
+
+def test_unplug_mid_motion_faults_and_the_rest_come_to_rest(rig: Rig) -> None:
+    status = rig.status()
+    assert status.state == "idle"
+    q0 = rig.joint_state()["position"]
+    trajectory, _ = _trajectory(status.model_id, q0, [-0.5, 0.2, -0.4, 0.8], v_max=0.8)
+    t_sent = rig.send(trajectory)
+    rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
+    time.sleep(0.4)
+    t_unplug = time.monotonic()
+    rig.chain.unplug(3)  # modules 3 and 4 leave the bus
+    t_fault, fault = rig.wait_status(lambda s: s.state == "fault", 2.0, t_unplug)
+    assert t_fault - t_unplug <= 3 * HEARTBEAT_MS / 1000
+    # the first module gone is named first; the one behind it went with it
+    assert fault.reason.startswith("module 3 (node 3, L): lost")
+    assert "module 4 (node 4, L): lost" in fault.reason
+    assert "stopping joint_1, joint_2" in fault.reason
+    # The remaining joints come to rest, and stay there, while the fault holds.
+    time.sleep(1.0)
+    state = rig.joint_state()
+    if rig.status().state == "fault":
+        assert state["name"] == ["joint_1", "joint_2"]
+    assert np.all(np.abs(state["velocity"][:2]) < 0.01)
+    # Discovery sees the shorter chain, the model is rebuilt: ready again, nothing lingers.
+    ready = _ready(rig, 5.0, t_fault)
+    assert ready.model_id.startswith("mod2-")
+    time.sleep(0.2)
+    assert rig.joint_state()["name"] == ["joint_1", "joint_2"]

@@ -1,0 +1,153 @@
+"""Dynamics through pinocchio and the static torque margins, against hand computations."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from common.catalogue import default_catalogue
+from common.dynamics import (
+    _batch_gravity,
+    batch_joint_placements,
+    center_of_mass,
+    gravity_torque,
+    mass_matrix,
+    rnea,
+    torque_margins,
+)
+from common.robot import build_robot
+from common.sequence import parse_sequence
+
+G = 9.81
+WALL = (0.0, -G, 0.0)  # base on a wall: the planar arm's vertical joint axes become horizontal
+
+
+def _planar_hand_values(payload_kg: float) -> tuple[float, float]:
+    """g(q=0) of H3-L4 with gravity along -y, from catalogue masses and COMs only.
+
+    With gravity (0, -g, 0) the holding torque about a z axis through o is
+    sum m g (c - o)_x. At q = 0 no part is rotated, so every x is a sum of offsets.
+    """
+    cat = default_catalogue()
+    t3, t4 = cat.unit_types[3], cat.unit_types[4]
+    h, light = cat.actuators["H"], cat.actuators["L"]
+
+    def part(name: str) -> tuple[float, float]:
+        p = cat.part(name)
+        return p.mass_kg, p.inertial.com_m[0]
+
+    o1 = t3.x01_m  # joint 1's axis, x in the base frame
+    unit2_in = o1 + t3.x23_m  # unit 2's input frame, at the end of unit 1's link
+    o2 = unit2_in + t4.x01_m  # joint 2's axis
+    body1 = [(o1, part(h.casing_out)), (o1, part("link_220"))]
+    # Unit 2's fixed side: the twist unit and the casing/actuator in the pivot frame (pivot 0).
+    body1 += [(o2, part(n)) for n in (light.twist_unit, light.casing_in, light.actuator)]
+    body2 = [
+        (o2, part(light.casing_out)),
+        (o2, part("link_220")),
+        (o2 + t4.x23_m, (payload_kg, 0.0)),
+    ]
+    g2 = sum(m * G * (x0 + cx - o2) for x0, (m, cx) in body2)
+    g1 = sum(m * G * (x0 + cx - o1) for x0, (m, cx) in body1 + body2)
+    return g1, g2
+
+
+@pytest.mark.parametrize("payload_kg", [0.0, 0.4])
+def test_planar_two_link_gravity_matches_hand_computation(payload_kg: float) -> None:
+    robot = build_robot(parse_sequence("H3-L4"), geometry=False)
+    tau = gravity_torque(robot, [0.0, 0.0], payload_kg=payload_kg, gravity_m_s2=WALL)
+    g1, g2 = _planar_hand_values(payload_kg)
+    assert tau == pytest.approx([g1, g2], rel=1e-9, abs=1e-12)
+    assert g1 > g2 > 0  # the hand model is not trivially zero
+
+
+def test_planar_arm_upright_has_no_gravity_load_and_folded_link_none_on_joint_2() -> None:
+    robot = build_robot(parse_sequence("H3-L4"), geometry=False)
+    assert np.abs(gravity_torque(robot, [0.3, -1.0])).max() < 1e-12  # axes along gravity
+    # Link 2 pointing along gravity: only its parts' lateral offsets remain (none: y = 0).
+    tau = gravity_torque(robot, [0.0, math.pi / 2], gravity_m_s2=WALL)
+    assert abs(tau[1]) < 1e-12
+
+
+def test_rnea_at_rest_is_gravity_and_mass_matrix_is_symmetric_positive() -> None:
+    robot = build_robot(parse_sequence("H1-H4(pivot=90)-L4(port=30)"), geometry=False)
+    q = np.array([0.2, -0.7, 1.1])
+    zero = np.zeros(3)
+    assert rnea(robot, q, zero, zero, 0.3) == pytest.approx(gravity_torque(robot, q, 0.3))
+    m = mass_matrix(robot, q)
+    assert np.allclose(m, m.T) and np.linalg.eigvalsh(m).min() > 0
+    a = np.array([0.5, -1.0, 2.0])
+    assert rnea(robot, q, zero, a) - gravity_torque(robot, q) == pytest.approx(m @ a)
+
+
+def test_center_of_mass_and_payload_shift_it_towards_the_tool() -> None:
+    robot = build_robot(parse_sequence("H3-L4"), geometry=False)
+    mass, com = center_of_mass(robot, [0.0, 0.0])
+    assert mass == pytest.approx(sum(i.mass for i in robot.model.inertias))
+    mass_p, com_p = center_of_mass(robot, [0.0, 0.0], payload_kg=1.0)
+    assert mass_p == pytest.approx(mass + 1.0)
+    assert com_p[0] > com[0]
+
+
+def test_batched_gravity_and_kinematics_equal_pinocchio() -> None:
+    robot = build_robot(
+        parse_sequence("H1-H4(pivot=90)-H4-L4(port=60)-L1(pivot=45)-L2(pivot=90)"), geometry=False
+    )
+    q = np.random.default_rng(3).uniform(-3, 3, (7, robot.nq))
+    rot, pos = batch_joint_placements(robot.model, q)
+    g0, gp = _batch_gravity(robot, q, np.array([0.0, 0.0, -G]))
+    for k in range(q.shape[0]):
+        pin.forwardKinematics(robot.model, robot.data, q[k])
+        for j in range(1, robot.model.njoints):
+            assert np.allclose(robot.data.oMi[j].rotation, rot[k, j], atol=1e-12)
+            assert np.allclose(robot.data.oMi[j].translation, pos[k, j], atol=1e-12)
+        assert g0[k] + 0.7 * gp[k] == pytest.approx(gravity_torque(robot, q[k], 0.7), abs=1e-9)
+
+
+def test_margins_payload_limit_is_tight_and_rule_disagreement_reported() -> None:
+    robot = build_robot(
+        parse_sequence("H1-H4(pivot=90)-H4-L4-L1(pivot=90)-L2(pivot=90)"), geometry=False
+    )
+    bare = torque_margins(robot)
+    assert bare.max_payload_kg is not None and 0 < bare.max_payload_kg < 10
+    # At the largest payload some joint sits exactly at nominal; a bit more breaks it.
+    at = torque_margins(robot, bare.max_payload_kg)
+    assert max(j.worst_torque_nm / j.nominal_nm for j in at.joints) >= 1 - 1e-6
+    over = torque_margins(robot, bare.max_payload_kg + 0.05)
+    assert not over.ok_nominal
+    # The epsilon rule allows this arm (3 H, 3 L) but the torques say otherwise here.
+    assert all(j.epsilon_ok for j in over.joints)
+    assert over.disagreements and all("epsilon rule allows" in d for d in over.disagreements)
+    for j in bare.joints:
+        assert j.margin_nominal == pytest.approx(1 - j.worst_torque_nm / j.nominal_nm)
+        worst = abs(
+            gravity_torque(robot, j.worst_q_rad)[robot.kinematics.joint_names.index(j.joint)]
+        )
+        assert worst == pytest.approx(j.worst_torque_nm, rel=1e-9)  # the pose is real
+
+
+def test_margins_worst_case_beats_dense_random_sampling() -> None:
+    robot = build_robot(parse_sequence("H1-H4(pivot=90)-L4(port=30)"), geometry=False)
+    margins = torque_margins(robot, 0.2)
+    q = np.random.default_rng(99).uniform(-2.96, 2.96, (3000, robot.nq))
+    g0, gp = _batch_gravity(robot, q, np.array([0.0, 0.0, -G]))
+    dense = np.abs(g0 + 0.2 * gp).max(axis=0)
+    worst = np.array([j.worst_torque_nm for j in margins.joints])
+    assert np.all(worst >= dense * (1 - 1e-3))
+
+
+def test_epsilon_rule_forbids_four_light_modules_that_the_torques_allow() -> None:
+    robot = build_robot(parse_sequence("H1-L1-L1-L1-L1"), geometry=False)  # all axes vertical
+    margins = torque_margins(robot)
+    assert margins.ok_nominal and margins.max_payload_kg == math.inf
+    assert not margins.joints[1].epsilon_ok and margins.joints[1].same_kind_from_here == 4
+    assert any("epsilon rule forbids" in d for d in margins.disagreements)
+
+
+def test_negative_payload_is_rejected() -> None:
+    robot = build_robot(parse_sequence("H3-L4"), geometry=False)
+    with pytest.raises(ValueError, match="payload -1"):
+        gravity_torque(robot, [0, 0], payload_kg=-1)

@@ -1,0 +1,243 @@
+"""The planning core, without Zenoh: scene, collision, IK, planning, timing, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from common.exceptions import MessageError, PlanningError
+from common.messages import Obstacle, PlanRequest, Pose, Scene
+from common.scene import farm_cell_scene, load_scene, scene_targets
+from services.planner.collision import CollisionChecker
+from services.planner.ik import PoseGoal, solve_ik
+from services.planner.model import model_from_sequence
+from services.planner.motion import PlanOptions, options_from_request, plan_motion
+from services.planner.timing import payload_model
+from tests.planner_check import dense_configurations, first_collision, reference_geometry
+
+DEFAULT_ARM = "H1-L3(pivot=90,port=45)-L1"
+SIX_DOF = "H1-H4-H4-L1-L4-L2"
+
+
+@pytest.fixture(scope="module")
+def farm() -> Scene:
+    return farm_cell_scene()
+
+
+@pytest.fixture(scope="module")
+def arm3():
+    return model_from_sequence(DEFAULT_ARM)
+
+
+@pytest.fixture(scope="module")
+def arm6():
+    return model_from_sequence(SIX_DOF)
+
+
+@pytest.fixture(scope="module")
+def farm3(arm3, farm) -> CollisionChecker:
+    return CollisionChecker(arm3, farm)
+
+
+@pytest.fixture(scope="module")
+def plants(arm3, farm, farm3) -> dict[str, np.ndarray]:
+    """IK solutions of the farm cell's plant positions, from the home pose."""
+    out = {}
+    for name, position in scene_targets(farm).items():
+        out[name] = solve_ik(arm3, PoseGoal(position), np.zeros(3), checker=farm3)
+    return out
+
+
+def _tool(pm, q):
+    data = pm.model.createData()
+    pin.framesForwardKinematics(pm.model, data, np.asarray(q))
+    return data.oMf[pm.tool_frame_id]
+
+
+def test_farm_cell_plants_are_reachable_collision_free(arm3, farm, farm3, plants):
+    targets = scene_targets(farm)
+    assert len(targets) >= 3
+    for name, q in plants.items():
+        assert np.linalg.norm(_tool(arm3, q).translation - targets[name]) < 2e-4, name
+        assert farm3.is_valid(q), name
+    # The plants are inside the cell: between its walls, above its tray, below its light.
+    boxes = {o.name: o for o in farm.obstacles}
+    tray, light = boxes["tray"], boxes["light_panel"]
+    for position in targets.values():
+        assert tray.pose.position[2] + tray.size[2] / 2 < position[2]
+        assert position[2] < light.pose.position[2] - light.size[2] / 2
+        assert abs(position[1]) < boxes["left_wall"].pose.position[1]
+        assert tray.pose.position[0] - tray.size[0] / 2 < position[0] < boxes["back_wall"].pose.position[0]
+
+
+def test_scene_file_errors_name_the_problem(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"obstacles": [{"name": "b", "shape": "box", "pose": {"position": [0, 0]}}]}')
+    with pytest.raises(MessageError, match="bad.json"):
+        load_scene(bad)
+    with pytest.raises(MessageError, match="cannot read"):
+        load_scene(tmp_path / "missing.json")
+
+
+def test_lower_bounds_never_exceed_exact_distances(arm6, farm):
+    checker = CollisionChecker(arm6, farm)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        q = rng.uniform(arm6.limits.lower_rad, arm6.limits.upper_rad)
+        bounds = checker._lower_bounds(q)
+        pin.updateGeometryPlacements(checker.model, checker.data, checker.geom, checker.gdata)
+        exact = np.array([checker._exact_margin(k) for k in range(bounds.size)])
+        free = exact > 0  # coal's penetration depth is not a distance: compare free pairs
+        assert np.all(bounds[free] <= exact[free] + 1e-9)
+        assert (checker.clearance(q) > 0) == bool(np.all(free))
+
+
+def test_motion_check_finds_a_collision_between_two_free_states(arm3):
+    # A thin plate in the x-z plane; the tool (at 54° azimuth for q1 = 0) swings across it.
+    wall = Obstacle(name="wall", shape="box", pose=Pose(position=(0.3, 0.0, 0.2)),
+                    size=(0.3, 0.02, 0.5))
+    checker = CollisionChecker(arm3, Scene(obstacles=(wall,)))
+    a, b = np.radians([-94.0, 0, 0]) + [0, 2.0, 0], np.radians([-14.0, 0, 0]) + [0, 2.0, 0]
+    assert checker.is_valid(a) and checker.is_valid(b)
+    assert not checker.motion_valid(a, b)
+    assert checker.motion_valid(a, a + [0.1, 0, 0])
+
+
+def _plan(pm, checker, start, goal, **options):
+    options.setdefault("timeout_s", 30.0)  # a loaded CI machine must not turn into a failure
+    return plan_motion(pm, checker, np.asarray(start, float), goal, PlanOptions(**options))
+
+
+def _queries(pm, checker, count, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        q = rng.uniform(pm.limits.lower_rad, pm.limits.upper_rad)
+        if checker.is_valid(q):
+            out.append(q)
+    return list(zip(out[::2], out[1::2], strict=True))
+
+
+@pytest.fixture(scope="module")
+def farm_plans(arm3, farm3, plants):
+    """Plans in the farm cell: home to a plant, plant to plant, and random hard ones."""
+    plans = [_plan(arm3, farm3, np.zeros(3), plants["plant_1"])]
+    plans.append(_plan(arm3, farm3, plants["plant_1"], plants["plant_3"]))
+    plans += [_plan(arm3, farm3, a, b, seed=1) for a, b in _queries(arm3, farm3, 6, seed=7)]
+    return plans
+
+
+@pytest.fixture(scope="module")
+def six_dof_plans(arm6, farm):
+    checker = CollisionChecker(arm6, farm)
+    return [_plan(arm6, checker, a, b) for a, b in _queries(arm6, checker, 4, seed=11)]
+
+
+def test_planned_trajectories_are_collision_free_under_a_dense_recheck(
+    arm3, arm6, farm, farm_plans, six_dof_plans
+):
+    planners = {p.stats["planner"] for p in farm_plans + six_dof_plans}
+    assert "RRTConnect" in planners and "direct" in planners  # both paths are exercised
+    assert any(p.stats["waypoints"] > 2 and p.stats["stops"] < p.stats["waypoints"] - 2
+               for p in farm_plans + six_dof_plans)  # and blended waypoints
+    for pm, plans in ((arm3, farm_plans), (arm6, six_dof_plans)):
+        model, geom = reference_geometry(pm.urdf, pm.srdf, farm)
+        for plan in plans:
+            dense = dense_configurations(model, plan)
+            assert len(dense) > len(plan.points)
+            assert first_collision(model, geom, dense) is None
+
+
+def test_limits_hold_on_the_sampled_trajectory(arm3, arm6, farm_plans, six_dof_plans):
+    for pm, plans in ((arm3, farm_plans), (arm6, six_dof_plans)):
+        lim = pm.limits
+        model = payload_model(pm, 0.0)
+        data = model.createData()
+        for plan in plans:
+            q = np.array([p.q for p in plan.points])
+            v = np.array([p.v for p in plan.points])
+            a = np.array([p.a for p in plan.points])
+            t = np.array([p.t for p in plan.points])
+            assert np.all(np.diff(t) > 0)
+            assert np.all(q >= lim.lower_rad - 1e-9) and np.all(q <= lim.upper_rad + 1e-9)
+            assert np.all(np.abs(v) <= lim.velocity_rad_s * (1 + 1e-6))
+            assert np.all(np.abs(a) <= lim.acceleration_rad_s2 * (1 + 1e-6))
+            # Finite differences agree with the reported velocities: the samples are a motion.
+            assert np.allclose(np.diff(q, axis=0) / np.diff(t)[:, None],
+                               (v[1:] + v[:-1]) / 2, atol=2e-3)
+            tau = np.array([pin.rnea(model, data, q[i], v[i], a[i]) for i in range(len(q))])
+            assert np.all(np.abs(tau) <= lim.effort_nm)
+            assert np.isclose(np.max(np.abs(tau) / lim.effort_nm), plan.stats["max_torque_ratio"])
+            assert plan.points[0].v == (0.0,) * pm.nq and plan.points[-1].v == (0.0,) * pm.nq
+
+
+def test_torques_above_the_limit_slow_the_trajectory_down(arm3):
+    checker = CollisionChecker(arm3, None)
+    start, goal = np.array([0.0, -1.5, 0.0]), np.array([0.5, -2.5, 0.0])  # lifts 2 kg
+    fast = _plan(arm3, checker, start, goal, payload_kg=2.0)
+    q = np.array([p.q for p in fast.points])
+    model = payload_model(arm3, 2.0)
+    data = model.createData()
+    zero = np.zeros(3)
+    gravity = max(np.max(np.abs(pin.rnea(model, data, qi, zero, zero)) / arm3.limits.effort_nm)
+                  for qi in q)
+    assert gravity < fast.stats["max_torque_ratio"]
+    limit = (gravity + fast.stats["max_torque_ratio"]) / 2
+    slow = _plan(arm3, checker, start, goal, payload_kg=2.0, torque_limit_ratio=limit)
+    assert slow.stats["time_scale"] > 1.0
+    assert slow.stats["duration_s"] > fast.stats["duration_s"]
+    assert slow.stats["max_torque_ratio"] <= limit + 1e-6
+    with pytest.raises(PlanningError) as err:
+        _plan(arm3, checker, start, goal, payload_kg=8.0)
+    assert err.value.kind == "unreachable" and "N·m" in str(err.value)
+
+
+def test_same_seed_same_plan(arm3, farm3):
+    (a, b), = _queries(arm3, farm3, 2, seed=21)
+    first = _plan(arm3, farm3, a, b, seed=5)
+    again = _plan(arm3, farm3, a, b, seed=5)
+    assert first.stats["planner"] == "RRTConnect"
+    assert first.points == again.points and first.stats["path"] == again.stats["path"]
+    others = [_plan(arm3, farm3, a, b, seed=s).stats["path"] for s in (6, 7, 8)]
+    assert any(path != first.stats["path"] for path in others)
+
+
+def test_ik_full_pose_on_six_dof(arm6):
+    rng = np.random.default_rng(2)
+    q_true = rng.uniform(-1.5, 1.5, 6)
+    oMt = _tool(arm6, q_true)
+    q = solve_ik(arm6, PoseGoal(oMt.translation.copy(), oMt.rotation.copy()), np.zeros(6))
+    reached = _tool(arm6, q)
+    assert np.linalg.norm(reached.translation - oMt.translation) < 2e-4
+    assert np.linalg.norm(pin.log3(reached.rotation.T @ oMt.rotation)) < 2e-3
+    assert np.all(q >= arm6.limits.lower_rad) and np.all(q <= arm6.limits.upper_rad)
+    assert solve_ik(arm6, PoseGoal(oMt.translation.copy()), np.zeros(6), seed=4).shape == (6,)
+
+
+def _kind(fn, *args, **kwargs) -> tuple[str, str]:
+    with pytest.raises(PlanningError) as err:
+        fn(*args, **kwargs)
+    return err.value.kind, str(err.value)
+
+
+def test_error_kinds(arm3, arm6, farm3, plants):
+    kind, message = _kind(_plan, arm3, farm3, np.zeros(3), PoseGoal(np.array([1.0, 0, 0.3])))
+    assert kind == "unreachable" and "mm away" in message
+    rng = np.random.default_rng(0)
+    hit = next(q for q in (rng.uniform(-2.9, 2.9, 3) for _ in range(1000))
+               if any("scene/" in c for c in farm3.contacts(q)))
+    kind, message = _kind(_plan, arm3, farm3, hit, plants["plant_2"])
+    assert kind == "start_in_collision" and "scene/" in message and "mm apart" in message
+    kind, message = _kind(_plan, arm3, farm3, np.zeros(3), hit)
+    assert kind == "goal_in_collision" and "scene/" in message
+    assert _kind(_plan, arm3, farm3, np.zeros(3), np.zeros(2))[0] == "bad_request"
+    kind, message = _kind(_plan, arm3, farm3, np.zeros(3), np.array([0, 0, 4.0]))
+    assert kind == "bad_request" and "joint_3" in message
+    kind, _ = _kind(_plan, arm3, farm3, np.zeros(3), plants["plant_1"], timeout_s=1e-3)
+    assert kind == "timeout"
+    kind, _ = _kind(_plan, arm3, farm3, np.zeros(3), PoseGoal(np.zeros(3), np.eye(3)))
+    assert kind == "bad_request"  # a pose goal on 3 joints
+    for options in ({"planner": "Dijkstra"}, {"padding": -1}, {"speed": 2}, {"seed": "x"}):
+        request = PlanRequest.from_dict({"goal": {"joints": [0, 0, 0]}, "options": options})
+        assert _kind(options_from_request, request)[0] == "bad_request"
