@@ -19,7 +19,7 @@ setup: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy common services simulator moirs
+	$(BIN)/mypy common services simulator moirs viewer
 
 test: lint
 	$(BIN)/pytest -q

@@ -318,13 +318,18 @@ class CollisionChecker:
         return self._refine(qa, self._lower_bounds(qa), exact_below_m)
 
     def clearances(self, qs: ArrayLike) -> _Array:
-        """:meth:`clearance` of many states (N, nq) at once: one vectorized bound pass."""
+        """Clearance lower bounds of many states (N, nq) at once, one vectorized pass.
+
+        Exact in sign (states whose bound is not positive are refined with coal), a bound
+        otherwise.
+        """
         q = np.asarray(qs, dtype=float).reshape(-1, self.model.nq)
         rot, pos = batch_joint_placements(self.model, q)
         bounds = self._bounds(rot, pos)
         out = bounds.min(axis=1) if bounds.shape[1] else np.full(len(q), math.inf)
-        for i in np.flatnonzero(out < REFINE_BELOW_M):
-            out[i] = self._refine(q[i], bounds[i], REFINE_BELOW_M)
+        # Only states that may be in contact need coal: bisection copes with loose bounds.
+        for i in np.flatnonzero(out <= 0.0):
+            out[i] = self._refine(q[i], bounds[i], 0.0)
         return out
 
     def is_valid(self, q: ArrayLike) -> bool:
