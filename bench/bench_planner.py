@@ -22,22 +22,23 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import pinocchio as pin  # noqa: E402
-import toppra as ta  # noqa: E402
-import toppra.algorithm as ta_algo  # noqa: E402
-import toppra.constraint as ta_constraint  # noqa: E402
+import pinocchio as pin
+import toppra as ta
+import toppra.algorithm as ta_algo
+import toppra.constraint as ta_constraint
 
-from common.exceptions import PlanningError  # noqa: E402
-from common.scene import farm_cell_scene  # noqa: E402
-from services.planner.collision import CollisionChecker  # noqa: E402
-from services.planner.ik import PoseGoal  # noqa: E402
-from services.planner.model import PlanningModel, model_from_sequence  # noqa: E402
-from services.planner.motion import PlanOptions, plan_motion  # noqa: E402
+from common.exceptions import PlanningError
+from common.scene import farm_cell_scene
+from services.planner.collision import CollisionChecker
+from services.planner.ik import PoseGoal
+from services.planner.model import PlanningModel, model_from_sequence
+from services.planner.motion import PlanOptions, plan_motion
 
 ARMS = ("H1-L3(pivot=90,port=45)-L1", "H1-H4-H4-L1-L4-L2")
 
@@ -47,24 +48,29 @@ def toppra_duration(pm: PlanningModel, waypoints: np.ndarray) -> float:
     chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1))])
     path = ta.SplineInterpolator(chord / chord[-1], waypoints, bc_type="clamped")
     v, a = pm.limits.velocity_rad_s, pm.limits.acceleration_rad_s2
-    constraints = [ta_constraint.JointVelocityConstraint(np.c_[-v, v]),
-                   ta_constraint.JointAccelerationConstraint(np.c_[-a, a])]
-    instance = ta_algo.TOPPRA(constraints, path, gridpoints=np.linspace(0, 1, 401),
-                              parametrizer="ParametrizeConstAccel")
+    constraints = [
+        ta_constraint.JointVelocityConstraint(np.c_[-v, v]),
+        ta_constraint.JointAccelerationConstraint(np.c_[-a, a]),
+    ]
+    instance = ta_algo.TOPPRA(
+        constraints, path, gridpoints=np.linspace(0, 1, 401), parametrizer="ParametrizeConstAccel"
+    )
     trajectory = instance.compute_trajectory(0.0, 0.0)
     if trajectory is None:
         raise RuntimeError("toppra failed")
     return float(trajectory.duration)
 
 
-def random_valid(pm: PlanningModel, checker: CollisionChecker, rng: np.random.Generator) -> np.ndarray:
+def random_valid(
+    pm: PlanningModel, checker: CollisionChecker, rng: np.random.Generator
+) -> np.ndarray:
     while True:
         q = rng.uniform(pm.limits.lower_rad, pm.limits.upper_rad)
         if checker.is_valid(q):
             return q
 
 
-def run_arm(sequence: str, queries: int, seed: int) -> dict[str, object]:
+def run_arm(sequence: str, queries: int, seed: int) -> dict[str, Any]:
     pm = model_from_sequence(sequence)
     checker = CollisionChecker(pm, farm_cell_scene())
     rng = np.random.default_rng(seed)
@@ -114,18 +120,24 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
     ta.setup_logging("WARNING")
-    print(f"# planner benchmark, {platform.machine()}, {time.strftime('%Y-%m-%d')}, "
-          f"{args.queries} queries per arm, farm-cell scene\n")
-    print("| arm | success | plan+timing median | p95 | max | direct path | "
-          "duration / toppra median | p95 | max | blended waypoints stopped |")
+    print(
+        f"# planner benchmark, {platform.machine()}, {time.strftime('%Y-%m-%d')}, "
+        f"{args.queries} queries per arm, farm-cell scene\n"
+    )
+    print(
+        "| arm | success | plan+timing median | p95 | max | direct path | "
+        "duration / toppra median | p95 | max | blended waypoints stopped |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     failed = False
     for sequence in ARMS:
         r = run_arm(sequence, args.queries, args.seed)
-        print(f"| `{r['arm']}` | {r['success']} | {r['median_ms']:.1f} ms | {r['p95_ms']:.1f} ms "
-              f"| {r['max_ms']:.0f} ms | {100 * r['direct']:.0f} % | {r['ratio_median']:.3f} "
-              f"| {r['ratio_p95']:.3f} | {r['ratio_max']:.3f} | {r['stopped']} |")
-        for line in r["failures"]:  # type: ignore[attr-defined]
+        print(
+            f"| `{r['arm']}` | {r['success']} | {r['median_ms']:.1f} ms | {r['p95_ms']:.1f} ms "
+            f"| {r['max_ms']:.0f} ms | {100 * r['direct']:.0f} % | {r['ratio_median']:.3f} "
+            f"| {r['ratio_p95']:.3f} | {r['ratio_max']:.3f} | {r['stopped']} |"
+        )
+        for line in r["failures"]:
             print(f"  - {line}")
             failed = True
     return 1 if failed else 0

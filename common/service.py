@@ -380,6 +380,9 @@ def service_cli(
             level=args.log_level.upper(),
             format="%(asctime)s %(name)s %(levelname)s %(message)s",
         )
+        if args.log_level != "debug":
+            # canopen logs every SDO transfer and NMT change at INFO: noise in a service log.
+            logging.getLogger("canopen").setLevel(logging.WARNING)
         zenoh.init_log_from_env_or("error")
         conf = zenoh_config_from_args(args)
         try:

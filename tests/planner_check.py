@@ -25,14 +25,16 @@ def reference_geometry(
     n_robot = geom.ngeoms
     for ob in scene.obstacles if scene is not None else ():
         if ob.shape == "box":
+            assert ob.size is not None
             shape = coal.Box(*ob.size)
         elif ob.shape == "cylinder":
             shape = coal.Cylinder(ob.radius, ob.length)
         else:
             shape = coal.Sphere(ob.radius)
         x, y, z, w = ob.pose.orientation
-        placement = pin.SE3(pin.Quaternion(w, x, y, z).normalized().matrix(),
-                            np.array(ob.pose.position))
+        placement = pin.SE3(
+            pin.Quaternion(w, x, y, z).normalized().matrix(), np.array(ob.pose.position)
+        )
         index = geom.addGeometryObject(pin.GeometryObject(ob.name, 0, 0, placement, shape))
         for g in range(n_robot):
             geom.addCollisionPair(pin.CollisionPair(g, index))
@@ -81,7 +83,9 @@ def first_collision(
             for k, result in enumerate(gdata.collisionResults):
                 if result.isCollision():
                     cp = geom.collisionPairs[k]
-                    names = (geom.geometryObjects[cp.first].name,
-                             geom.geometryObjects[cp.second].name)
+                    names = (
+                        geom.geometryObjects[cp.first].name,
+                        geom.geometryObjects[cp.second].name,
+                    )
                     return i, " - ".join(names)
     return None

@@ -68,13 +68,17 @@ def test_farm_cell_plants_are_reachable_collision_free(arm3, farm, farm3, plants
         assert tray.pose.position[2] + tray.size[2] / 2 < position[2]
         assert position[2] < light.pose.position[2] - light.size[2] / 2
         assert abs(position[1]) < boxes["left_wall"].pose.position[1]
-        assert tray.pose.position[0] - tray.size[0] / 2 < position[0] < boxes["back_wall"].pose.position[0]
+        assert (
+            tray.pose.position[0] - tray.size[0] / 2
+            < position[0]
+            < boxes["back_wall"].pose.position[0]
+        )
 
 
 def test_scene_file_errors_name_the_problem(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text('{"obstacles": [{"name": "b", "shape": "box", "pose": {"position": [0, 0]}}]}')
-    with pytest.raises(MessageError, match="bad.json"):
+    with pytest.raises(MessageError, match=r"bad\.json"):
         load_scene(bad)
     with pytest.raises(MessageError, match="cannot read"):
         load_scene(tmp_path / "missing.json")
@@ -95,13 +99,14 @@ def test_lower_bounds_never_exceed_exact_distances(arm6, farm):
 
 def test_motion_check_finds_a_collision_between_two_free_states(arm3):
     # A thin plate in the x-z plane; the tool (at 54° azimuth for q1 = 0) swings across it.
-    wall = Obstacle(name="wall", shape="box", pose=Pose(position=(0.3, 0.0, 0.2)),
-                    size=(0.3, 0.02, 0.5))
+    wall = Obstacle(
+        name="wall", shape="box", pose=Pose(position=(0.3, 0.0, 0.2)), size=(0.3, 0.02, 0.5)
+    )
     checker = CollisionChecker(arm3, Scene(obstacles=(wall,)))
-    a, b = np.radians([-94.0, 0, 0]) + [0, 2.0, 0], np.radians([-14.0, 0, 0]) + [0, 2.0, 0]
+    a, b = np.array([np.radians(-94.0), 2.0, 0.0]), np.array([np.radians(-14.0), 2.0, 0.0])
     assert checker.is_valid(a) and checker.is_valid(b)
     assert not checker.motion_valid(a, b)
-    assert checker.motion_valid(a, a + [0.1, 0, 0])
+    assert checker.motion_valid(a, a + np.array([0.1, 0.0, 0.0]))
 
 
 def _plan(pm, checker, start, goal, **options):
@@ -139,8 +144,10 @@ def test_planned_trajectories_are_collision_free_under_a_dense_recheck(
 ):
     planners = {p.stats["planner"] for p in farm_plans + six_dof_plans}
     assert "RRTConnect" in planners and "direct" in planners  # both paths are exercised
-    assert any(p.stats["waypoints"] > 2 and p.stats["stops"] < p.stats["waypoints"] - 2
-               for p in farm_plans + six_dof_plans)  # and blended waypoints
+    assert any(
+        p.stats["waypoints"] > 2 and p.stats["stops"] < p.stats["waypoints"] - 2
+        for p in farm_plans + six_dof_plans
+    )  # and blended waypoints
     for pm, plans in ((arm3, farm_plans), (arm6, six_dof_plans)):
         model, geom = reference_geometry(pm.urdf, pm.srdf, farm)
         for plan in plans:
@@ -164,8 +171,9 @@ def test_limits_hold_on_the_sampled_trajectory(arm3, arm6, farm_plans, six_dof_p
             assert np.all(np.abs(v) <= lim.velocity_rad_s * (1 + 1e-6))
             assert np.all(np.abs(a) <= lim.acceleration_rad_s2 * (1 + 1e-6))
             # Finite differences agree with the reported velocities: the samples are a motion.
-            assert np.allclose(np.diff(q, axis=0) / np.diff(t)[:, None],
-                               (v[1:] + v[:-1]) / 2, atol=2e-3)
+            assert np.allclose(
+                np.diff(q, axis=0) / np.diff(t)[:, None], (v[1:] + v[:-1]) / 2, atol=2e-3
+            )
             tau = np.array([pin.rnea(model, data, q[i], v[i], a[i]) for i in range(len(q))])
             assert np.all(np.abs(tau) <= lim.effort_nm)
             assert np.isclose(np.max(np.abs(tau) / lim.effort_nm), plan.stats["max_torque_ratio"])
@@ -180,8 +188,9 @@ def test_torques_above_the_limit_slow_the_trajectory_down(arm3):
     model = payload_model(arm3, 2.0)
     data = model.createData()
     zero = np.zeros(3)
-    gravity = max(np.max(np.abs(pin.rnea(model, data, qi, zero, zero)) / arm3.limits.effort_nm)
-                  for qi in q)
+    gravity = max(
+        np.max(np.abs(pin.rnea(model, data, qi, zero, zero)) / arm3.limits.effort_nm) for qi in q
+    )
     assert gravity < fast.stats["max_torque_ratio"]
     limit = (gravity + fast.stats["max_torque_ratio"]) / 2
     slow = _plan(arm3, checker, start, goal, payload_kg=2.0, torque_limit_ratio=limit)
@@ -194,7 +203,7 @@ def test_torques_above_the_limit_slow_the_trajectory_down(arm3):
 
 
 def test_same_seed_same_plan(arm3, farm3):
-    (a, b), = _queries(arm3, farm3, 2, seed=21)
+    ((a, b),) = _queries(arm3, farm3, 2, seed=21)
     first = _plan(arm3, farm3, a, b, seed=5)
     again = _plan(arm3, farm3, a, b, seed=5)
     assert first.stats["planner"] == "RRTConnect"
@@ -225,8 +234,11 @@ def test_error_kinds(arm3, arm6, farm3, plants):
     kind, message = _kind(_plan, arm3, farm3, np.zeros(3), PoseGoal(np.array([1.0, 0, 0.3])))
     assert kind == "unreachable" and "mm away" in message
     rng = np.random.default_rng(0)
-    hit = next(q for q in (rng.uniform(-2.9, 2.9, 3) for _ in range(1000))
-               if any("scene/" in c for c in farm3.contacts(q)))
+    hit = next(
+        q
+        for q in (rng.uniform(-2.9, 2.9, 3) for _ in range(1000))
+        if any("scene/" in c for c in farm3.contacts(q))
+    )
     kind, message = _kind(_plan, arm3, farm3, hit, plants["plant_2"])
     assert kind == "start_in_collision" and "scene/" in message and "mm apart" in message
     kind, message = _kind(_plan, arm3, farm3, np.zeros(3), hit)

@@ -28,17 +28,25 @@ DEFAULT_ARM = "H1-L3(pivot=90,port=45)-L1"
 def _publish_model(latest, sequence: str) -> str:
     """What modelgen puts on model/*: URDF, SRDF, limits, then the info."""
     seq = parse_sequence(sequence)
-    info = ModelInfo(model_id=model_id(seq), dof=seq.dof,
-                     joint_names=tuple(f"joint_{i + 1}" for i in range(seq.dof)),
-                     sequence=sequence)
+    info = ModelInfo(
+        model_id=model_id(seq),
+        dof=seq.dof,
+        joint_names=tuple(f"joint_{i + 1}" for i in range(seq.dof)),
+        sequence=sequence,
+    )
     srdf, _ = build_srdf(build_robot(seq))
     prefix = keys.prefix(ROBOT)
-    latest.publish({
-        f"{prefix}/model/urdf": (sequence_to_urdf(seq), "application/xml"),
-        f"{prefix}/model/srdf": (srdf, "application/xml"),
-        f"{prefix}/model/limits": (limits_to_yaml(arm_limits(build_model(seq))), "application/yaml"),
-        keys.model_info(ROBOT): info,
-    })
+    latest.publish(
+        {
+            f"{prefix}/model/urdf": (sequence_to_urdf(seq), "application/xml"),
+            f"{prefix}/model/srdf": (srdf, "application/xml"),
+            f"{prefix}/model/limits": (
+                limits_to_yaml(arm_limits(build_model(seq))),
+                "application/yaml",
+            ),
+            keys.model_info(ROBOT): info,
+        }
+    )
     return info.model_id
 
 
@@ -46,8 +54,10 @@ def _publish_model(latest, sequence: str) -> str:
 def system(zenoh_session):
     """A planner service, a stand-in modelgen (publisher of model/*) and a client session."""
     planner_session, modelgen_session, client = zenoh_session(), zenoh_session(), zenoh_session()
-    with Service(planner_session, ROBOT, "planner", handle_signals=False) as svc, \
-            Service(modelgen_session, ROBOT, "modelgen", handle_signals=False) as gen:
+    with (
+        Service(planner_session, ROBOT, "planner", handle_signals=False) as svc,
+        Service(modelgen_session, ROBOT, "modelgen", handle_signals=False) as gen,
+    ):
         planner = Planner(svc, model_timeout_s=0.5)
         planner.start()
         latest = gen.latest(f"{keys.prefix(ROBOT)}/model/*")
@@ -55,8 +65,13 @@ def system(zenoh_session):
 
 
 def _plan(client, body: dict, timeout_s: float = 10.0) -> Trajectory:
-    return request(client, keys.planner_plan(ROBOT), Trajectory, PlanRequest.from_dict(body),
-                   timeout_s=timeout_s)
+    return request(
+        client,
+        keys.planner_plan(ROBOT),
+        Trajectory,
+        PlanRequest.from_dict(body),
+        timeout_s=timeout_s,
+    )
 
 
 def _error(client, body: dict) -> ReplyError:
@@ -75,15 +90,30 @@ def test_plan_end_to_end_over_zenoh(system):
     reply = _plan(client, goal)
     assert reply.model_id == first
     assert reply.joint_names == ("joint_1", "joint_2", "joint_3")
-    assert np.allclose(reply.points[0].q, [0, 0, 0]) and np.allclose(reply.points[-1].q, goal["goal"]["joints"])
-    for name in ("planning_time_s", "timing_time_s", "path_length_rad", "duration_s",
-                 "max_torque_ratio"):
+    assert np.allclose(reply.points[0].q, [0, 0, 0]) and np.allclose(
+        reply.points[-1].q, goal["goal"]["joints"]
+    )
+    for name in (
+        "planning_time_s",
+        "timing_time_s",
+        "path_length_rad",
+        "duration_s",
+        "max_torque_ratio",
+    ):
         assert reply.stats[name] >= 0.0, name
 
     # Default start: the last joint state on the bus.
-    put(client, keys.bus_joint_states(ROBOT), JointState(
-        stamp_ns=time.time_ns(), name=("joint_1", "joint_2", "joint_3"),
-        position=(0.1, 0.0, 0.0), velocity=(), effort=()))
+    put(
+        client,
+        keys.bus_joint_states(ROBOT),
+        JointState(
+            stamp_ns=time.time_ns(),
+            name=("joint_1", "joint_2", "joint_3"),
+            position=(0.1, 0.0, 0.0),
+            velocity=(),
+            effort=(),
+        ),
+    )
     wait_for(lambda: planner.joint_state is not None, what="the joint state")
     assert np.allclose(_plan(client, {"goal": goal["goal"]}).points[0].q, [0.1, 0, 0])
 
@@ -91,7 +121,8 @@ def test_plan_end_to_end_over_zenoh(system):
     received: list[Trajectory] = []
     sub = client.declare_subscriber(
         keys.bus_trajectory(ROBOT),
-        lambda s: received.append(Trajectory.from_json(s.payload.to_bytes())))
+        lambda s: received.append(Trajectory.from_json(s.payload.to_bytes())),
+    )
     executed = _plan(client, {**goal, "execute": True})
     wait_for(lambda: bool(received), what="the trajectory on bus/trajectory")
     assert received[0].points == executed.points and received[0].model_id == first
@@ -101,8 +132,10 @@ def test_plan_end_to_end_over_zenoh(system):
     # The scene: put, served back, and planned around.
     scene = farm_cell_scene()
     put(client, keys.scene(ROBOT), scene)
-    wait_for(lambda: request(client, keys.scene(ROBOT), Scene).obstacles == scene.obstacles,
-             what="the planner to serve the scene")
+    wait_for(
+        lambda: request(client, keys.scene(ROBOT), Scene).obstacles == scene.obstacles,
+        what="the planner to serve the scene",
+    )
     target = scene_targets(scene)["plant_2"]
     to_plant = _plan(client, {"goal": {"position": target.tolist()}, "start": [0, 0, 0]})
     assert to_plant.stats["planner"] in ("direct", "RRTConnect")
@@ -111,8 +144,10 @@ def test_plan_end_to_end_over_zenoh(system):
     put(client, keys.scene(ROBOT), Scene())
     wait_for(lambda: not planner.scene.obstacles, what="the planner to take the empty scene")
     second = _publish_model(latest, "H1-H4-H4-L1-L4-L2")
-    wait_for(lambda: planner.model is not None and planner.model.model_id == second,
-             what="the planner to follow the model change")
+    wait_for(
+        lambda: planner.model is not None and planner.model.model_id == second,
+        what="the planner to follow the model change",
+    )
     stale = _error(client, {**goal, "model_id": first})
     assert stale.kind == "stale_model" and first in stale.message
     six = _plan(client, {"goal": {"joints": [0.2] * 6}, "start": [0.0] * 6, "model_id": second})
@@ -129,8 +164,13 @@ def test_errors_over_zenoh(system):
     assert _error(client, {"goal": {"joints": [0, 0, 0]}}).kind == "bad_request"  # no start
     unreachable = _error(client, {"goal": {"position": [2.0, 0, 0]}, "start": [0, 0, 0]})
     assert unreachable.kind == "unreachable" and "mm away" in unreachable.message
-    assert _error(client, {"goal": {"joints": [0, 0, 0]}, "start": [0, 0, 0],
-                           "options": {"planner": "nope"}}).kind == "bad_request"
+    assert (
+        _error(
+            client,
+            {"goal": {"joints": [0, 0, 0]}, "start": [0, 0, 0], "options": {"planner": "nope"}},
+        ).kind
+        == "bad_request"
+    )
     # A model announced on model/info but not yet loaded is never planned for.
     planner.announced = "mod3-not-loaded-yet"
     assert _error(client, {"goal": {"joints": [0, 0, 0]}, "start": [0, 0, 0]}).kind == "stale_model"
@@ -144,13 +184,16 @@ def test_moirs_plan_cli(system, zenoh_router, capsys):
     _publish_model(latest, DEFAULT_ARM)
     wait_for(lambda: planner.model is not None, what="the planner to load the model")
     common = ["--robot", ROBOT, "--connect", zenoh_router.endpoint]
-    code = moirs_main(["plan", "--target", "plant_3", "--scene", "farm_cell",
-                       "--start", "0,0,0", *common])
+    code = moirs_main(
+        ["plan", "--target", "plant_3", "--scene", "farm_cell", "--start", "0,0,0", *common]
+    )
     out = capsys.readouterr().out
     assert code == 0 and "duration" in out and "joint_3=" in out
     code = moirs_main(["plan", "--position", "2,0,0", "--start", "0,0,0", *common])
     # (the in-process service logs to stderr too; the CLI's own error is one line)
-    errors = [line for line in capsys.readouterr().err.splitlines()
-              if line.startswith("moirs plan: error:")]
+    errors = [
+        line
+        for line in capsys.readouterr().err.splitlines()
+        if line.startswith("moirs plan: error:")
+    ]
     assert code == 2 and len(errors) == 1 and "unreachable" in errors[0] and "mm away" in errors[0]
-

@@ -20,7 +20,9 @@ def _floats(text: str) -> list[float]:
     try:
         values = [float(v) for v in text.replace(",", " ").split()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected numbers separated by commas") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected numbers separated by commas"
+        ) from None
     if not values or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"{text!r}: expected finite numbers")
     return values
@@ -33,13 +35,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     goal.add_argument("--joints", type=_floats, metavar="Q1,Q2,...", help="goal joint angles")
     goal.add_argument("--position", type=_floats, metavar="X,Y,Z", help="goal tool position, m")
     goal.add_argument("--target", metavar="NAME", help="a named target of --scene, e.g. plant_2")
-    parser.add_argument("--orientation", type=_floats, metavar="X,Y,Z,W",
-                        help="with --position/--target on a 6-DoF arm: tool orientation quaternion")
+    parser.add_argument(
+        "--orientation",
+        type=_floats,
+        metavar="X,Y,Z,W",
+        help="with --position/--target on a 6-DoF arm: tool orientation quaternion",
+    )
     parser.add_argument("--deg", action="store_true", help="--joints and --start in degrees")
-    parser.add_argument("--start", type=_floats, metavar="Q1,Q2,...",
-                        help="start joint angles (default: the last bus/joint_states)")
-    parser.add_argument("--scene", metavar="FILE",
-                        help="put this scene JSON first ('farm_cell' for the shipped example)")
+    parser.add_argument(
+        "--start",
+        type=_floats,
+        metavar="Q1,Q2,...",
+        help="start joint angles (default: the last bus/joint_states)",
+    )
+    parser.add_argument(
+        "--scene",
+        metavar="FILE",
+        help="put this scene JSON first ('farm_cell' for the shipped example)",
+    )
     parser.add_argument("--execute", action="store_true", help="put the plan on bus/trajectory")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--payload", type=float, default=0.0, help="payload mass, kg")
@@ -149,7 +162,10 @@ def run(args: argparse.Namespace) -> int:
             _put_scene(session, args.robot, scene, args.wait)
         try:
             reply = request(
-                session, keys.planner_plan(args.robot), Trajectory, plan_request,
+                session,
+                keys.planner_plan(args.robot),
+                Trajectory,
+                plan_request,
                 timeout_s=args.wait,
             )
         except ReplyError as exc:

@@ -57,8 +57,8 @@ log = logging.getLogger("moirs.actuator_bus.drives")
 #: a heartbeat is lost after this many producer periods (CiA 301 practice: > 1)
 HEARTBEAT_TIMEOUT_FACTOR = 1.5
 _SDO_TIMEOUT_S = 0.1
-_SDO_TRIES = 4
-_SDO_RETRY_S = 0.02
+_SDO_TRIES = 6
+_SDO_RETRY_S = 0.05
 _STATE_MACHINE_STEPS = 8
 _TARGET = struct.Struct("<i")
 _POS_VEL = struct.Struct("<ii")

@@ -48,6 +48,8 @@ class BusOptions:
     start_tolerance_rad: float = DEFAULT_START_TOLERANCE_RAD
     following_error_rad: float = 0.1
     following_error_timeout_ms: int = 50
+    #: a new model is brought up once no newer one came for this long (s)
+    settle_s: float = 0.3
 
     @property
     def period_s(self) -> float:
@@ -209,7 +211,9 @@ class ActuatorBus:
                 if not isinstance(motion, Hold) and motion.done(t_s):
                     self._finish(motion)
             enabled = self._enabled
-        self.drives.send_cycle(targets, enabled)
+            attached = self.model is not None
+        if attached:  # no SYNC before there are drives to serve
+            self.drives.send_cycle(targets, enabled)
         if self._published is None or (self.state, self.reason) != (
             self._published.state,
             self._published.reason,
@@ -264,6 +268,15 @@ class ActuatorBus:
     def _work(self) -> None:
         while True:
             model = self._models.get()
+            # While discovery enumerates, the chain grows module by module: wait until it has
+            # settled, and bring up only the newest model (this also keeps our SDO traffic
+            # off the channels discovery is still reading).
+            while model is not None:
+                try:
+                    newer = self._models.get(timeout=self.options.settle_s)
+                except queue.Empty:
+                    break
+                model = newer if newer is not None else None
             if model is None:
                 return
             try:

@@ -173,8 +173,12 @@ class CollisionChecker:
         self._gj = np.zeros(self._n_robot, dtype=int)
         for g in range(self._n_robot):
             obj = self.geom.geometryObjects[g]
-            (centre, radius), = _spheres(obj.geometry, split=False)
-            self._gc[g], self._gr[g], self._gj[g] = obj.placement.act(centre), radius, obj.parentJoint
+            ((centre, radius),) = _spheres(obj.geometry, split=False)
+            self._gc[g], self._gr[g], self._gj[g] = (
+                obj.placement.act(centre),
+                radius,
+                obj.parentJoint,
+            )
         self._self_radii = self._gr[self._self_pairs[:, 0]] + self._gr[self._self_pairs[:, 1]]
         # Obstacles by shape, as arrays: rotation (world from obstacle), centre, size terms.
         self._boxes, self._cylinders, self._balls = [], [], []
@@ -188,12 +192,17 @@ class CollisionChecker:
                 self._cylinders.append((o, m.rotation, m.translation, size))
             else:
                 self._balls.append((o, m.rotation, m.translation, np.array([shape.radius])))
-        self._obstacle_order = [o for group in (self._boxes, self._cylinders, self._balls)
-                                for o, *_ in group]
+        self._obstacle_order = [
+            o for group in (self._boxes, self._cylinders, self._balls) for o, *_ in group
+        ]
         self._shape_arrays = [
-            (np.array([r for _, r, _, _ in g]), np.array([t for _, _, t, _ in g]),
-             np.array([s for _, _, _, s in g]))
-            if g else None
+            (
+                np.array([r for _, r, _, _ in g]),
+                np.array([t for _, _, t, _ in g]),
+                np.array([s for _, _, _, s in g]),
+            )
+            if g
+            else None
             for g in (self._boxes, self._cylinders, self._balls)
         ]
         # (geometry, obstacle) -> collision pair index, as a matrix.
@@ -208,16 +217,20 @@ class CollisionChecker:
         ).astype(int)
         n_obstacle_pairs = self._margin_pair.size - self._n_self
         self._margin_padding = np.concatenate(
-            [np.full(self._n_self, self.options.self_padding_m),
-             np.full(n_obstacle_pairs, self.options.padding_m)]
+            [
+                np.full(self._n_self, self.options.self_padding_m),
+                np.full(n_obstacle_pairs, self.options.padding_m),
+            ]
         )
         self._margin_name = [self._pair_names[int(i)] for i in self._margin_pair]
 
     def _reach(self) -> _Array:
         """``reach_m[i]``: bound on the distance from joint i+1's origin to what it moves."""
         model = self.model
-        offset = [float(np.linalg.norm(model.jointPlacements[j].translation))
-                  for j in range(model.njoints)]
+        offset = [
+            float(np.linalg.norm(model.jointPlacements[j].translation))
+            for j in range(model.njoints)
+        ]
         sphere_far = np.linalg.norm(self._sc, axis=1) + self._sr
         far_on_joint = np.zeros(model.njoints)
         for j in range(model.njoints):
@@ -320,16 +333,14 @@ class CollisionChecker:
     def clearances(self, qs: ArrayLike) -> _Array:
         """Clearance lower bounds of many states (N, nq) at once, one vectorized pass.
 
-        Exact in sign (states whose bound is not positive are refined with coal), a bound
-        otherwise.
+        Exact below ``REFINE_BELOW_M`` (so exact in sign), a bound above it.
         """
         q = np.asarray(qs, dtype=float).reshape(-1, self.model.nq)
         rot, pos = batch_joint_placements(self.model, q)
         bounds = self._bounds(rot, pos)
         out = bounds.min(axis=1) if bounds.shape[1] else np.full(len(q), math.inf)
-        # Only states that may be in contact need coal: bisection copes with loose bounds.
-        for i in np.flatnonzero(out <= 0.0):
-            out[i] = self._refine(q[i], bounds[i], 0.0)
+        for i in np.flatnonzero(out < REFINE_BELOW_M):
+            out[i] = self._refine(q[i], bounds[i], REFINE_BELOW_M)
         return out
 
     def is_valid(self, q: ArrayLike) -> bool:

@@ -92,7 +92,9 @@ def srdf_disabled_pairs(srdf: str) -> frozenset[LinkPair]:
     for element in root.iter("disable_collisions"):
         a, b = element.get("link1"), element.get("link2")
         if not a or not b:
-            raise MessageError(f"SRDF disable_collisions needs link1 and link2, got {element.attrib}")
+            raise MessageError(
+                f"SRDF disable_collisions needs link1 and link2, got {element.attrib}"
+            )
         pairs.add(_pair(a, b))
     return frozenset(pairs)
 
@@ -180,9 +182,7 @@ def load_model(
         raise MessageError(f"URDF of model {model_id_!r} has no {TOOL_FRAME!r} frame")
     if any(model.joints[j].nq != 1 for j in range(1, model.njoints)):
         raise MessageError(f"model {model_id_!r}: the planner supports 1-DoF joints only")
-    disabled = (
-        srdf_disabled_pairs(srdf) if srdf is not None else invariant_pairs(model, collision)
-    )
+    disabled = srdf_disabled_pairs(srdf) if srdf is not None else invariant_pairs(model, collision)
     joint_names = tuple(str(n) for n in list(model.names)[1:])
     accel, jerk = _dynamic_limits(model, joint_names, limits_yaml)
     limits = JointLimits(

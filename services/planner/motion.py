@@ -42,7 +42,9 @@ class PlanOptions:
     collision: CollisionOptions = field(default_factory=CollisionOptions)
 
 
-def _number(options: Mapping[str, Any], name: str, default: float, low: float, high: float) -> float:
+def _number(
+    options: Mapping[str, Any], name: str, default: float, low: float, high: float
+) -> float:
     value = options.get(name, default)
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise PlanningError("bad_request", f"options.{name} must be a number, got {value!r}")
@@ -53,8 +55,16 @@ def _number(options: Mapping[str, Any], name: str, default: float, low: float, h
     return float(value)
 
 
-_KNOWN = {"planner", "timeout", "seed", "padding", "self_padding", "resolution", "dt",
-          "torque_limit_ratio"}
+_KNOWN = {
+    "planner",
+    "timeout",
+    "seed",
+    "padding",
+    "self_padding",
+    "resolution",
+    "dt",
+    "torque_limit_ratio",
+}
 
 
 def options_from_request(request: PlanRequest) -> PlanOptions:
@@ -128,7 +138,8 @@ def goal_from_request(request: PlanRequest, pm: PlanningModel) -> Goal:
     quat = np.asarray(orientation, dtype=float)
     if quat.shape != (4,) or not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-9:
         raise PlanningError(
-            "bad_request", f"goal orientation must be a quaternion [x, y, z, w], got {orientation!r}"
+            "bad_request",
+            f"goal orientation must be a quaternion [x, y, z, w], got {orientation!r}",
         )
     import pinocchio as pin
 
@@ -167,11 +178,19 @@ def plan_motion(
             )
     ik_time = time.perf_counter() - t0
     path = plan_path(
-        checker, start, q_goal, planner=options.planner, timeout_s=options.timeout_s,
+        checker,
+        start,
+        q_goal,
+        planner=options.planner,
+        timeout_s=options.timeout_s,
         seed=options.seed,
     )
     timed = time_path(
-        pm, path.waypoints, checker=checker, payload_kg=options.payload_kg, dt_s=options.dt_s,
+        pm,
+        path.waypoints,
+        checker=checker,
+        payload_kg=options.payload_kg,
+        dt_s=options.dt_s,
         torque_limit_ratio=options.torque_limit_ratio,
     )
     points = tuple(
@@ -195,6 +214,4 @@ def plan_motion(
         "goal_joints": q_goal.tolist(),
         "path": path.waypoints.tolist(),
     }
-    return Trajectory(
-        model_id=pm.model_id, joint_names=pm.joint_names, points=points, stats=stats
-    )
+    return Trajectory(model_id=pm.model_id, joint_names=pm.joint_names, points=points, stats=stats)

@@ -57,7 +57,7 @@ class _MotionValidator(ob.MotionValidator):
         self._checker = checker
         self._n = n
 
-    def checkMotion(self, s1: ob.State, s2: ob.State, *args: object) -> bool:  # noqa: N802
+    def checkMotion(self, s1: ob.State, s2: ob.State, *args: object) -> bool:
         a = np.array([s1[i] for i in range(self._n)])
         b = np.array([s2[i] for i in range(self._n)])
         return self._checker.motion_valid(a, b)
@@ -80,9 +80,7 @@ def _solve_ompl(
         bounds.setHigh(i, float(limits.upper_rad[i]))
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
-    si.setStateValidityChecker(
-        lambda s: checker.is_valid(np.array([s[i] for i in range(n)]))
-    )
+    si.setStateValidityChecker(lambda s: checker.is_valid(np.array([s[i] for i in range(n)])))
     validator = _MotionValidator(si, checker, n)
     si.setMotionValidator(validator)
     si.setup()
@@ -141,7 +139,9 @@ def plan_path(
         waypoints = np.array([q_start, q_goal])
         used = "direct"
     else:
-        waypoints = shortcut(checker, _solve_ompl(checker, q_start, q_goal, planner, timeout_s, seed))
+        waypoints = shortcut(
+            checker, _solve_ompl(checker, q_start, q_goal, planner, timeout_s, seed)
+        )
         # OMPL's states are doubles already; pin the ends to the exact inputs.
         waypoints[0], waypoints[-1] = q_start, q_goal
         used = planner

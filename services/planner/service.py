@@ -196,7 +196,9 @@ class Planner:
         stats = trajectory.stats or {}
         self.svc.log.info(
             "planned %s: %.2f s of motion, %d waypoints, in %.1f ms",
-            stats.get("planner"), stats.get("duration_s", 0.0), stats.get("waypoints", 0),
+            stats.get("planner"),
+            stats.get("duration_s", 0.0),
+            stats.get("waypoints", 0),
             1e3 * (stats.get("planning_time_s", 0.0) + stats.get("timing_time_s", 0.0)),
         )
         return trajectory
@@ -211,4 +213,3 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
         planner = Planner(svc)
         planner.start()
         svc.wait()
-

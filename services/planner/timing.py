@@ -15,9 +15,9 @@ segments, one per path segment, whose boundary states carry *blend velocities*:
 3. Segments between two resting waypoints are exact straight lines (phase sync), i.e. the
    checked path. Segments with a moving end deviate from the polyline by a blend; each
    such segment is checked for joint limits (ruckig's position extrema) and collisions
-   (the collision checker's certified polyline check on 5 ms samples). A failing segment gets both its ends stopped and
-   its neighbours re-timed, until all pass; in the worst case every waypoint stops and the
-   trajectory is the checked polyline.
+   (the collision checker's certified polyline check on 5 ms samples). A failing segment
+   gets both its ends stopped and its neighbours re-timed, until all pass; in the worst
+   case every waypoint stops and the trajectory is the checked polyline.
 
 Then pinocchio's RNEA gives the torques along the sampled trajectory, with the payload as
 a point mass at the tool frame. Slowing a trajectory down by ``k`` (``t -> k t``) leaves the
@@ -84,9 +84,7 @@ def _ruckig_segment(
     return traj
 
 
-def blend_velocities(
-    waypoints: _Array, limits: JointLimits, durations_s: _Array
-) -> _Array:
+def blend_velocities(waypoints: _Array, limits: JointLimits, durations_s: _Array) -> _Array:
     """Velocities at the waypoints (zero at both ends) for segment durations ``durations_s``."""
     delta = np.diff(waypoints, axis=0)
     mean = delta / np.maximum(durations_s, 1e-9)[:, None]
@@ -109,9 +107,7 @@ def _segments(waypoints: _Array, v: _Array, limits: JointLimits) -> list[Traject
     ]
 
 
-def _segment_valid(
-    traj: Trajectory, limits: JointLimits, checker: CollisionChecker | None
-) -> bool:
+def _segment_valid(traj: Trajectory, limits: JointLimits, checker: CollisionChecker | None) -> bool:
     for j, extrema in enumerate(traj.position_extrema):
         if extrema.min < limits.lower_rad[j] - 1e-9 or extrema.max > limits.upper_rad[j] + 1e-9:
             return False

@@ -1,0 +1,83 @@
+"""Replay a real recording into a fresh network where only modelgen runs.
+
+``tests/fixtures/plug_run.mcap`` was recorded from ``moirs up`` (simulator, discovery,
+modelgen) while a module was plugged and unplugged (``tests/fixtures/record_fixture.py``).
+Only its discovery sequences are replayed here; the models modelgen builds from them must
+be the ones recorded, byte for byte, in the same order.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from common import keys
+from services.recorder.replay import replay
+
+FIXTURE = Path(__file__).with_name("fixtures") / "plug_run.mcap"
+
+
+def _recorded(topic: str) -> list[bytes]:
+    with FIXTURE.open("rb") as f:
+        return [bytes(m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic == topic]
+
+
+@pytest.fixture
+def modelgen(zenoh_router, subprocess_env):  # type: ignore[no-untyped-def]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "moirs", "modelgen", "--connect", zenoh_router.endpoint,
+         "--robot", "arm"],
+        env=subprocess_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    yield proc
+    proc.terminate()
+    proc.wait(20)
+
+
+def test_replayed_sequences_rebuild_the_recorded_models(zenoh_session, modelgen) -> None:  # type: ignore[no-untyped-def]
+    recorded_infos = [json.loads(d) for d in _recorded(keys.model_info())]
+    recorded_urdfs = _recorded(keys.model_urdf())
+    assert [i["dof"] for i in recorded_infos] == [3, 4, 3]
+
+    session = zenoh_session()
+    infos: list[dict] = []
+    urdfs: list[bytes] = []
+    lock = threading.Lock()
+
+    def on_info(sample) -> None:  # type: ignore[no-untyped-def]
+        with lock:
+            infos.append(json.loads(sample.payload.to_bytes()))
+
+    def on_urdf(sample) -> None:  # type: ignore[no-untyped-def]
+        with lock:
+            urdfs.append(bytes(sample.payload.to_bytes()))
+
+    session.declare_subscriber(keys.model_info(), on_info)
+    session.declare_subscriber(keys.model_urdf(), on_urdf)
+    # modelgen is up once its liveliness token is.
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        if list(session.liveliness().get(keys.alive("arm", "modelgen"), timeout=1)):
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("modelgen did not come up")
+
+    # Original timing at twice the speed: the sequences stay far enough apart that none is
+    # superseded before its model is built.
+    stats = replay(session, FIXTURE, rate=2.0, topics=[keys.discovery_sequence()])
+    assert stats.messages == 3
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and len(infos) < 3:
+        time.sleep(0.05)
+    with lock:
+        assert [i["model_id"] for i in infos] == [i["model_id"] for i in recorded_infos]
+        assert [i["sequence"] for i in infos] == [i["sequence"] for i in recorded_infos]
+        assert urdfs == recorded_urdfs
