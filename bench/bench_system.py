@@ -45,13 +45,21 @@ def percentile(values: list[float], p: float) -> float:
 def plug_to_model(session: zenoh.Session, rounds: int) -> list[float]:
     got = threading.Event()
     want_joints = [0]
+    seq_at: list[float] = []
+
+    def on_sequence(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            if len(json.loads(sample.payload.to_bytes())["modules"]) == want_joints[0]:
+                seq_at.append(time.perf_counter())
+
+    session.declare_subscriber(keys.discovery_sequence(), on_sequence)
 
     def on_urdf(sample: zenoh.Sample) -> None:
         if f'name="joint_{want_joints[0]}"'.encode() in sample.payload.to_bytes():
             got.set()
 
     session.declare_subscriber(keys.model_urdf(), on_urdf)
-    times = []
+    times, to_sequence = [], []
     for i in range(rounds):
         want_joints[0] = 4
         got.clear()
@@ -62,6 +70,9 @@ def plug_to_model(session: zenoh.Session, rounds: int) -> list[float]:
         if not got.wait(5):
             raise SystemExit("plug: no new URDF within 5 s")
         times.append(time.perf_counter() - t0)
+        if seq_at:
+            to_sequence.append(seq_at[-1] - t0)
+        seq_at.clear()
         # Back to 3 joints, and wait for that model so the next plug starts clean.
         session.put(keys.sim_unplug(), json.dumps({"position": 4}))
         deadline = time.monotonic() + 5
@@ -70,6 +81,10 @@ def plug_to_model(session: zenoh.Session, rounds: int) -> list[float]:
             if replies and replies[0].ok and json.loads(replies[0].ok.payload.to_bytes())["dof"] == 3:
                 break
             time.sleep(0.02)
+    print(
+        f"  of which plug to published sequence (discovery): p50 "
+        f"{percentile(to_sequence, 50) * 1e3:.0f} ms, p95 {percentile(to_sequence, 95) * 1e3:.0f} ms"
+    )
     return times
 
 
@@ -85,6 +100,9 @@ def round_trip(session: zenoh.Session, endpoint: str, n: int) -> list[float]:
             t0 = time.perf_counter()
             replies = list(session.get("bench/echo", timeout=2))
             times.append(time.perf_counter() - t0)
+        if seq_at:
+            to_sequence.append(seq_at[-1] - t0)
+        seq_at.clear()
             assert replies and replies[0].ok is not None
     finally:
         child.stdin.close()

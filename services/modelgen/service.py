@@ -169,6 +169,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
+    # Import the model stack (pinocchio, coal) before coming up, not on the first sequence.
+    import common.model  # noqa: F401
+
     with zenoh.open(conf) as session, Service(session, args.robot, "modelgen") as svc:
         gen = Modelgen(svc)
         gen.start()
