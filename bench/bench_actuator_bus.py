@@ -200,8 +200,9 @@ def main() -> int:
         f"  bus load implied: {load.frames_per_cycle} frames/cycle, {load.frames_per_second} "
         f"frames/s, {load.load:.0%} of 1 Mbit/s (worst-case stuffing)"
     )
-    print(f"  this process: {cpu / elapsed:.0%} of a core; final status {state.state}: "
-          f"{state.reason}")
+    print(
+        f"  this process: {cpu / elapsed:.0%} of a core; final status {state.state}: {state.reason}"
+    )
     return 0
 
 

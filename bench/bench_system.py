@@ -48,9 +48,10 @@ def plug_to_model(session: zenoh.Session, rounds: int) -> list[float]:
     seq_at: list[float] = []
 
     def on_sequence(sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.PUT:
-            if len(json.loads(sample.payload.to_bytes())["modules"]) == want_joints[0]:
-                seq_at.append(time.perf_counter())
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        if len(json.loads(sample.payload.to_bytes())["modules"]) == want_joints[0]:
+            seq_at.append(time.perf_counter())
 
     session.declare_subscriber(keys.discovery_sequence(), on_sequence)
 
@@ -78,7 +79,11 @@ def plug_to_model(session: zenoh.Session, rounds: int) -> list[float]:
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline:
             replies = list(session.get(keys.model_info(), timeout=1))
-            if replies and replies[0].ok and json.loads(replies[0].ok.payload.to_bytes())["dof"] == 3:
+            if (
+                replies
+                and replies[0].ok
+                and json.loads(replies[0].ok.payload.to_bytes())["dof"] == 3
+            ):
                 break
             time.sleep(0.02)
     print(
@@ -90,7 +95,10 @@ def plug_to_model(session: zenoh.Session, rounds: int) -> list[float]:
 
 def round_trip(session: zenoh.Session, endpoint: str, n: int) -> list[float]:
     child = subprocess.Popen(
-        [sys.executable, "-c", ECHO, endpoint], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", ECHO, endpoint],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
     )
     assert child.stdout is not None and child.stdin is not None
     child.stdout.readline()
@@ -100,9 +108,6 @@ def round_trip(session: zenoh.Session, endpoint: str, n: int) -> list[float]:
             t0 = time.perf_counter()
             replies = list(session.get("bench/echo", timeout=2))
             times.append(time.perf_counter() - t0)
-        if seq_at:
-            to_sequence.append(seq_at[-1] - t0)
-        seq_at.clear()
             assert replies and replies[0].ok is not None
     finally:
         child.stdin.close()
@@ -117,8 +122,19 @@ def main() -> None:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     with tempfile.TemporaryDirectory() as tmp:
         up = subprocess.Popen(
-            [sys.executable, "-m", "moirs", "up", "--listen", endpoint, "--log-dir", tmp,
-             "--no-record", "--only", "sim,discovery,modelgen"],
+            [
+                sys.executable,
+                "-m",
+                "moirs",
+                "up",
+                "--listen",
+                endpoint,
+                "--log-dir",
+                tmp,
+                "--no-record",
+                "--only",
+                "sim,discovery,modelgen",
+            ],
             stdout=subprocess.DEVNULL,
         )
         try:

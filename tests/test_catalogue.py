@@ -101,5 +101,7 @@ def test_bad_catalogue_names_the_value(tmp_path) -> None:  # type: ignore[no-unt
     with pytest.raises(CatalogueError, match=re.escape("parts.p.role = 'wheel'")):
         load_catalogue([bad])
     bad.write_text("unit_types:\n  6: {x01: 0, z01: zero, z12: 0.07}\n")
-    with pytest.raises(CatalogueError, match=re.escape("unit_types.6.z01 = 'zero': expected a finite number")):
+    with pytest.raises(
+        CatalogueError, match=re.escape("unit_types.6.z01 = 'zero': expected a finite number")
+    ):
         load_catalogue([bad])

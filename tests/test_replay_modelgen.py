@@ -32,9 +32,20 @@ def _recorded(topic: str) -> list[bytes]:
 @pytest.fixture
 def modelgen(zenoh_router, subprocess_env):  # type: ignore[no-untyped-def]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "moirs", "modelgen", "--connect", zenoh_router.endpoint,
-         "--robot", "arm"],
-        env=subprocess_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "moirs",
+            "modelgen",
+            "--connect",
+            zenoh_router.endpoint,
+            "--robot",
+            "arm",
+        ],
+        env=subprocess_env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     yield proc
     proc.terminate()
