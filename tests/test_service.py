@@ -89,6 +89,11 @@ def test_latest_values_answer_one_snapshot(zenoh_session) -> None:
         assert info.value.kind == "no_model"
         puts: list[str] = []
         client.declare_subscriber("moirs/arm/model/*", lambda s: puts.append(str(s.key_expr)))
+        # A new subscription takes a moment to reach the router; until a probe put arrives,
+        # a put could pass it by.
+        probe = "moirs/arm/model/probe"
+        wait_for(lambda: svc.session.put(probe, b"") or probe in puts, what="the subscription")
+        puts.clear()
         urdf = (f"<robot name='{INFO.model_id}'/>", "application/xml")
         assert latest.publish({keys.model_urdf(): urdf, keys.model_info(): INFO}) == [
             keys.model_urdf(),
@@ -102,7 +107,9 @@ def test_latest_values_answer_one_snapshot(zenoh_session) -> None:
             if r.ok is not None
         }
         assert replies == {keys.model_urdf(): urdf[0].encode(), keys.model_info(): INFO.to_json()}
-        wait_for(lambda: len(puts) == 2, what="the two puts")
+        # Probe puts still in flight may land after the clear: count only the model keys.
+        wait_for(lambda: len([k for k in puts if k != probe]) >= 2, what="the two puts")
+        assert [k for k in puts if k != probe] == [keys.model_urdf(), keys.model_info()]
         with pytest.raises(ValueError, match="outside"):
             latest.publish({keys.scene(): INFO})
 
