@@ -193,6 +193,9 @@ class Service:
             self.rejected += 1
         if isinstance(exc, MessageError):
             self.log.warning("rejected %s: %s", what, exc)
+        elif isinstance(getattr(exc, "kind", None), str):
+            # An error with a kind (unreachable, timeout, ...) is an answer, not a bug.
+            self.log.warning("%s: %s: %s", what, exc.kind, exc)  # type: ignore[attr-defined]
         else:
             self.log.error("%s failed: %s: %s", what, type(exc).__name__, exc, exc_info=exc)
 

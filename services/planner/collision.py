@@ -394,7 +394,8 @@ class CollisionChecker:
             )
 
         step_m = self.options.step_m
-        xs = np.linspace(0.0, length, max(2, math.ceil(length / COARSE_STEP_M) + 1))
+        # Coarse first: most motions that fail do so at one of a few evenly spread states.
+        xs = np.linspace(0.0, length, min(max(2, math.ceil(length / COARSE_STEP_M) + 1), 17))
         c = self.clearances(states(xs))
         if np.any(c <= 0.0):
             return False

@@ -34,10 +34,11 @@ _Array = NDArray[np.float64]
 #: planners selectable by name (OMPL's class names); RRTConnect is the default
 PLANNERS = ("RRTConnect", "RRT", "RRTstar", "PRM", "KPIECE1", "BKPIECE1", "LBKPIECE1", "BITstar")
 
-#: longest tree edge, rad. OMPL's default (a fifth of the space's diagonal, ~2 rad for 3
-#: joints of +-170°) makes edges that mostly fail their motion check after a long walk;
-#: 0.75 rad halved the planning time in the farm cell.
-RANGE_RAD = 0.75
+#: longest tree edge per joint beyond the first, rad. Measured in the farm cell: a long edge
+#: costs a long motion check that often fails; a short one many tree steps. The best range
+#: was about 1 rad for 3 joints and 3 rad for 6 (OMPL's default, a fifth of the diagonal,
+#: is 2 and 2.9 rad): 0.6 (n - 1) rad fits both.
+RANGE_PER_JOINT_RAD = 0.6
 
 ou.setLogLevel(ou.LOG_NONE)
 
@@ -93,7 +94,7 @@ def _solve_ompl(
     setup.setStartAndGoalStates(start, goal)
     planner = getattr(og, planner_name)(si)
     if hasattr(planner, "setRange"):
-        planner.setRange(RANGE_RAD)
+        planner.setRange(RANGE_PER_JOINT_RAD * max(n - 1, 1))
     setup.setPlanner(planner)
     status = setup.solve(timeout_s)
     if not setup.haveExactSolutionPath():
