@@ -14,18 +14,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import statistics
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 
 from common import keys
-from common.zenoh_conf import free_tcp_port, make_config, open_session
+from moirs.harness import UpProcess, wait_info
 
 ECHO = """
 import sys, time, zenoh
@@ -76,16 +76,7 @@ def plug_to_model(session: zenoh.Session, rounds: int) -> list[float]:
         seq_at.clear()
         # Back to 3 joints, and wait for that model so the next plug starts clean.
         session.put(keys.sim_unplug(), json.dumps({"position": 4}))
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline:
-            replies = list(session.get(keys.model_info(), timeout=1))
-            if (
-                replies
-                and replies[0].ok
-                and json.loads(replies[0].ok.payload.to_bytes())["dof"] == 3
-            ):
-                break
-            time.sleep(0.02)
+        wait_info(session, lambda info: info["dof"] == 3, timeout_s=5)
     print(
         f"  of which plug to published sequence (discovery): p50 "
         f"{percentile(to_sequence, 50) * 1e3:.0f} ms, p95 {percentile(to_sequence, 95) * 1e3:.0f} ms"
@@ -102,6 +93,11 @@ def round_trip(session: zenoh.Session, endpoint: str, n: int) -> list[float]:
     )
     assert child.stdout is not None and child.stdin is not None
     child.stdout.readline()
+    # The queryable's declaration takes a moment to reach the router.
+    deadline = time.monotonic() + 10
+    while not any(r.ok is not None for r in session.get("bench/echo", timeout=1)):
+        if time.monotonic() > deadline:
+            raise SystemExit("echo queryable never answered")
     times = []
     try:
         for _ in range(n):
@@ -119,47 +115,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--rounds", type=int, default=40)
     args = parser.parse_args()
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    with tempfile.TemporaryDirectory() as tmp:
-        up = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "moirs",
-                "up",
-                "--listen",
-                endpoint,
-                "--log-dir",
-                tmp,
-                "--no-record",
-                "--only",
-                "sim,discovery,modelgen",
-            ],
-            stdout=subprocess.DEVNULL,
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        UpProcess(Path(tmp), only=("sim", "discovery", "modelgen")) as up,
+    ):
+        up.wait_info(lambda info: info["dof"] == 3)
+        times = plug_to_model(up.session, args.rounds)
+        print(
+            f"plug to model ({args.rounds} plugs of a new L3 on H1-L3(pivot=90,port=45)-L1, uncached): "
+            f"p50 {percentile(times, 50) * 1e3:.0f} ms, p95 {percentile(times, 95) * 1e3:.0f} ms, "
+            f"max {max(times) * 1e3:.0f} ms (goal p95 <= 300 ms)"
         )
-        try:
-            session = open_session(make_config(mode="client", connect=[endpoint]), timeout_s=30)
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
-                replies = list(session.get(keys.model_info(), timeout=1))
-                if replies and replies[0].ok is not None:
-                    break
-                time.sleep(0.2)
-            times = plug_to_model(session, args.rounds)
-            print(
-                f"plug to model ({args.rounds} plugs of a new L3 on H1-L3(pivot=90,port=45)-L1, uncached): "
-                f"p50 {percentile(times, 50) * 1e3:.0f} ms, p95 {percentile(times, 95) * 1e3:.0f} ms, "
-                f"max {max(times) * 1e3:.0f} ms (goal p95 <= 300 ms)"
-            )
-            rtt = round_trip(session, endpoint, 2000)
-            print(
-                f"Zenoh query round trip between two processes via the router: "
-                f"p50 {statistics.median(rtt) * 1e6:.0f} us, p99 {percentile(rtt, 99) * 1e6:.0f} us"
-            )
-            session.close()
-        finally:
-            up.send_signal(signal.SIGINT)
-            up.wait(60)
+        rtt = round_trip(up.session, up.endpoint, 2000)
+        print(
+            f"Zenoh query round trip between two processes via the router: "
+            f"p50 {statistics.median(rtt) * 1e6:.0f} us, p99 {percentile(rtt, 99) * 1e6:.0f} us"
+        )
 
 
 if __name__ == "__main__":
