@@ -35,7 +35,7 @@ from common.messages import Status, Trajectory, TrajectoryPoint  # noqa: E402
 from common.service import Service, put  # noqa: E402
 from common.zenoh_conf import make_config, start_router  # noqa: E402
 from services.actuator_bus.executor import BusOptions  # noqa: E402
-from services.actuator_bus.service import BusService  # noqa: E402
+from services.actuator_bus.service import SWITCH_INTERVAL_S, BusService  # noqa: E402
 
 ROBOT = "bench"
 SEQUENCE = "H1-H3(pivot=90)-H3-L3-L3-L1"
@@ -88,6 +88,7 @@ def main() -> int:
         client(args.client, args.seconds)
         return 0
 
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the service's main does
     env = dict(os.environ, PYTHONPATH=str(REPO))
     env.pop("ZENOH_CONFIG", None)
     py = sys.executable

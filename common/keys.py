@@ -19,7 +19,9 @@ __all__ = [
     "bus_trajectory",
     "can",
     "discovery_sequence",
+    "model_all",
     "model_info",
+    "model_limits",
     "model_srdf",
     "model_urdf",
     "module_token",
@@ -98,6 +100,16 @@ def model_srdf(robot: str = DEFAULT_ROBOT) -> str:
 
 def model_info(robot: str = DEFAULT_ROBOT) -> str:
     return _key(robot, "model/info")
+
+
+def model_limits(robot: str = DEFAULT_ROBOT) -> str:
+    """The limits and controller file (YAML) of the current model; an addition to design.md."""
+    return _key(robot, "model/limits")
+
+
+def model_all(robot: str = DEFAULT_ROBOT) -> str:
+    """Every key of the current model, answered from one snapshot by modelgen."""
+    return _key(robot, "model/*")
 
 
 def scene(robot: str = DEFAULT_ROBOT) -> str:

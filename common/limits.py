@@ -8,7 +8,7 @@ Defaults, where the paper gives no number:
 * position: +-``position_limit_deg`` of the catalogue (170 degrees: the flex cable);
 * velocity: the rated speed of Table 1 (rpm -> rad/s);
 * acceleration: velocity / ``ACCELERATION_TIME_S`` (0.5 s from rest to full speed);
-* jerk: acceleration / ``JERK_TIME_S`` (0.2 s to build up full acceleration);
+* jerk: acceleration / ``JERK_TIME_S`` (0.05 s to build up full acceleration);
 * PID: the catalogue's gains, the paper's [2, 0, 0.05] (section 4.4).
 
 ``limits_from_yaml(limits_to_yaml(x)) == x``.
@@ -40,7 +40,7 @@ __all__ = [
 
 SCHEMA = "moirs-limits/1"
 ACCELERATION_TIME_S = 0.5
-JERK_TIME_S = 0.2
+JERK_TIME_S = 0.05
 
 
 class LimitsError(MoirsError, ValueError):

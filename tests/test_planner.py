@@ -129,21 +129,25 @@ def farm_plans(arm3, farm3, plants):
     """Plans in the farm cell: home to a plant, plant to plant, and random hard ones."""
     plans = [_plan(arm3, farm3, np.zeros(3), plants["plant_1"])]
     plans.append(_plan(arm3, farm3, plants["plant_1"], plants["plant_3"]))
-    plans += [_plan(arm3, farm3, a, b, seed=1) for a, b in _queries(arm3, farm3, 6, seed=7)]
+    queries = _queries(arm3, farm3, 12, seed=7)
+    plans += [_plan(arm3, farm3, a, b, seed=1) for a, b in queries[:6]]
+    # OMPL alone (no roadmap), so that its paths are re-checked too.
+    plans += [_plan(arm3, farm3, a, b, seed=1, roadmap=False) for a, b in queries[6:]]
     return plans
 
 
 @pytest.fixture(scope="module")
 def six_dof_plans(arm6, farm):
     checker = CollisionChecker(arm6, farm)
-    return [_plan(arm6, checker, a, b) for a, b in _queries(arm6, checker, 4, seed=11)]
+    queries = _queries(arm6, checker, 8, seed=11)
+    return [_plan(arm6, checker, a, b, roadmap=k % 2 == 0) for k, (a, b) in enumerate(queries)]
 
 
 def test_planned_trajectories_are_collision_free_under_a_dense_recheck(
     arm3, arm6, farm, farm_plans, six_dof_plans
 ):
     planners = {p.stats["planner"] for p in farm_plans + six_dof_plans}
-    assert "RRTConnect" in planners and "direct" in planners  # both paths are exercised
+    assert {"RRTConnect", "roadmap", "direct"} <= planners  # every kind of path is exercised
     assert any(
         p.stats["waypoints"] > 2 and p.stats["stops"] < p.stats["waypoints"] - 2
         for p in farm_plans + six_dof_plans
@@ -204,12 +208,22 @@ def test_torques_above_the_limit_slow_the_trajectory_down(arm3):
 
 def test_same_seed_same_plan(arm3, farm3):
     ((a, b),) = _queries(arm3, farm3, 2, seed=21)
-    first = _plan(arm3, farm3, a, b, seed=5)
-    again = _plan(arm3, farm3, a, b, seed=5)
+    first = _plan(arm3, farm3, a, b, seed=5, roadmap=False)
+    again = _plan(arm3, farm3, a, b, seed=5, roadmap=False)
     assert first.stats["planner"] == "RRTConnect"
     assert first.points == again.points and first.stats["path"] == again.stats["path"]
-    others = [_plan(arm3, farm3, a, b, seed=s).stats["path"] for s in (6, 7, 8)]
+    others = [_plan(arm3, farm3, a, b, seed=s, roadmap=False).stats["path"] for s in (6, 7, 8)]
     assert any(path != first.stats["path"] for path in others)
+
+
+def test_roadmap_plans_do_not_depend_on_earlier_queries(arm3, farm, farm3, farm_plans):
+    # farm3's roadmap has checked edges for the earlier plans; a fresh one has checked none.
+    fresh = CollisionChecker(arm3, farm)
+    hard = [(a, b) for a, b in _queries(arm3, farm3, 16, seed=23) if not farm3.motion_valid(a, b)]
+    used = [_plan(arm3, farm3, a, b) for a, b in hard]
+    assert any(p.stats["planner"] == "roadmap" for p in used)
+    for (a, b), warm in zip(hard, used, strict=True):
+        assert _plan(arm3, fresh, a, b).points == warm.points
 
 
 def test_ik_full_pose_on_six_dof(arm6):
@@ -246,7 +260,9 @@ def test_error_kinds(arm3, arm6, farm3, plants):
     assert _kind(_plan, arm3, farm3, np.zeros(3), np.zeros(2))[0] == "bad_request"
     kind, message = _kind(_plan, arm3, farm3, np.zeros(3), np.array([0, 0, 4.0]))
     assert kind == "bad_request" and "joint_3" in message
-    kind, _ = _kind(_plan, arm3, farm3, np.zeros(3), plants["plant_1"], timeout_s=1e-3)
+    kind, _ = _kind(
+        _plan, arm3, farm3, np.zeros(3), plants["plant_1"], timeout_s=1e-3, roadmap=False
+    )
     assert kind == "timeout"
     kind, _ = _kind(_plan, arm3, farm3, np.zeros(3), PoseGoal(np.zeros(3), np.eye(3)))
     assert kind == "bad_request"  # a pose goal on 3 joints

@@ -54,8 +54,8 @@ __all__ = ["HEARTBEAT_TIMEOUT_FACTOR", "DriveBus", "DriveFault", "Feedback", "in
 
 log = logging.getLogger("moirs.actuator_bus.drives")
 
-#: a heartbeat is lost after this many producer periods (CiA 301 practice: > 1)
-HEARTBEAT_TIMEOUT_FACTOR = 1.5
+#: a heartbeat is lost after this many producer periods (> 1; 2 tolerates a loaded simulator)
+HEARTBEAT_TIMEOUT_FACTOR = 2.0
 _SDO_TIMEOUT_S = 0.1
 _SDO_TRIES = 6
 _SDO_RETRY_S = 0.05
@@ -269,7 +269,8 @@ class DriveBus:
             self._tpdo_ns[j] = time.monotonic_ns()
             seen = self._seen
             seen[j, which] = True
-            if seen[self.expected].all():
+            expected = self.expected
+            if expected[j] and seen[expected].all():
                 seen[:] = False
                 fb.stamp_ns = int(timestamp * 1e9)
                 fb.cycles += 1
@@ -331,7 +332,7 @@ class DriveBus:
         :data:`HEARTBEAT_TIMEOUT_FACTOR` periods, or no TPDO for ``tpdo_timeout_ns``.
 
         Unplugging a module takes those behind it off the bus in the same instant, so when one
-        node is lost, every node whose TPDOs have been missing for over two cycles goes with
+        node is lost, every node whose TPDOs have been missing for half the time-out goes with
         it: the faults then name the first module that is gone, whichever watchdog fired.
         """
         silent_hb = now_ns - self._heartbeat_ns
@@ -339,7 +340,9 @@ class DriveBus:
         limit = (self._heartbeat_period_ns * HEARTBEAT_TIMEOUT_FACTOR).astype(np.int64)
         lost = ((silent_hb > limit) | (silent_pdo > tpdo_timeout_ns)) & self.expected
         if lost.any():
-            lost |= (silent_pdo > 2.5 * cycle_ns) & self.expected
+            # Modules unplugged with it have been silent as long; under load a live one can
+            # miss a few cycles, hence half the TPDO time-out rather than a couple of cycles.
+            lost |= (silent_pdo > max(2.5 * cycle_ns, tpdo_timeout_ns / 2)) & self.expected
         for j in np.flatnonzero(lost):
             self._fault(
                 int(j),

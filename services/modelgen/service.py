@@ -99,10 +99,10 @@ class Modelgen:
             "urdf": keys.model_urdf(robot),
             "srdf": keys.model_srdf(robot),
             "info": keys.model_info(robot),
-            "limits": f"{keys.prefix(robot)}/model/limits",
+            "limits": keys.model_limits(robot),
         }
         self.latest: LatestValues = svc.latest(
-            f"{keys.prefix(robot)}/model/*", empty_message="no model yet: no sequence received"
+            keys.model_all(robot), empty_message="no model yet: no sequence received"
         )
         self.cache = ModelCache()
         self.current: PublishedModel | None = None

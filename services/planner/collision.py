@@ -38,6 +38,7 @@ from common.dynamics import batch_joint_placements
 from common.messages import Scene
 from common.scene import obstacle_geometry
 from services.planner.model import PlanningModel
+from services.planner.spheres import bounding_spheres
 
 __all__ = ["REFINE_BELOW_M", "CollisionChecker", "CollisionOptions"]
 
@@ -68,41 +69,6 @@ class CollisionOptions:
     def step_m(self) -> float:
         """The resolution actually used: at most the smaller padding, at least 1 mm."""
         return max(min(self.resolution_m, self.padding_m, self.self_padding_m), 1e-3)
-
-
-def _spheres(shape: coal.CollisionGeometry, split: bool = True) -> list[tuple[_Array, float]]:
-    """Bounding spheres (centre in the shape frame, radius) covering a shape.
-
-    With ``split`` a long box or cylinder gets several, one per near-cubic piece.
-    """
-    if isinstance(shape, coal.Sphere):
-        return [(np.zeros(3), float(shape.radius))]
-    if isinstance(shape, coal.Box):
-        half = np.array(shape.halfSide, dtype=float)
-        axis = int(np.argmax(half))
-    elif isinstance(shape, coal.Cylinder):
-        # A cylinder's cross-section is round: cut it along z only, into discs.
-        half = np.array([shape.radius, shape.radius, shape.halfLength], dtype=float)
-        axis = 2
-    else:  # meshes and other shapes: one sphere around the local AABB
-        shape.computeLocalAABB()
-        low, high = np.array(shape.aabb_local.min_), np.array(shape.aabb_local.max_)
-        return [((low + high) / 2, float(np.linalg.norm(high - low) / 2))]
-    # Cut a long shape along its axis into near-cubic pieces, one sphere around each.
-    widest_other = float(np.delete(half, axis).max())
-    pieces = max(1, math.ceil(half[axis] / max(widest_other, 1e-3))) if split else 1
-    piece = half.copy()
-    piece[axis] = half[axis] / pieces
-    if isinstance(shape, coal.Cylinder):
-        radius = math.hypot(float(shape.radius), float(piece[2]))
-    else:
-        radius = float(np.linalg.norm(piece))
-    out = []
-    for k in range(pieces):
-        centre = np.zeros(3)
-        centre[axis] = -half[axis] + (2 * k + 1) * piece[axis]
-        out.append((centre, radius))
-    return out
 
 
 class CollisionChecker:
@@ -156,7 +122,7 @@ class CollisionChecker:
         centres, radii, owner, joints = [], [], [], []
         for g in range(self._n_robot):
             obj = self.geom.geometryObjects[g]
-            for centre, radius in _spheres(obj.geometry):
+            for centre, radius in bounding_spheres(obj.geometry):
                 centres.append(obj.placement.act(centre))  # in the parent joint's frame
                 radii.append(radius)
                 owner.append(g)
@@ -173,7 +139,7 @@ class CollisionChecker:
         self._gj = np.zeros(self._n_robot, dtype=int)
         for g in range(self._n_robot):
             obj = self.geom.geometryObjects[g]
-            ((centre, radius),) = _spheres(obj.geometry, split=False)
+            ((centre, radius),) = bounding_spheres(obj.geometry, split=False)
             self._gc[g], self._gr[g], self._gj[g] = (
                 obj.placement.act(centre),
                 radius,
@@ -195,15 +161,17 @@ class CollisionChecker:
         self._obstacle_order = [
             o for group in (self._boxes, self._cylinders, self._balls) for o, *_ in group
         ]
+        # Per shape kind: the rotations side by side, so that one GEMM takes every sphere
+        # centre into every obstacle's frame (local = c @ R - t @ R), and the size terms.
         self._shape_arrays = [
             (
-                np.array([r for _, r, _, _ in g]),
-                np.array([t for _, _, t, _ in g]),
+                kind,
+                np.concatenate([r for _, r, _, _ in g], axis=1),
+                np.array([t @ r for _, r, t, _ in g]),
                 np.array([s for _, _, _, s in g]),
             )
+            for kind, g in enumerate((self._boxes, self._cylinders, self._balls))
             if g
-            else None
-            for g in (self._boxes, self._cylinders, self._balls)
         ]
         # (geometry, obstacle) -> collision pair index, as a matrix.
         n_obs = int(self.geom.ngeoms) - self._n_robot
@@ -275,25 +243,24 @@ class CollisionChecker:
         if not self._obstacle_order:
             return self_lb
         centres = np.einsum("nsab,sb->nsa", rot[:, self._sj], self._sc) + pos[:, self._sj]
+        centres = centres.reshape(-1, 3)
         parts = []
-        for kind, arrays in enumerate(self._shape_arrays):
-            if arrays is None:
-                continue
-            o_rot, o_trans, size = arrays
-            # Sphere centres in each obstacle's frame: (N, obstacles, spheres, 3).
-            local = np.matmul(centres[:, None, :, :] - o_trans[None, :, None, :], o_rot[None])
+        for kind, o_rot, o_offset, size in self._shape_arrays:
+            # Sphere centres in each obstacle's frame: (N * spheres, obstacles, 3).
+            local = (centres @ o_rot).reshape(len(centres), -1, 3) - o_offset
             if kind == 0:
-                outside = np.maximum(np.abs(local) - size[None, :, None, :], 0.0)
-                dist = np.sqrt(np.einsum("nosi,nosi->nos", outside, outside))
+                outside = np.maximum(np.abs(local) - size, 0.0)
+                dist = np.sqrt(np.einsum("moi,moi->mo", outside, outside))
             elif kind == 1:
-                radial = np.sqrt(np.einsum("nosi,nosi->nos", local[..., :2], local[..., :2]))
-                radial = np.maximum(radial - size[None, :, None, 0], 0.0)
-                axial = np.maximum(np.abs(local[..., 2]) - size[None, :, None, 1], 0.0)
-                dist = np.hypot(radial, axial)
+                radial = np.sqrt(np.einsum("moi,moi->mo", local[..., :2], local[..., :2]))
+                radial = np.maximum(radial - size[:, 0], 0.0)
+                axial = np.maximum(np.abs(local[..., 2]) - size[:, 1], 0.0)
+                dist = np.sqrt(radial * radial + axial * axial)
             else:
-                dist = np.sqrt(np.einsum("nosi,nosi->nos", local, local)) - size[None, :, None, 0]
+                dist = np.sqrt(np.einsum("moi,moi->mo", local, local)) - size[:, 0]
             parts.append(dist)
-        per_sphere = np.concatenate(parts, axis=1).transpose(0, 2, 1) - self._sr[None, :, None]
+        per_sphere = np.concatenate(parts, axis=1).reshape(len(rot), len(self._sr), -1)
+        per_sphere -= self._sr[None, :, None]
         obstacle_lb = np.minimum.reduceat(per_sphere, self._sphere_start, axis=1)
         obstacle_lb -= self.options.padding_m
         return np.concatenate([self_lb, obstacle_lb.reshape(len(rot), -1)], axis=1)
@@ -379,7 +346,7 @@ class CollisionChecker:
         """
         points = np.asarray(vertices, dtype=float)
         limits = self.pm.limits
-        if not all(limits.within(p) for p in points):
+        if not limits.within_all(points):
             return False  # the box of limits is convex: the polyline stays inside
         travelled = np.concatenate(
             [[0.0], np.cumsum(np.abs(np.diff(points, axis=0)) @ self.reach_m)]
@@ -415,3 +382,46 @@ class CollisionChecker:
     def motion_valid(self, q1: ArrayLike, q2: ArrayLike) -> bool:
         """Whether the straight joint-space motion q1 -> q2 is valid throughout."""
         return self.polyline_valid(np.array([q1, q2], dtype=float))
+
+    def motions_valid(self, q1: ArrayLike, q2: ArrayLike) -> NDArray[np.bool_]:
+        """Whether each straight motion ``q1[i] -> q2[i]`` (both (M, nq)) is valid throughout.
+
+        The certified bisection of :meth:`polyline_valid`, run on all M motions at once: one
+        batch of states per bisection level for all of them, so checking many candidate
+        motions costs a few vectorized passes instead of M.
+        """
+        a = np.asarray(q1, dtype=float).reshape(-1, self.model.nq)
+        b = np.asarray(q2, dtype=float).reshape(-1, self.model.nq)
+        limits = self.pm.limits
+        lo_ok = np.all(np.minimum(a, b) >= limits.lower_rad - 1e-9, axis=1)
+        ok = lo_ok & np.all(np.maximum(a, b) <= limits.upper_rad + 1e-9, axis=1)
+        delta = b - a
+        length = np.abs(delta) @ self.reach_m
+        counts = np.clip(np.ceil(length / COARSE_STEP_M).astype(int) + 1, 2, 17)
+        counts[~ok] = 0
+        motion = np.repeat(np.arange(len(a)), counts)
+        if motion.size == 0:
+            return ok
+        ends = np.cumsum(counts)
+        # Fraction of the way along each motion of its coarse states: 0, ..., 1.
+        rank = np.arange(motion.size) - np.repeat(ends - counts, counts)
+        frac = rank / np.maximum(counts[motion] - 1, 1)
+        c = self.clearances(a[motion] + frac[:, None] * delta[motion])
+        ok[motion[c <= 0.0]] = False
+        inner = rank < counts[motion] - 1  # every coarse state but each motion's last
+        which, lo, c_lo = motion[inner], frac[inner], c[inner]
+        hi, c_hi = frac[1:][inner[:-1]], c[1:][inner[:-1]]
+        step_m = self.options.step_m
+        while True:
+            span = (hi - lo) * length[which]
+            open_ = ok[which] & (c_lo + c_hi < span) & (span > step_m)
+            if not np.any(open_):
+                return ok
+            which, lo, hi = which[open_], lo[open_], hi[open_]
+            c_lo, c_hi = c_lo[open_], c_hi[open_]
+            mid = (lo + hi) / 2
+            c_mid = self.clearances(a[which] + mid[:, None] * delta[which])
+            ok[which[c_mid <= 0.0]] = False
+            which = np.concatenate([which, which])
+            lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
+            c_lo, c_hi = np.concatenate([c_lo, c_mid]), np.concatenate([c_mid, c_hi])

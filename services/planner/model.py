@@ -54,6 +54,10 @@ class JointLimits:
     def within(self, q: NDArray[np.float64], tol_rad: float = 1e-9) -> bool:
         return bool(np.all(q >= self.lower_rad - tol_rad) and np.all(q <= self.upper_rad + tol_rad))
 
+    def within_all(self, qs: NDArray[np.float64], tol_rad: float = 1e-9) -> bool:
+        """Whether every row of ``qs`` (N, nq) is within the limits."""
+        return self.within(np.min(qs, axis=0), tol_rad) and self.within(np.max(qs, axis=0), tol_rad)
+
 
 @dataclass(frozen=True)
 class PlanningModel:

@@ -40,6 +40,9 @@ class PlanOptions:
     dt_s: float = 0.01
     torque_limit_ratio: float = 1.0
     collision: CollisionOptions = field(default_factory=CollisionOptions)
+    #: try the checker's roadmap before OMPL (not a request option: tests and benchmarks
+    #: turn it off to exercise or measure OMPL alone)
+    roadmap: bool = True
 
 
 def _number(
@@ -184,6 +187,7 @@ def plan_motion(
         planner=options.planner,
         timeout_s=options.timeout_s,
         seed=options.seed,
+        roadmap=options.roadmap,
     )
     timed = time_path(
         pm,

@@ -3,8 +3,9 @@
 The state space is a ``RealVectorStateSpace`` bounded by the joint limits; a state is valid
 when :meth:`CollisionChecker.is_valid` says so, and a motion when
 :meth:`CollisionChecker.motion_valid` does (certified bisection, not OMPL's fixed-step
-discrete check). Before OMPL runs, the straight segment from start to goal is tried: in an
-uncluttered cell most queries end there.
+discrete check). Before OMPL runs, the straight segment from start to goal is tried (in an
+uncluttered cell most queries end there), then the checker's lazy roadmap
+(:mod:`services.planner.roadmap`), which solves most of the rest in milliseconds.
 
 OMPL draws every random number from generators seeded from one global seed. Setting it with
 ``ompl.util.RNG.setSeed`` before the planner and the simplifier are made makes a run
@@ -27,6 +28,7 @@ from ompl import util as ou
 
 from common.exceptions import PlanningError
 from services.planner.collision import CollisionChecker
+from services.planner.roadmap import roadmap_of
 
 __all__ = ["PLANNERS", "PathResult", "plan_path", "shortcut"]
 
@@ -129,8 +131,12 @@ def plan_path(
     planner: str = "RRTConnect",
     timeout_s: float = 1.0,
     seed: int = 0,
+    roadmap: bool = True,
 ) -> PathResult:
-    """A collision-free path from ``q_start`` to ``q_goal`` (both must be valid)."""
+    """A collision-free path from ``q_start`` to ``q_goal`` (both must be valid).
+
+    The straight segment, else (with ``roadmap``) the checker's roadmap, else OMPL.
+    """
     if planner not in PLANNERS:
         raise PlanningError(
             "bad_request", f"planner {planner!r} is not one of {', '.join(PLANNERS)}"
@@ -139,6 +145,9 @@ def plan_path(
     if checker.motion_valid(q_start, q_goal):
         waypoints = np.array([q_start, q_goal])
         used = "direct"
+    elif roadmap and (via := roadmap_of(checker).path(q_start, q_goal)) is not None:
+        waypoints = shortcut(checker, via)
+        used = "roadmap"
     else:
         waypoints = shortcut(
             checker, _solve_ompl(checker, q_start, q_goal, planner, timeout_s, seed)

@@ -1,0 +1,141 @@
+"""A lazy roadmap of the planning scene: the fast path between the straight line and OMPL.
+
+In a fixed cell most hard queries go round the same few obstacles, so the planner keeps,
+per :class:`CollisionChecker` (one model, one scene, one set of paddings), a roadmap of
+``HUBS`` configurations drawn from a fixed seed (each at least ``HUB_CLEARANCE_M`` clear of
+everything), each joined to its ``NEIGHBOURS`` nearest (joint-space distance). Edges are
+checked only when a shortest path uses them (LazyPRM), and the verdict is kept: the roadmap
+learns the cell as queries come, and the first queries pay for most of the checks.
+
+A query joins start and goal to their nearest hubs and returns the shortest path whose
+edges are all collision-free (certified motion checks), if one is at most ``DETOUR`` times
+as long as the straight segment. That is a property of the roadmap and the query only, not
+of what earlier queries checked: the answer is deterministic. With no such path the caller
+falls back to OMPL.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.planner.collision import CollisionChecker
+
+__all__ = ["DETOUR", "HUBS", "HUB_CLEARANCE_M", "NEIGHBOURS", "Roadmap", "roadmap_of"]
+
+_Array = NDArray[np.float64]
+#: number of hub configurations
+HUBS = 128
+#: edges per hub (and from the start and the goal)
+NEIGHBOURS = 10
+#: a hub keeps at least this clearance (beyond the padding), metres
+HUB_CLEARANCE_M = 0.01
+#: the longest roadmap path taken, as a multiple of the straight start-goal distance
+DETOUR = 4.0
+#: the hubs' random seed: fixed, so the roadmap is a function of model and scene
+HUB_SEED = 0x6D6F
+
+
+class Roadmap:
+    """Hubs and the verdicts on their edges (not thread-safe, like its checker)."""
+
+    def __init__(self, checker: CollisionChecker) -> None:
+        self.checker = checker
+        limits = checker.pm.limits
+        rng = np.random.default_rng(HUB_SEED)
+        hubs: list[_Array] = []
+        for _ in range(200):  # a cell with no room at all gives up after 200 batches
+            q = rng.uniform(limits.lower_rad, limits.upper_rad, (64, checker.pm.nq))
+            hubs.extend(q[checker.clearances(q) > HUB_CLEARANCE_M])
+            if len(hubs) >= HUBS:
+                break
+        self.hubs = np.array(hubs[:HUBS]).reshape(-1, checker.pm.nq)
+        k = len(self.hubs)
+        dist = np.linalg.norm(self.hubs[:, None] - self.hubs[None], axis=2)
+        self._neighbours: list[set[int]] = [set() for _ in range(k)]
+        for i in range(k):
+            for j in np.argsort(dist[i])[1 : NEIGHBOURS + 1]:
+                self._neighbours[i].add(int(j))
+                self._neighbours[int(j)].add(i)
+        self._edges: dict[tuple[int, int], bool] = {}
+
+    def path(self, q_start: _Array, q_goal: _Array) -> _Array | None:
+        """The shortest collision-free roadmap path start -> hubs -> goal, or None."""
+        k = len(self.hubs)
+        if k == 0:
+            return None
+        start, goal = k, k + 1
+        nodes = np.vstack([self.hubs, q_start, q_goal])
+        neighbours = [set(n) for n in self._neighbours] + [set(), set()]
+        for end in (start, goal):
+            near = np.argsort(np.linalg.norm(self.hubs - nodes[end], axis=1))[:NEIGHBOURS]
+            for j in near:
+                neighbours[end].add(int(j))
+                neighbours[int(j)].add(end)
+        local: dict[tuple[int, int], bool] = {}  # edges to the start and the goal
+
+        def verdict(a: int, b: int) -> bool | None:
+            key = (min(a, b), max(a, b))
+            return self._edges.get(key) if key[1] < k else local.get(key)
+
+        longest = DETOUR * float(np.linalg.norm(q_goal - q_start))
+        while True:
+            route = _shortest(nodes, neighbours, start, goal, verdict, longest)
+            if route is None:
+                return None
+            for a, b in zip(route[:-1], route[1:], strict=True):
+                if verdict(a, b) is not None:
+                    continue
+                free = self.checker.motion_valid(nodes[a], nodes[b])
+                key = (min(a, b), max(a, b))
+                (self._edges if key[1] < k else local)[key] = free
+                if not free:
+                    break
+            else:
+                return nodes[route]
+
+
+def _shortest(
+    nodes: _Array,
+    neighbours: list[set[int]],
+    start: int,
+    goal: int,
+    verdict: object,
+    longest: float,
+) -> list[int] | None:
+    """Dijkstra over edges not known to be blocked, up to length ``longest``."""
+    assert callable(verdict)
+    best = {start: 0.0}
+    previous: dict[int, int] = {}
+    queue = [(0.0, start)]
+    done: set[int] = set()
+    while queue:
+        d, i = heapq.heappop(queue)
+        if i in done:
+            continue
+        if i == goal:
+            route = [goal]
+            while route[-1] != start:
+                route.append(previous[route[-1]])
+            return route[::-1]
+        done.add(i)
+        for j in sorted(neighbours[i]):
+            if j in done or verdict(i, j) is False:
+                continue
+            nd = d + float(np.linalg.norm(nodes[j] - nodes[i]))
+            if nd <= longest and nd < best.get(j, math.inf):
+                best[j], previous[j] = nd, i
+                heapq.heappush(queue, (nd, j))
+    return None
+
+
+def roadmap_of(checker: CollisionChecker) -> Roadmap:
+    """The checker's roadmap, built on first use and kept with the checker."""
+    roadmap = getattr(checker, "_roadmap", None)
+    if roadmap is None:
+        roadmap = Roadmap(checker)
+        checker._roadmap = roadmap  # type: ignore[attr-defined]
+    return roadmap
