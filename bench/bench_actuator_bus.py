@@ -35,7 +35,7 @@ from common.messages import Status, Trajectory, TrajectoryPoint  # noqa: E402
 from common.service import Service, put  # noqa: E402
 from common.zenoh_conf import make_config, start_router  # noqa: E402
 from services.actuator_bus.executor import BusOptions  # noqa: E402
-from services.actuator_bus.service import SWITCH_INTERVAL_S, BusService  # noqa: E402
+from services.actuator_bus.service import BusService  # noqa: E402
 
 ROBOT = "bench"
 SEQUENCE = "H1-H3(pivot=90)-H3-L3-L3-L1"
@@ -57,6 +57,12 @@ def client(endpoint: str, seconds: float) -> None:
         time.sleep(seconds)
         sub.undeclare()
     print(json.dumps(latencies), flush=True)
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def sine_trajectory(model_id: str, n: int, seconds: float) -> Trajectory:
@@ -88,7 +94,6 @@ def main() -> int:
         client(args.client, args.seconds)
         return 0
 
-    sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the service's main does
     env = dict(os.environ, PYTHONPATH=str(REPO))
     env.pop("ZENOH_CONFIG", None)
     py = sys.executable
@@ -156,25 +161,32 @@ def main() -> int:
             time.sleep(0.5)
             stats = bus.loop.stats
             stats.reset()
-            received0 = bus.drives.feedback.cycles
+            statuses_before = len(statuses)
             watcher.stdin.write("go\n")
             watcher.stdin.flush()
             t0 = time.perf_counter()
             cpu0 = time.process_time()
+            children0 = [cpu_seconds(p.pid) for p in procs]
             time.sleep(args.seconds)
             elapsed = time.perf_counter() - t0
             cpu = time.process_time() - cpu0
+            children = [cpu_seconds(p.pid) - c for p, c in zip(procs, children0, strict=True)]
             cycles, missed = stats.cycles, stats.missed
             late, finish = stats.lateness_us(), stats.finish_us()
-            feedback = bus.drives.feedback.cycles - received0
+            changes = statuses[statuses_before:]
             state = statuses[-1]
             bus_service.close()
+            can_bus.shutdown()  # before the chain stops: nobody left to hold its frames back
         latencies = np.array(json.loads(watcher.stdout.readline()))
         watcher.wait(10)
         for proc in procs:
             proc.terminate()
         for proc in procs:
-            proc.wait(10)
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                print(f"{proc.args[3]} did not stop on SIGTERM within 10 s; killed")
+                proc.kill()
         for obj in local:
             obj.close()  # type: ignore[attr-defined]
         session.close()
@@ -184,25 +196,40 @@ def main() -> int:
     print(f"actuator bus, {args.hz:g} Hz, 6 joints ({SEQUENCE}), {elapsed:.1f} s, CAN {args.can}")
     print(f"  cycles run {cycles} of {expected:.0f} due; missed {missed}")
     print(
-        f"  wake-up lateness p50 {np.percentile(late, 50):.0f} µs, p99 "
-        f"{np.percentile(late, 99):.0f} µs, max {late.max():.0f} µs"
+        f"  cycle jitter (wake-up lateness; the SYNC goes out right then) p50 "
+        f"{np.percentile(late, 50):.0f} µs, p99 {np.percentile(late, 99):.0f} µs, "
+        f"max {late.max():.0f} µs"
     )
     print(
-        f"  SYNC out (cycle done) p50 {np.percentile(finish, 50):.0f} µs, p99 "
-        f"{np.percentile(finish, 99):.0f} µs after the deadline"
+        f"  cycle work done (SYNC, watchdogs, setpoints, 6 RPDOs) p50 "
+        f"{np.percentile(finish, 50):.0f} µs, p99 {np.percentile(finish, 99):.0f} µs after the "
+        "deadline"
     )
-    print(f"  complete TPDO feedback cycles {feedback} ({feedback / max(cycles, 1):.1%} of cycles)")
+    print(
+        f"  joint states at the client: {latencies.size} ({latencies.size / max(cycles, 1):.1%} "
+        "of cycles had complete TPDO feedback)"
+    )
     if latencies.size:
         print(
-            f"  TPDO -> Zenoh client joint state: {latencies.size} received, p50 "
-            f"{np.percentile(latencies, 50):.2f} ms, p99 {np.percentile(latencies, 99):.2f} ms"
+            f"  TPDO -> Zenoh client joint state latency p50 {np.percentile(latencies, 50):.2f} "
+            f"ms, p99 {np.percentile(latencies, 99):.2f} ms"
         )
+    faults = [c for c in changes if c.state == "fault"]
+    print(
+        f"  status changes during the run: {len(changes)}, faults: {len(faults)}"
+        + (f" (first: {faults[0].reason[:120]})" if faults else "")
+    )
     print(
         f"  bus load implied: {load.frames_per_cycle} frames/cycle, {load.frames_per_second} "
         f"frames/s, {load.load:.0%} of 1 Mbit/s (worst-case stuffing)"
     )
+    shares = ", ".join(
+        f"{p.args[3]} {c / elapsed:.0%}" for p, c in zip(procs, children, strict=True)
+    )
     print(
-        f"  this process: {cpu / elapsed:.0%} of a core; final status {state.state}: {state.reason}"
+        f"  CPU, share of one core: actuator bus (+ router) {cpu / elapsed:.0%}"
+        + (f", {shares}" if shares else "")
+        + f"; machine load average {os.getloadavg()[0]:.1f}; final status {state.state}"
     )
     return 0
 

@@ -5,18 +5,20 @@ joint angles, the others as a tool position (3 DoF) or a full tool pose (6 DoF) 
 collision-free configuration, so IK is part of the measured time. Measured per query:
 
 - success (a timed trajectory came back);
-- plan + timing time: ``plan_motion`` wall time (IK, OMPL or the direct path, shortcutting,
-  timing with collision checks of blends, RNEA torque check);
+- plan + timing time: ``plan_motion`` wall time (IK, the direct path, the roadmap or OMPL,
+  shortcutting, timing with collision checks of blends, RNEA torque check), with the
+  checker (and so its roadmap) kept across the queries of an arm, as the service keeps it;
 - duration against toppra's time-optimal parameterization of the same waypoints (a cubic
   spline through them, as toppra needs a smooth path) under the same velocity and
   acceleration limits, without jerk limits.
 
-Run: ``python bench/bench_planner.py [--queries N]``; prints a Markdown table.
+Run: ``python bench/bench_planner.py [--queries N] [--no-roadmap]``; prints a Markdown table.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import sys
@@ -70,7 +72,7 @@ def random_valid(
             return q
 
 
-def run_arm(sequence: str, queries: int, seed: int) -> dict[str, Any]:
+def run_arm(sequence: str, queries: int, seed: int, roadmap: bool = True) -> dict[str, Any]:
     pm = model_from_sequence(sequence)
     checker = CollisionChecker(pm, farm_cell_scene())
     rng = np.random.default_rng(seed)
@@ -87,7 +89,9 @@ def run_arm(sequence: str, queries: int, seed: int) -> dict[str, Any]:
             goal = PoseGoal(oMt.translation.copy(), rotation)
         t0 = time.perf_counter()
         try:
-            reply = plan_motion(pm, checker, start, goal, PlanOptions(seed=k, timeout_s=10.0))
+            reply = plan_motion(
+                pm, checker, start, goal, PlanOptions(seed=k, timeout_s=10.0, roadmap=roadmap)
+            )
         except PlanningError as exc:
             failures.append(f"query {k}: {exc.kind}: {exc}")
             continue
@@ -105,7 +109,9 @@ def run_arm(sequence: str, queries: int, seed: int) -> dict[str, Any]:
         "median_ms": float(np.median(times_ms)),
         "p95_ms": float(np.percentile(times_ms, 95)),
         "max_ms": float(np.max(times_ms)),
-        "direct": planners.count("direct") / len(planners),
+        "paths": "/".join(
+            str(planners.count(kind)) for kind in ("direct", "roadmap", "RRTConnect")
+        ),
         "ratio_median": statistics.median(ratios),
         "ratio_p95": float(np.percentile(ratios, 95)),
         "ratio_max": max(ratios),
@@ -118,28 +124,33 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--queries", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--no-roadmap", action="store_true", help="OMPL right after the straight segment"
+    )
     args = parser.parse_args()
     ta.setup_logging("WARNING")
     print(
         f"# planner benchmark, {platform.machine()}, {time.strftime('%Y-%m-%d')}, "
-        f"{args.queries} queries per arm, farm-cell scene\n"
+        f"{args.queries} queries per arm, farm-cell scene, load average "
+        f"{os.getloadavg()[0]:.2f} at the start\n"
     )
     print(
-        "| arm | success | plan+timing median | p95 | max | direct path | "
+        "| arm | success | plan+timing median | p95 | max | direct/roadmap/OMPL paths | "
         "duration / toppra median | p95 | max | blended waypoints stopped |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     failed = False
     for sequence in ARMS:
-        r = run_arm(sequence, args.queries, args.seed)
+        r = run_arm(sequence, args.queries, args.seed, roadmap=not args.no_roadmap)
         print(
             f"| `{r['arm']}` | {r['success']} | {r['median_ms']:.1f} ms | {r['p95_ms']:.1f} ms "
-            f"| {r['max_ms']:.0f} ms | {100 * r['direct']:.0f} % | {r['ratio_median']:.3f} "
+            f"| {r['max_ms']:.0f} ms | {r['paths']} | {r['ratio_median']:.3f} "
             f"| {r['ratio_p95']:.3f} | {r['ratio_max']:.3f} | {r['stopped']} |"
         )
         for line in r["failures"]:
             print(f"  - {line}")
             failed = True
+    print(f"\nload average {os.getloadavg()[0]:.2f} at the end")
     return 1 if failed else 0
 
 

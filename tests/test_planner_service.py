@@ -138,7 +138,7 @@ def test_plan_end_to_end_over_zenoh(system):
     )
     target = scene_targets(scene)["plant_2"]
     to_plant = _plan(client, {"goal": {"position": target.tolist()}, "start": [0, 0, 0]})
-    assert to_plant.stats["planner"] in ("direct", "RRTConnect")
+    assert to_plant.stats["planner"] in ("direct", "roadmap", "RRTConnect")
 
     # A model change: the old id is refused, the new model is planned for (an empty cell).
     put(client, keys.scene(ROBOT), Scene())

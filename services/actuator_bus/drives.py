@@ -5,7 +5,8 @@
 - :meth:`DriveBus.bring_up`: per node, over SDO, mode 8 (0x6060), the interpolation period
   (0x60C2), the following-error window and time-out (0x6065, 0x6066); NMT *start*; then the
   402 power state machine to *Operation enabled* (0x6040 commands, 0x6041 checked);
-- :meth:`DriveBus.send_cycle`: one RPDO1 (target position 0x607A) per node, then the SYNC;
+- :meth:`DriveBus.send_sync`, then :meth:`DriveBus.send_targets`: the SYNC, then one RPDO1
+  (target position 0x607A) per node, which the drives latch at the next SYNC;
 - TPDO1 (position, velocity) and TPDO2 (torque, statusword) fill :class:`Feedback`; once every
   node's pair of the cycle is in, ``on_feedback`` is called (it publishes the joint states);
 - watchdogs: a heartbeat silent for :data:`HEARTBEAT_TIMEOUT_FACTOR` periods or TPDOs silent
@@ -56,7 +57,7 @@ log = logging.getLogger("moirs.actuator_bus.drives")
 
 #: a heartbeat is lost after this many producer periods (> 1; 2 tolerates a loaded simulator)
 HEARTBEAT_TIMEOUT_FACTOR = 2.0
-_SDO_TIMEOUT_S = 0.1
+_SDO_TIMEOUT_S = 0.3  # a loaded simulator answers late
 _SDO_TRIES = 6
 _SDO_RETRY_S = 0.05
 _STATE_MACHINE_STEPS = 8
@@ -172,6 +173,8 @@ class DriveBus:
         assert self.model is not None
         node = self._nodes[self.model.node_ids[joint]]
         for attempt in range(_SDO_TRIES):
+            while not node.sdo.responses.empty():  # a late reply to a timed-out request
+                node.sdo.responses.get_nowait()
             try:
                 return action(node)
             except SdoAbortedError as exc:
@@ -241,14 +244,15 @@ class DriveBus:
         )
 
     # -- the cycle ----------------------------------------------------------------------------
-    def send_cycle(self, targets_rad: np.ndarray | None, enabled: np.ndarray | None = None) -> None:
-        """RPDO1 per enabled joint (no RPDOs when ``targets_rad`` is None), then the SYNC."""
+    def send_sync(self) -> None:
+        self.network.send_message(COB_SYNC, b"")
+
+    def send_targets(self, targets_rad: np.ndarray, enabled: np.ndarray | None = None) -> None:
+        """RPDO1 (0x607A) per enabled joint: the drives latch them at the next SYNC."""
         send = self.network.send_message
-        if targets_rad is not None:
-            for j, cob_id in enumerate(self._rpdo_ids):
-                if enabled is None or enabled[j]:
-                    send(cob_id, _TARGET.pack(round(targets_rad[j] * POSITION_UNITS_PER_RAD)))
-        send(COB_SYNC, b"")
+        for j, cob_id in enumerate(self._rpdo_ids):
+            if enabled is None or enabled[j]:
+                send(cob_id, _TARGET.pack(round(targets_rad[j] * POSITION_UNITS_PER_RAD)))
 
     def _tpdo_handler(self, j: int, which: int) -> Callable[[int, bytearray, float], None]:
         def on_tpdo(can_id: int, data: bytearray, timestamp: float) -> None:
@@ -328,8 +332,9 @@ class DriveBus:
         self._tpdo_ns[:] = now
 
     def check_watchdogs(self, now_ns: int, tpdo_timeout_ns: int, cycle_ns: int) -> None:
-        """Queue a lost-module fault for every node silent beyond its timeouts: heartbeat over
-        :data:`HEARTBEAT_TIMEOUT_FACTOR` periods, or no TPDO for ``tpdo_timeout_ns``.
+        """Queue a lost-module fault for every node silent beyond its timeouts: no TPDO for
+        ``tpdo_timeout_ns``, or a heartbeat over :data:`HEARTBEAT_TIMEOUT_FACTOR` periods late
+        while its TPDOs are missing too.
 
         Unplugging a module takes those behind it off the bus in the same instant, so when one
         node is lost, every node whose TPDOs have been missing for half the time-out goes with
@@ -338,11 +343,14 @@ class DriveBus:
         silent_hb = now_ns - self._heartbeat_ns
         silent_pdo = now_ns - self._tpdo_ns
         limit = (self._heartbeat_period_ns * HEARTBEAT_TIMEOUT_FACTOR).astype(np.int64)
-        lost = ((silent_hb > limit) | (silent_pdo > tpdo_timeout_ns)) & self.expected
+        pdo_quiet = silent_pdo > max(2.5 * cycle_ns, tpdo_timeout_ns / 2)
+        # A late heartbeat from a node whose TPDOs still arrive every cycle is a starved
+        # heartbeat timer (seen in a loaded simulator), not a lost module.
+        lost = ((silent_hb > limit) & pdo_quiet | (silent_pdo > tpdo_timeout_ns)) & self.expected
         if lost.any():
-            # Modules unplugged with it have been silent as long; under load a live one can
-            # miss a few cycles, hence half the TPDO time-out rather than a couple of cycles.
-            lost |= (silent_pdo > max(2.5 * cycle_ns, tpdo_timeout_ns / 2)) & self.expected
+            # The modules unplugged with it have been as quiet (under load a live one may miss
+            # a few cycles, hence half the TPDO time-out rather than a couple of cycles).
+            lost |= pdo_quiet & self.expected
         for j in np.flatnonzero(lost):
             self._fault(
                 int(j),

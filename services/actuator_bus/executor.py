@@ -80,6 +80,8 @@ class ActuatorBus:
         self._motion_k0 = 0
         self._k = 0
         self._setpoint: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: targets for the next SYNC, and which joints get them
+        self._pending: tuple[np.ndarray, np.ndarray] | None = None
         self._enabled = np.zeros(0, dtype=bool)
         self._names: tuple[str, ...] = ()
         self._lost_joints: set[int] = set()
@@ -87,8 +89,8 @@ class ActuatorBus:
         self._models: queue.Queue[BusModel | None] = queue.Queue()
         self._worker = threading.Thread(target=self._work, daemon=True, name="bus-bringup")
         self.loop = CycleLoop(self.options.period_s, self._on_cycle)
-        # TPDOs silent for 10 cycles (at least 100 ms): the module is gone
-        self._tpdo_timeout_ns = round(max(10 * self.options.period_s, 0.1) * 1e9)
+        # TPDOs silent for 10 cycles, and at least 150 ms (a loaded simulator stalls ~0.1 s): gone
+        self._tpdo_timeout_ns = round(max(10 * self.options.period_s, 0.15) * 1e9)
         self._publish()
 
     def start(self) -> ActuatorBus:
@@ -174,8 +176,10 @@ class ActuatorBus:
 
     # -- motions ------------------------------------------------------------------------------
     def _start(self, motion: Motion) -> None:
+        # t = 0 of the motion is the setpoint of the cycle that last ran (a stop starts from
+        # it); the next cycle sends the motion at t = one period, so the targets are continuous.
         self._motion = motion
-        self._motion_k0 = self._k + 1
+        self._motion_k0 = self._k
 
     def _motion_at_rest(self) -> bool:
         return (
@@ -192,10 +196,22 @@ class ActuatorBus:
         self._set(state, reason)
 
     # -- the cycle (timing thread) ------------------------------------------------------------
-    def _on_cycle(self, k: int) -> None:
+    def _on_cycle(self, deadline_k: int) -> None:
+        # At the deadline, before anything else: the targets computed last cycle, then the
+        # SYNC at which the drives latch them (CiA 402 CSP). Both go out before the burst of
+        # TPDOs that the SYNC triggers competes for the GIL, so the SYNC's jitter is the loop's.
+        pending = self._pending
+        if self.model is not None:  # no SYNC before there are drives to serve
+            if pending is not None:
+                self.drives.send_targets(*pending)
+            self.drives.send_sync()
         targets = None
         with self._lock:
-            self._k = k
+            # Motion time counts the cycles that ran, not the deadlines: after a missed cycle the
+            # motion is one period late rather than one period jumped (the drives interpolate
+            # over one period, so a jump would be a velocity spike).
+            self._k += 1
+            k = self._k
             if self._ready:
                 self.drives.check_watchdogs(
                     time.monotonic_ns(), self._tpdo_timeout_ns, self.loop.period_ns
@@ -205,15 +221,15 @@ class ActuatorBus:
                     self._on_faults(faults)
             motion = self._motion
             if motion is not None:
-                t_s = (k + 1 - self._motion_k0) * self.options.period_s  # reached at next SYNC
+                # Sent at the next deadline, latched at that SYNC, reached linearly one period
+                # later: the arm follows the setpoints two periods late (docs §Streaming).
+                t_s = (k - self._motion_k0) * self.options.period_s
                 self._setpoint = motion.sample(t_s)
                 targets = self._setpoint[0]
                 if not isinstance(motion, Hold) and motion.done(t_s):
                     self._finish(motion)
             enabled = self._enabled
-            attached = self.model is not None
-        if attached:  # no SYNC before there are drives to serve
-            self.drives.send_cycle(targets, enabled)
+        self._pending = None if targets is None else (targets, enabled)
         if self._published is None or (self.state, self.reason) != (
             self._published.state,
             self._published.reason,
@@ -284,7 +300,7 @@ class ActuatorBus:
             except MoirsError as exc:
                 with self._lock:
                     self._ready = False
-                    self._motion = None
+                    self._motion = self._pending = None
                     self._set("fault", f"bringing up model {model.model_id} failed: {exc}")
                 self._publish()
             except Exception as exc:
@@ -306,7 +322,7 @@ class ActuatorBus:
             time.sleep(self.options.period_s)
         with self._lock:
             self._ready = False
-            self._motion = None  # no RPDOs while the drives come up; SYNC keeps going
+            self._motion = self._pending = None  # no RPDOs while the drives come up
             self.model = model
             self._names = model.joint_names
             self._enabled = np.ones(model.dof, dtype=bool)

@@ -9,7 +9,6 @@ queries on it with the latest).
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 
 import can
@@ -26,7 +25,6 @@ from services.actuator_bus.motion import DEFAULT_START_TOLERANCE_RAD, Trajectory
 __all__ = ["BusService", "add_arguments", "main"]
 
 SERVICE_NAME = "actuator_bus"
-SWITCH_INTERVAL_S = 2e-4
 
 
 class BusService:
@@ -159,9 +157,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
-    # The timing loop shares the GIL with the CAN and Zenoh receive threads: a short switch
-    # interval bounds how long it waits for the GIL (CPython's default is 5 ms).
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
     options = BusOptions(
         cycle_hz=args.cycle_hz,
         start_tolerance_rad=args.start_tolerance_rad,

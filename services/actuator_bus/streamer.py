@@ -45,7 +45,7 @@ class CycleStats:
         return self.lateness_ns[:n] / 1e3
 
     def finish_us(self) -> np.ndarray:
-        """When each cycle's frames (RPDOs, then the SYNC) were all handed to the bus."""
+        """When each cycle's work (SYNC, watchdogs, setpoints, RPDOs) was done."""
         n = min(self.cycles, _RING)
         return self.finish_ns[:n] / 1e3
 

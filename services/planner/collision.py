@@ -9,8 +9,11 @@ padding (``padding_m`` to obstacles, ``self_padding_m`` between links). A state 
 its clearance is positive. To make that cheap, numpy first bounds every pair's distance from
 below at once (a bounding sphere per robot geometry for self pairs; a few spheres along each
 long geometry against the exact obstacle shapes), then coal computes exact distances in the
-order of those bounds for the pairs whose bound is small (``REFINE_BELOW_M``): the
-clearance is exact where it matters (near contact) and a cheap lower bound elsewhere.
+order of those bounds for the pairs whose bound is small (``REFINE_BELOW_M``, 3 mm): the
+clearance is exact where it matters (near contact) and a cheap lower bound elsewhere. (Exact
+distances only make the motion check stop bisecting sooner; below 3 mm they pay, above it
+the Python loop over coal calls costs more than the extra bisection it saves, measured in
+the farm cell.)
 
 Motions are checked by certified bisection. ``reach_m[j]`` bounds the distance from joint
 j's axis to any point it moves, so a joint step ``dq`` moves no point of the arm, relative
@@ -43,7 +46,7 @@ from services.planner.spheres import bounding_spheres
 __all__ = ["REFINE_BELOW_M", "CollisionChecker", "CollisionOptions"]
 
 #: clearances below this are computed exactly with coal; above it, numpy's bound is used
-REFINE_BELOW_M = 0.01
+REFINE_BELOW_M = 0.003
 #: first sampling of a motion: one state per this much displacement bound, metres
 COARSE_STEP_M = 0.04
 _Array = NDArray[np.float64]
@@ -363,9 +366,20 @@ class CollisionChecker:
         step_m = self.options.step_m
         # Coarse first: most motions that fail do so at one of a few evenly spread states.
         xs = np.linspace(0.0, length, min(max(2, math.ceil(length / COARSE_STEP_M) + 1), 17))
-        c = self.clearances(states(xs))
-        if np.any(c <= 0.0):
+        # A few inner ones first (every fourth, from the third): a motion through an obstacle
+        # usually fails there, and the ends are mostly states known to be free.
+        probe = np.zeros(xs.size, dtype=bool)
+        probe[2::4] = True
+        if xs.size <= 4:
+            probe[:] = True
+        c = np.empty(xs.size)
+        c[probe] = self.clearances(states(xs[probe]))
+        if np.any(c[probe] <= 0.0):
             return False
+        if not np.all(probe):
+            c[~probe] = self.clearances(states(xs[~probe]))
+            if np.any(c <= 0.0):
+                return False
         lo, hi, c_lo, c_hi = xs[:-1], xs[1:], c[:-1], c[1:]
         while True:
             open_ = (c_lo + c_hi < hi - lo) & (hi - lo > step_m)
@@ -382,46 +396,3 @@ class CollisionChecker:
     def motion_valid(self, q1: ArrayLike, q2: ArrayLike) -> bool:
         """Whether the straight joint-space motion q1 -> q2 is valid throughout."""
         return self.polyline_valid(np.array([q1, q2], dtype=float))
-
-    def motions_valid(self, q1: ArrayLike, q2: ArrayLike) -> NDArray[np.bool_]:
-        """Whether each straight motion ``q1[i] -> q2[i]`` (both (M, nq)) is valid throughout.
-
-        The certified bisection of :meth:`polyline_valid`, run on all M motions at once: one
-        batch of states per bisection level for all of them, so checking many candidate
-        motions costs a few vectorized passes instead of M.
-        """
-        a = np.asarray(q1, dtype=float).reshape(-1, self.model.nq)
-        b = np.asarray(q2, dtype=float).reshape(-1, self.model.nq)
-        limits = self.pm.limits
-        lo_ok = np.all(np.minimum(a, b) >= limits.lower_rad - 1e-9, axis=1)
-        ok = lo_ok & np.all(np.maximum(a, b) <= limits.upper_rad + 1e-9, axis=1)
-        delta = b - a
-        length = np.abs(delta) @ self.reach_m
-        counts = np.clip(np.ceil(length / COARSE_STEP_M).astype(int) + 1, 2, 17)
-        counts[~ok] = 0
-        motion = np.repeat(np.arange(len(a)), counts)
-        if motion.size == 0:
-            return ok
-        ends = np.cumsum(counts)
-        # Fraction of the way along each motion of its coarse states: 0, ..., 1.
-        rank = np.arange(motion.size) - np.repeat(ends - counts, counts)
-        frac = rank / np.maximum(counts[motion] - 1, 1)
-        c = self.clearances(a[motion] + frac[:, None] * delta[motion])
-        ok[motion[c <= 0.0]] = False
-        inner = rank < counts[motion] - 1  # every coarse state but each motion's last
-        which, lo, c_lo = motion[inner], frac[inner], c[inner]
-        hi, c_hi = frac[1:][inner[:-1]], c[1:][inner[:-1]]
-        step_m = self.options.step_m
-        while True:
-            span = (hi - lo) * length[which]
-            open_ = ok[which] & (c_lo + c_hi < span) & (span > step_m)
-            if not np.any(open_):
-                return ok
-            which, lo, hi = which[open_], lo[open_], hi[open_]
-            c_lo, c_hi = c_lo[open_], c_hi[open_]
-            mid = (lo + hi) / 2
-            c_mid = self.clearances(a[which] + mid[:, None] * delta[which])
-            ok[which[c_mid <= 0.0]] = False
-            which = np.concatenate([which, which])
-            lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
-            c_lo, c_hi = np.concatenate([c_lo, c_mid]), np.concatenate([c_mid, c_hi])

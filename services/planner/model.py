@@ -6,7 +6,7 @@ for tests and benchmarks.
 
 Joint limits: position, velocity (from the rated rpm) and effort (peak torque) come from the
 URDF; acceleration and jerk from modelgen's limits file (``model/limits``) when given, else
-from :mod:`common.limits`' defaults (full speed in 0.5 s, full acceleration in 0.2 s).
+from :mod:`common.limits`' defaults (full speed in 0.5 s, full acceleration in 0.05 s).
 Self-collision skips the SRDF's disabled pairs.
 """
 

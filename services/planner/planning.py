@@ -145,7 +145,7 @@ def plan_path(
     if checker.motion_valid(q_start, q_goal):
         waypoints = np.array([q_start, q_goal])
         used = "direct"
-    elif roadmap and (via := roadmap_of(checker).path(q_start, q_goal)) is not None:
+    elif roadmap and (via := roadmap_of(checker).path(checker, q_start, q_goal)) is not None:
         waypoints = shortcut(checker, via)
         used = "roadmap"
     else:

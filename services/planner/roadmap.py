@@ -5,7 +5,9 @@ per :class:`CollisionChecker` (one model, one scene, one set of paddings), a roa
 ``HUBS`` configurations drawn from a fixed seed (each at least ``HUB_CLEARANCE_M`` clear of
 everything), each joined to its ``NEIGHBOURS`` nearest (joint-space distance). Edges are
 checked only when a shortest path uses them (LazyPRM), and the verdict is kept: the roadmap
-learns the cell as queries come, and the first queries pay for most of the checks.
+learns the cell as queries come, and the first queries pay for most of the checks. The
+verdicts on the edges from the last few starts and goals to the hubs are kept too: the arm's
+next start is usually the last goal.
 
 A query joins start and goal to their nearest hubs and returns the shortest path whose
 edges are all collision-free (certified motion checks), if one is at most ``DETOUR`` times
@@ -17,33 +19,48 @@ falls back to OMPL.
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
+import weakref
+from collections import OrderedDict
 
 import numpy as np
 from numpy.typing import NDArray
 
 from services.planner.collision import CollisionChecker
 
-__all__ = ["DETOUR", "HUBS", "HUB_CLEARANCE_M", "NEIGHBOURS", "Roadmap", "roadmap_of"]
+__all__ = [
+    "DETOUR",
+    "END_NEIGHBOURS",
+    "HUBS",
+    "HUB_CLEARANCE_M",
+    "NEIGHBOURS",
+    "Roadmap",
+    "roadmap_of",
+]
 
 _Array = NDArray[np.float64]
 #: number of hub configurations
 HUBS = 128
-#: edges per hub (and from the start and the goal)
+#: edges per hub
 NEIGHBOURS = 10
+#: edges from the start and from the goal to their nearest hubs
+END_NEIGHBOURS = 16
 #: a hub keeps at least this clearance (beyond the padding), metres
 HUB_CLEARANCE_M = 0.01
 #: the longest roadmap path taken, as a multiple of the straight start-goal distance
-DETOUR = 4.0
+DETOUR = 6.0
 #: the hubs' random seed: fixed, so the roadmap is a function of model and scene
 HUB_SEED = 0x6D6F
+#: configurations whose edges to the hubs are remembered (a goal is the next start)
+REMEMBERED_ENDS = 8
 
 
 class Roadmap:
-    """Hubs and the verdicts on their edges (not thread-safe, like its checker)."""
+    """Hubs and the verdicts on their edges in one checker's scene (not thread-safe, like
+    the checker)."""
 
     def __init__(self, checker: CollisionChecker) -> None:
-        self.checker = checker
         limits = checker.pm.limits
         rng = np.random.default_rng(HUB_SEED)
         hubs: list[_Array] = []
@@ -61,8 +78,18 @@ class Roadmap:
                 self._neighbours[i].add(int(j))
                 self._neighbours[int(j)].add(i)
         self._edges: dict[tuple[int, int], bool] = {}
+        # Verdicts on the edges from recent starts and goals to hubs, by configuration.
+        self._ends: OrderedDict[bytes, dict[int, bool]] = OrderedDict()
 
-    def path(self, q_start: _Array, q_goal: _Array) -> _Array | None:
+    def _end_edges(self, q: _Array) -> dict[int, bool]:
+        key = np.asarray(q, dtype=float).tobytes()
+        edges = self._ends.pop(key, None)
+        self._ends[key] = edges = {} if edges is None else edges
+        while len(self._ends) > REMEMBERED_ENDS:
+            self._ends.popitem(last=False)
+        return edges
+
+    def path(self, checker: CollisionChecker, q_start: _Array, q_goal: _Array) -> _Array | None:
         """The shortest collision-free roadmap path start -> hubs -> goal, or None."""
         k = len(self.hubs)
         if k == 0:
@@ -71,27 +98,32 @@ class Roadmap:
         nodes = np.vstack([self.hubs, q_start, q_goal])
         neighbours = [set(n) for n in self._neighbours] + [set(), set()]
         for end in (start, goal):
-            near = np.argsort(np.linalg.norm(self.hubs - nodes[end], axis=1))[:NEIGHBOURS]
+            near = np.argsort(np.linalg.norm(self.hubs - nodes[end], axis=1))[:END_NEIGHBOURS]
             for j in near:
                 neighbours[end].add(int(j))
                 neighbours[int(j)].add(end)
-        local: dict[tuple[int, int], bool] = {}  # edges to the start and the goal
+        ends = {start: self._end_edges(q_start), goal: self._end_edges(q_goal)}
 
         def verdict(a: int, b: int) -> bool | None:
-            key = (min(a, b), max(a, b))
-            return self._edges.get(key) if key[1] < k else local.get(key)
+            hub, end = min(a, b), max(a, b)
+            return self._edges.get((hub, end)) if end < k else ends[end].get(hub)
 
         longest = DETOUR * float(np.linalg.norm(q_goal - q_start))
+        dist = np.linalg.norm(nodes[:, None] - nodes[None], axis=2)
         while True:
-            route = _shortest(nodes, neighbours, start, goal, verdict, longest)
+            route = _shortest(dist, neighbours, start, goal, verdict, longest)
             if route is None:
                 return None
-            for a, b in zip(route[:-1], route[1:], strict=True):
+            for a, b in itertools.pairwise(route):
                 if verdict(a, b) is not None:
                     continue
-                free = self.checker.motion_valid(nodes[a], nodes[b])
-                key = (min(a, b), max(a, b))
-                (self._edges if key[1] < k else local)[key] = free
+                hub, end = min(a, b), max(a, b)
+                # One direction per edge, so a verdict never depends on which way it was asked.
+                free = checker.motion_valid(nodes[hub], nodes[end])
+                if end < k:
+                    self._edges[(hub, end)] = free
+                else:
+                    ends[end][hub] = free
                 if not free:
                     break
             else:
@@ -99,7 +131,7 @@ class Roadmap:
 
 
 def _shortest(
-    nodes: _Array,
+    dist: _Array,
     neighbours: list[set[int]],
     start: int,
     goal: int,
@@ -125,17 +157,22 @@ def _shortest(
         for j in sorted(neighbours[i]):
             if j in done or verdict(i, j) is False:
                 continue
-            nd = d + float(np.linalg.norm(nodes[j] - nodes[i]))
+            nd = d + float(dist[i, j])
             if nd <= longest and nd < best.get(j, math.inf):
                 best[j], previous[j] = nd, i
                 heapq.heappush(queue, (nd, j))
     return None
 
 
+_ROADMAPS: weakref.WeakKeyDictionary[CollisionChecker, Roadmap] = weakref.WeakKeyDictionary()
+
+
 def roadmap_of(checker: CollisionChecker) -> Roadmap:
-    """The checker's roadmap, built on first use and kept with the checker."""
-    roadmap = getattr(checker, "_roadmap", None)
+    """The checker's roadmap, built on first use and kept as long as the checker lives.
+
+    Use it with that checker only: its edge verdicts are that checker's scene and paddings.
+    """
+    roadmap = _ROADMAPS.get(checker)
     if roadmap is None:
-        roadmap = Roadmap(checker)
-        checker._roadmap = roadmap  # type: ignore[attr-defined]
+        roadmap = _ROADMAPS[checker] = Roadmap(checker)
     return roadmap

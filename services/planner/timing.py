@@ -15,7 +15,8 @@ segments, one per path segment, whose boundary states carry *blend velocities*:
 3. Segments between two resting waypoints are exact straight lines (phase sync), i.e. the
    checked path. Segments with a moving end deviate from the polyline by a blend; each
    such segment is checked for joint limits (ruckig's position extrema) and collisions
-   (the collision checker's certified polyline check on 5 ms samples). A failing segment
+   (the collision checker's certified polyline check on 5 ms samples; a run of consecutive
+   moving segments in one check, segment by segment only if it fails). A failing segment
    gets both its ends stopped and its neighbours re-timed, until all pass; in the worst
    case every waypoint stops and the trajectory is the checked polyline.
 
@@ -107,16 +108,54 @@ def _segments(waypoints: _Array, v: _Array, limits: JointLimits) -> list[Traject
     ]
 
 
-def _segment_valid(traj: Trajectory, limits: JointLimits, checker: CollisionChecker | None) -> bool:
-    for j, extrema in enumerate(traj.position_extrema):
-        if extrema.min < limits.lower_rad[j] - 1e-9 or extrema.max > limits.upper_rad[j] + 1e-9:
-            return False
-    if checker is None:
-        return True
-    # The segment sampled every CHECK_DT_S, checked as a polyline: chords at 5 ms stray
-    # from the curve by micrometres, far inside the padding.
+def _within_limits(traj: Trajectory, limits: JointLimits) -> bool:
+    return all(
+        e.min >= limits.lower_rad[j] - 1e-9 and e.max <= limits.upper_rad[j] + 1e-9
+        for j, e in enumerate(traj.position_extrema)
+    )
+
+
+def _samples(traj: Trajectory) -> _Array:
+    # Sampled every CHECK_DT_S and checked as a polyline: chords at 5 ms stray from the curve
+    # by micrometres, far inside the padding.
     times = np.append(np.arange(0.0, traj.duration, CHECK_DT_S), traj.duration)
-    return checker.polyline_valid(np.array([traj.at_time(float(t))[0] for t in times]))
+    return np.array([traj.at_time(float(t))[0] for t in times])
+
+
+def _first_bad(
+    segments: list[Trajectory],
+    run: list[int],
+    limits: JointLimits,
+    checker: CollisionChecker | None,
+) -> int | None:
+    """The first of the consecutive segments ``run`` outside the limits or in collision."""
+    for k in run:
+        if not _within_limits(segments[k], limits):
+            return k
+    if checker is None:
+        return None
+    pieces = [_samples(segments[k]) for k in run]
+    # Consecutive segments meet at their waypoints: one polyline check covers the run, and
+    # only a run that fails is checked segment by segment to find the culprit.
+    if len(run) > 1 and checker.polyline_valid(
+        np.concatenate([p[:-1] for p in pieces] + [pieces[-1][-1:]])
+    ):
+        return None
+    for k, piece in zip(run, pieces, strict=True):
+        if not checker.polyline_valid(piece):
+            return k
+    return None
+
+
+def _runs(indices: list[int]) -> list[list[int]]:
+    """Consecutive runs of sorted indices: [1, 2, 4] -> [[1, 2], [4]]."""
+    runs: list[list[int]] = []
+    for k in indices:
+        if runs and runs[-1][-1] == k - 1:
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    return runs
 
 
 def _blend(
@@ -135,14 +174,15 @@ def _blend(
     moving = np.any(v != 0.0, axis=1)
     checked = [False] * len(segments)
     while True:
+        pending = [
+            k for k in range(len(segments)) if not checked[k] and (moving[k] or moving[k + 1])
+        ]
         bad = None
-        for k, seg in enumerate(segments):
-            if checked[k] or not (moving[k] or moving[k + 1]):
-                continue
-            if _segment_valid(seg, limits, checker):
+        for run in _runs(pending):
+            bad = _first_bad(segments, run, limits, checker)
+            for k in run if bad is None else run[: run.index(bad)]:
                 checked[k] = True
-            else:
-                bad = k
+            if bad is not None:
                 break
         if bad is None:
             break
@@ -173,20 +213,19 @@ def _sample(
     total = float(ends[-1]) * scale
     t_s = np.arange(0.0, total, dt_s)
     t_s = np.append(t_s, total) if total - t_s[-1] > 1e-9 else t_s
-    q, v, a = [], [], []
-    for t in t_s:
-        u = min(t / scale, float(ends[-1]))
-        k = min(int(np.searchsorted(ends, u)), len(segments) - 1)
-        start = float(ends[k - 1]) if k else 0.0
-        p_, v_, a_ = segments[k].at_time(u - start)
-        q.append(p_)
-        v.append(np.asarray(v_) / scale)
-        a.append(np.asarray(a_) / scale**2)
-    qs, vs, as_ = np.array(q), np.array(v), np.array(a)
+    u = np.minimum(t_s / scale, float(ends[-1]))
+    which = np.minimum(np.searchsorted(ends, u), len(segments) - 1)
+    local = u - np.concatenate([[0.0], ends])[which]
+    samples = [
+        segments[k].at_time(float(t)) for k, t in zip(which.tolist(), local.tolist(), strict=True)
+    ]
+    q = np.array([p_ for p_, _, _ in samples])
+    v = np.array([v_ for _, v_, _ in samples]) / scale
+    a = np.array([a_ for _, _, a_ in samples]) / scale**2
     # ruckig ends on the target up to rounding; a trajectory that ends at rest ends exactly.
-    vs[[0, -1]] = 0.0
-    as_[[0, -1]] = 0.0
-    return t_s, qs, vs, as_
+    v[[0, -1]] = 0.0
+    a[[0, -1]] = 0.0
+    return t_s, q, v, a
 
 
 def _torques(model: pin.Model, q: _Array, v: _Array, a: _Array) -> tuple[_Array, _Array]:
