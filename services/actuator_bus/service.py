@@ -19,6 +19,7 @@ from common.canbus.args import add_can_arguments, open_can_bus
 from common.exceptions import MessageError, MoirsError
 from common.messages import JSON_ENCODING, ModelInfo, Sequence, Status, Stop, Trajectory
 from common.service import ReplyError, Service, request
+from services.actuator_bus.drives import interpolation_period
 from services.actuator_bus.executor import ActuatorBus, BusOptions
 from services.actuator_bus.motion import DEFAULT_START_TOLERANCE_RAD, TrajectoryRefused, bus_model
 
@@ -128,13 +129,22 @@ def _positive(text: str) -> float:
     return value
 
 
+def _cycle_hz(text: str) -> float:
+    hz = _positive(text)
+    try:
+        interpolation_period(1.0 / hz)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"cycle rate {text} Hz: {exc}") from None
+    return hz
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_can_arguments(parser)
     defaults = BusOptions()
     group = parser.add_argument_group("actuator bus")
     group.add_argument(
         "--cycle-hz",
-        type=_positive,
+        type=_cycle_hz,
         default=defaults.cycle_hz,
         metavar="HZ",
         help=f"SYNC and RPDO rate (default: {defaults.cycle_hz:g})",
