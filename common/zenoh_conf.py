@@ -26,11 +26,11 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import zenoh
 
+from common.closing import Closing
 from common.exceptions import MoirsError
 from common.keys import DEFAULT_ROBOT, validate_robot
 
@@ -193,7 +193,7 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
 
 
 @dataclass
-class Router:
+class Router(Closing):
     """A Zenoh router running in this process; close it (or use ``with``) to stop it."""
 
     session: zenoh.Session
@@ -206,17 +206,6 @@ class Router:
     def close(self) -> None:
         if not self.session.is_closed():
             self.session.close()
-
-    def __enter__(self) -> Router:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def open_session(conf: zenoh.Config, timeout_s: float = 10.0) -> zenoh.Session:

@@ -19,12 +19,12 @@ import sys
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import zenoh
 
 from common import keys
+from common.closing import Closing
 from common.zenoh_conf import free_tcp_port, make_config, open_session
 
 __all__ = ["UpProcess", "get_bytes", "wait_info"]
@@ -60,7 +60,7 @@ def wait_info(
     raise TimeoutError(f"no matching model/info within {timeout_s} s{seen}")
 
 
-class UpProcess:
+class UpProcess(Closing):
     """``moirs up`` as a subprocess plus a client session on its router."""
 
     def __init__(
@@ -102,13 +102,5 @@ class UpProcess:
             output, _ = self.process.communicate()
         return self.process.returncode, output or ""
 
-    def __enter__(self) -> UpProcess:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def close(self) -> None:
         self.stop()

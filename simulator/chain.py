@@ -18,14 +18,14 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any
 
 import can
 
 from common.canbus.objects import DEFAULT_HEARTBEAT_MS
+from common.closing import Closing
 from common.sequence import Sequence, Unit, parse_sequence, parse_unit
-from simulator.cia402 import Cia402Drive
+from simulator.drive402 import ideal_drive
 from simulator.module import DriveFactory, SimModule
 
 __all__ = ["DEFAULT_SERIAL_BASE", "Faults", "SimChain"]
@@ -93,7 +93,7 @@ class _DelayLine:
             self._cv.notify()
 
 
-class SimChain:
+class SimChain(Closing):
     """Joint modules in chain order on ``bus``; position 1 is nearest the master."""
 
     #: seconds the receive thread blocks on the bus before it checks for shutdown
@@ -106,7 +106,7 @@ class SimChain:
         *,
         faults: Faults | None = None,
         heartbeat_ms: int = DEFAULT_HEARTBEAT_MS,
-        drive_factory: DriveFactory | None = Cia402Drive,
+        drive_factory: DriveFactory | None = ideal_drive,
         serial_base: int = DEFAULT_SERIAL_BASE,
         owns_bus: bool = True,
     ) -> None:
@@ -187,14 +187,6 @@ class SimChain:
     def __enter__(self) -> SimChain:
         return self.start()
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
     # -- the chain ----------------------------------------------------------------------------
     @property
     def modules(self) -> tuple[SimModule, ...]:
@@ -266,13 +258,16 @@ class SimChain:
             if msg is None:
                 continue
             self.frames_in += 1
-            if self.faults.drops():
-                self.frames_dropped += 1
-                continue
-            if self.faults.delay_s > 0:
-                self._delay.call_later(self.faults.delay_s, functools.partial(self._deliver, msg))
-            else:
-                self._deliver(msg)
+            self._through_faults(self._deliver, msg)
+
+    def _through_faults(self, forward: Callable[[can.Message], None], msg: can.Message) -> None:
+        """Drop ``msg``, or ``forward`` it after the fault delay: the same in either direction."""
+        if self.faults.drops():
+            self.frames_dropped += 1
+        elif self.faults.delay_s > 0:
+            self._delay.call_later(self.faults.delay_s, functools.partial(forward, msg))
+        else:
+            forward(msg)
 
     def _deliver(self, msg: can.Message) -> None:
         for module in self._reachable():
@@ -283,15 +278,8 @@ class SimChain:
 
     def transmit(self, module: SimModule, msg: can.Message) -> None:
         """Put a module's frame on the bus, if the module is reachable; faults apply."""
-        if module not in self._reachable():
-            return
-        if self.faults.drops():
-            self.frames_dropped += 1
-            return
-        if self.faults.delay_s > 0:
-            self._delay.call_later(self.faults.delay_s, functools.partial(self._send, msg))
-        else:
-            self._send(msg)
+        if module in self._reachable():
+            self._through_faults(self._send, msg)
 
     def _send(self, msg: can.Message) -> None:
         try:

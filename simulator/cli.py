@@ -7,6 +7,7 @@ import argparse
 import zenoh
 
 from common.canbus.args import add_can_arguments, open_can_bus
+from common.cli_types import number
 from common.exceptions import SequenceError
 from common.sequence import Sequence, parse_sequence
 from common.service import Service, service_cli
@@ -27,26 +28,6 @@ def _sequence(text: str) -> Sequence:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"drop rate {text!r} must be a number in [0, 1)")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number >= 0")
-    return value
-
-
 def _add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sequence",
@@ -57,21 +38,21 @@ def _add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--heartbeat-ms",
-        type=int,
+        type=number("heartbeat time", "ms", minimum=1, maximum=0xFFFF, integer=True),
         default=100,
         metavar="MS",
         help="producer heartbeat time of each module (default: 100)",
     )
     parser.add_argument(
         "--drop-rate",
-        type=_rate,
+        type=number("drop rate", minimum=0, maximum=1, exclusive_maximum=True),
         default=0.0,
         metavar="P",
         help="fault: drop each frame, either way, with probability P",
     )
     parser.add_argument(
         "--delay-ms",
-        type=_non_negative,
+        type=number("delay", "ms", minimum=0),
         default=0.0,
         metavar="MS",
         help="fault: delay each frame, either way, by MS",
@@ -79,7 +60,7 @@ def _add_sim_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="seed of the drop decisions")
     parser.add_argument(
         "--payload-kg",
-        type=_non_negative,
+        type=number("payload", "kg", minimum=0),
         default=0.0,
         metavar="KG",
         help="a payload at the tool, in the arm's dynamics (default: 0)",

@@ -1,7 +1,8 @@
 """A simulated CiA 402 drive in cyclic synchronous position mode (CSP, mode 8).
 
 One :class:`Drive402` per module's ``LocalNode``. It implements, against an :class:`Axis` (one
-joint of :class:`simulator.twin.ArmTwin`, whose servo and arm dynamics make the motion):
+joint of :class:`simulator.twin.ArmTwin`, whose servo and arm dynamics make the motion, or the
+:class:`IdealAxis` of :func:`ideal_drive`, the default of a chain with no twin):
 
 - the power state machine of :mod:`common.canbus.cia402` on 0x6040 writes (SDO or RPDO2), with
   the statusword 0x6041; entering *Operation enabled* takes the actual position as the demand,
@@ -58,6 +59,8 @@ __all__ = [
     "DEFAULT_FOLLOWING_ERROR_WINDOW_RAD",
     "Axis",
     "Drive402",
+    "IdealAxis",
+    "ideal_drive",
 ]
 
 log = logging.getLogger("moirs.sim.drive402")
@@ -84,6 +87,32 @@ class Axis(Protocol):
 
     def actual(self) -> tuple[float, float, float]:
         """``(q_rad, v_rad_s, tau_nm)`` of the joint now."""
+
+
+class IdealAxis:
+    """An axis with no dynamics: it is wherever it was last commanded, with no torque."""
+
+    def __init__(self) -> None:
+        self.q_rad = 0.0
+        self.v_rad_s = 0.0
+
+    def command(self, q_rad: float, period_s: float) -> None:
+        self.v_rad_s = (q_rad - self.q_rad) / period_s
+        self.q_rad = q_rad
+
+    def hold(self) -> None:
+        self.v_rad_s = 0.0
+
+    def demand_rad(self) -> float:
+        return self.q_rad
+
+    def actual(self) -> tuple[float, float, float]:
+        return self.q_rad, self.v_rad_s, 0.0
+
+
+def ideal_drive(node: canopen.LocalNode) -> Drive402:
+    """A :class:`Drive402` on an :class:`IdealAxis`: the drive of a chain without a twin."""
+    return Drive402(node, IdealAxis())
 
 
 def _add_variable(

@@ -41,6 +41,19 @@ _CS_IDENTIFY_FIRST, _CS_IDENTIFY_LAST, _CS_IDENTIFY_SLAVE = 0x46, 0x4B, 0x4F
 _ERROR_NONE, _ERROR_OUT_OF_RANGE, _ERROR_NOT_SUPPORTED = 0, 1, 1
 
 
+def _collect(parts: list[int], index: int, value: int, count: int) -> bool:
+    """Add the ``index``-th (0-based) of ``count`` consecutive LSS values; True once all are in.
+
+    A value out of order drops what was collected; it starts a new collection if it is the first.
+    """
+    if index != len(parts):
+        parts.clear()
+        if index != 0:
+            return False
+    parts.append(value)
+    return len(parts) == count
+
+
 class LssSlave:
     """The LSS state machine of one module; ``send(data)`` transmits an 8-byte reply on 0x7E4."""
 
@@ -130,26 +143,14 @@ class LssSlave:
                 self._activate(self.active_node_id)
 
     def _switch_selective(self, cs: int, value: int) -> None:
-        index = cs - _CS_SELECTIVE_FIRST
-        if index != len(self._selective):
-            self._selective.clear()
-            if index != 0:
-                return
-        self._selective.append(value)
-        if len(self._selective) == 4:
+        if _collect(self._selective, cs - _CS_SELECTIVE_FIRST, value, 4):
             if tuple(self._selective) == self.address:
                 self.state = LSS_CONFIGURATION_STATE
                 self._reply(_CS_SELECTIVE_RESPONSE)
             self._selective.clear()
 
     def _identify_remote(self, cs: int, value: int) -> None:
-        index = cs - _CS_IDENTIFY_FIRST
-        if index != len(self._identify):
-            self._identify.clear()
-            if index != 0:
-                return
-        self._identify.append(value)
-        if len(self._identify) == 6:
+        if _collect(self._identify, cs - _CS_IDENTIFY_FIRST, value, 6):
             vendor, product, rev_lo, rev_hi, ser_lo, ser_hi = self._identify
             _, _, rev, serial = self.address
             if (

@@ -6,7 +6,7 @@ its boot-up, and closes its downstream switch (:attr:`SimModule.switch_closed`).
 (:mod:`simulator.chain`) decides which frames reach it and carries what it sends.
 
 Hooks for drive behaviour: ``drive_factory(node)`` is called with each new ``LocalNode``;
-the default is :class:`simulator.cia402.Cia402Drive`.
+the default is :func:`simulator.drive402.ideal_drive`.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from common.canbus.objects import (
     build_object_dictionary,
 )
 from common.sequence import Unit
-from simulator.cia402 import Cia402Drive
+from simulator.drive402 import ideal_drive
 from simulator.lss import LssSlave
 
 if TYPE_CHECKING:
@@ -106,7 +106,7 @@ class SimModule:
         serial_number: int,
         *,
         heartbeat_ms: int = DEFAULT_HEARTBEAT_MS,
-        drive_factory: DriveFactory | None = Cia402Drive,
+        drive_factory: DriveFactory | None = ideal_drive,
     ) -> None:
         if unit.kind not in PRODUCT_CODES:
             raise ValueError(f"module kind {unit.kind!r} has no product code (expected H or L)")

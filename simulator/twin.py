@@ -21,13 +21,13 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from types import TracebackType
 from typing import TYPE_CHECKING
 
 import canopen
 import numpy as np
 
 from common.catalogue import Catalogue, default_catalogue
+from common.closing import Closing
 from common.robot import build_robot
 from common.sequence import Sequence, format_sequence
 from simulator.drive402 import Drive402
@@ -64,7 +64,7 @@ class _TwinAxis:
         return self._twin._actual(self.index)
 
 
-class ArmTwin:
+class ArmTwin(Closing):
     """Real-time arm dynamics for a :class:`SimChain` (see the module docstring)."""
 
     def __init__(
@@ -118,14 +118,6 @@ class ArmTwin:
 
     def __enter__(self) -> ArmTwin:
         return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # -- the model ----------------------------------------------------------------------------
     def _rebuild(self, sequence: Sequence) -> None:

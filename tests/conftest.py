@@ -7,6 +7,7 @@ never send off the machine and never see another test run's traffic.
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -25,6 +26,18 @@ REPO = Path(__file__).resolve().parents[1]
 # The suite runs from a plain checkout too, without an installed package.
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
+
+#: the argv prefix of a ``moirs`` child process, as a user runs it
+MOIRS = [sys.executable, "-m", "moirs"]
+
+
+def run_moirs(
+    *args: str, env: dict[str, str] | None = None, timeout_s: float = 60.0
+) -> subprocess.CompletedProcess[str]:
+    """``python -m moirs ARGS`` to its end, with its text output; the status is not checked."""
+    return subprocess.run(
+        [*MOIRS, *args], env=env, capture_output=True, text=True, timeout=timeout_s, check=False
+    )
 
 
 @pytest.fixture(scope="session")

@@ -21,12 +21,12 @@ import pytest
 
 from common.canbus import objects as od
 from common.canbus.busload import cycle_load, frames_per_second
+from common.canbus.cia402 import State, state_of
 from common.canbus.zenoh_bus import decode_frame, encode_frame
 from common.exceptions import CanProtocolError
 from common.messages import Sequence as SequenceMessage
 from services.discovery.service import Discovery
 from simulator import Faults, SimChain
-from simulator.cia402 import SW_OPERATION_ENABLED, SW_SWITCH_ON_DISABLED
 
 _channels = itertools.count()
 HEARTBEAT_MS = 100
@@ -68,13 +68,9 @@ class Watch:
 
     def wait_for(self, sequence: str, timeout: float = 3.0) -> float:
         """Wait until ``sequence`` is the latest ('' = empty); returns its arrival time."""
-        deadline = time.monotonic() + timeout
         with self._cv:
-            while self.current != sequence:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise AssertionError(f"expected {sequence!r}, latest is {self.current!r}")
-                self._cv.wait(left)
+            if not self._cv.wait_for(lambda: self.current == sequence, timeout):
+                raise AssertionError(f"expected {sequence!r}, latest is {self.current!r}")
             return self.events[-1][0]
 
 
@@ -207,10 +203,11 @@ def test_cia402_state_machine_and_csp_feedback(master: tuple[SimChain, canopen.N
     _chain, network = master
     _address_all(network, 1)
     node = network.add_node(1, od.build_object_dictionary())
-    assert node.sdo[od.STATUSWORD].raw == SW_SWITCH_ON_DISABLED
+    assert state_of(node.sdo[od.STATUSWORD].raw) is State.SWITCH_ON_DISABLED
+    node.nmt.state = "OPERATIONAL"  # PDOs and SYNC count only in NMT Operational
     for controlword in (0x06, 0x07, 0x0F):
         node.sdo[od.CONTROLWORD].raw = controlword
-    assert node.sdo[od.STATUSWORD].raw == SW_OPERATION_ENABLED
+    assert state_of(node.sdo[od.STATUSWORD].raw) is State.OPERATION_ENABLED
     feedback: list[bytes] = []
     network.subscribe(od.COB_TPDO1 + 1, lambda _id, data, _t: feedback.append(bytes(data)))
     network.send_message(od.COB_RPDO1 + 1, struct.pack("<i", 123_456))

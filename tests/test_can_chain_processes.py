@@ -6,15 +6,14 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import threading
-import time
 from collections.abc import Iterator
 
 import pytest
 import zenoh
 
 from common.zenoh_conf import Router, start_router
+from tests.conftest import MOIRS, run_moirs
 
 pytestmark = pytest.mark.slow
 
@@ -46,13 +45,9 @@ class Client:
             self._cv.notify_all()
 
     def wait_for(self, sequence: str, timeout: float = 15.0) -> None:
-        deadline = time.monotonic() + timeout
         with self._cv:
-            while self.latest != sequence:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise AssertionError(f"expected {sequence!r}, latest is {self.latest!r}")
-                self._cv.wait(left)
+            if not self._cv.wait_for(lambda: self.latest == sequence, timeout):
+                raise AssertionError(f"expected {sequence!r}, latest is {self.latest!r}")
 
     def put(self, suffix: str, payload: object) -> None:
         self.session.put(f"moirs/{self.robot}/{suffix}", json.dumps(payload))
@@ -65,9 +60,7 @@ class Client:
 def _spawn(router: Router, robot: str, *args: str) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
         [
-            sys.executable,
-            "-m",
-            "moirs",
+            *MOIRS,
             *args,
             "--robot",
             robot,
@@ -152,9 +145,7 @@ def test_processes_enumerate_plug_unplug_and_restart(router: Router) -> None:
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(argv: list[str]) -> None:
-    proc = subprocess.run(
-        [sys.executable, "-m", "moirs", *argv], capture_output=True, text=True, timeout=30
-    )
+    proc = run_moirs(*argv, timeout_s=30)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "error" in lines[0], proc.stderr

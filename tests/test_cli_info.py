@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from common.messages import ModelInfo
 from common.validation import validate
+from tests.conftest import run_moirs
 
 TABLE_B = """a,alpha,d,theta
 0,-1.5707963267948966,0.148,0
@@ -22,19 +21,9 @@ TABLE_B = """a,alpha,d,theta
 """
 
 
-def moirs(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "moirs", *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
-
-
 def test_info_json_follows_both_schemas_and_payload_changes_margins() -> None:
-    bare = moirs("info", "H1-H4(pivot=90)-L4", "--json")
-    loaded = moirs("info", "H1-H4(pivot=90)-L4", "--json", "--payload", "1.0")
+    bare = run_moirs("info", "H1-H4(pivot=90)-L4", "--json")
+    loaded = run_moirs("info", "H1-H4(pivot=90)-L4", "--json", "--payload", "1.0")
     assert bare.returncode == 0 == loaded.returncode, bare.stderr + loaded.stderr
     a, b = json.loads(bare.stdout), json.loads(loaded.stdout)
     validate("model_info_full", a)
@@ -47,7 +36,7 @@ def test_info_json_follows_both_schemas_and_payload_changes_margins() -> None:
 
 
 def test_info_text_shows_table_margins_and_warnings() -> None:
-    out = moirs("info", "H1-L1-L1-L1-L1", "--no-rules", "--samples", "200")
+    out = run_moirs("info", "H1-L1-L1-L1-L1", "--no-rules", "--samples", "200")
     assert out.returncode == 0, out.stderr
     for needle in ("dof       5", "standard DH", "static torque margins", "BROKEN (4/3)", "rule 3"):
         assert needle in out.stdout
@@ -65,7 +54,7 @@ def test_info_text_shows_table_margins_and_warnings() -> None:
     ],
 )
 def test_info_bad_input_exits_2_with_one_line(args: tuple[str, ...], needle: str) -> None:
-    out = moirs(*args)
+    out = run_moirs(*args)
     assert out.returncode == 2 and out.stdout == ""
     assert len(out.stderr.strip().splitlines()) == 1 and needle in out.stderr
 
@@ -73,12 +62,12 @@ def test_info_bad_input_exits_2_with_one_line(args: tuple[str, ...], needle: str
 def test_dh2seq_text_and_json(tmp_path: Path) -> None:
     path = tmp_path / "b.csv"
     path.write_text(TABLE_B)
-    text = moirs("dh2seq", str(path))
+    text = run_moirs("dh2seq", str(path))
     assert text.returncode == 0, text.stderr
     assert (
         text.stdout.startswith("sequence  H1-H4(pivot=90") and "max joint residual" in text.stdout
     )
-    exact = moirs("dh2seq", str(path), "--json", "--continuous")
+    exact = run_moirs("dh2seq", str(path), "--json", "--continuous")
     doc = json.loads(exact.stdout)
     validate("dh2seq", doc)
     assert doc["mode"] == "continuous" and doc["max_error"]["alpha"] < 1e-9
@@ -98,11 +87,11 @@ def test_dh2seq_text_and_json(tmp_path: Path) -> None:
 def test_dh2seq_bad_file_exits_2_with_one_line(tmp_path: Path, text: str, needle: str) -> None:
     path = tmp_path / "bad.csv"
     path.write_text(text)
-    out = moirs("dh2seq", str(path))
+    out = run_moirs("dh2seq", str(path))
     assert out.returncode == 2 and out.stdout == ""
     assert len(out.stderr.strip().splitlines()) == 1 and needle in out.stderr
 
 
 def test_dh2seq_missing_file_exits_2(tmp_path: Path) -> None:
-    out = moirs("dh2seq", str(tmp_path / "none.csv"))
+    out = run_moirs("dh2seq", str(tmp_path / "none.csv"))
     assert out.returncode == 2 and "No such file" in out.stderr

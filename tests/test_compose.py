@@ -5,12 +5,12 @@ No Docker engine runs on our machines, so the containers' commands are run here 
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
+
+from tests.conftest import run_moirs
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
@@ -45,12 +45,6 @@ def test_client_config_in_the_image_loads_and_connects_to_zenohd() -> None:
 @pytest.mark.parametrize("name", sorted(MOIRS_SERVICES))
 def test_each_container_command_answers_help(name: str) -> None:
     command = MOIRS_SERVICES[name]["command"][0]
-    out = subprocess.run(
-        [sys.executable, "-m", "moirs", command, "--help"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    out = run_moirs(command, "--help")
     assert out.returncode == 0, out.stderr
     assert "--connect" in out.stdout and "--robot" in out.stdout

@@ -5,14 +5,13 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import time
 from collections import defaultdict
 from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import wait_for
+from conftest import MOIRS, wait_for
 from mcap.reader import SeekingReader, make_reader
 
 from common import keys
@@ -165,9 +164,7 @@ def test_sigkill_loses_at_most_one_second_and_recovers(
     watch = session.liveliness().declare_subscriber(alive, lambda s: seen.append(str(s.kind)))
     proc = subprocess.Popen(
         [
-            sys.executable,
-            "-m",
-            "moirs",
+            *MOIRS,
             "record",
             "-o",
             str(raw),

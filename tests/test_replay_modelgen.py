@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -20,6 +19,7 @@ from mcap.reader import make_reader
 
 from common import keys
 from services.recorder.replay import replay
+from tests.conftest import MOIRS
 
 FIXTURE = Path(__file__).with_name("fixtures") / "plug_run.mcap"
 
@@ -33,9 +33,7 @@ def _recorded(topic: str) -> list[bytes]:
 def modelgen(zenoh_router, subprocess_env):  # type: ignore[no-untyped-def]
     proc = subprocess.Popen(
         [
-            sys.executable,
-            "-m",
-            "moirs",
+            *MOIRS,
             "modelgen",
             "--connect",
             zenoh_router.endpoint,

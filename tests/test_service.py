@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import sys
 import threading
 from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import wait_for
+from conftest import MOIRS, run_moirs, wait_for
 from mcap.reader import SeekingReader
 
 from common import keys
@@ -142,9 +141,7 @@ def test_sigterm_stops_the_recorder_cleanly(zenoh_router, subprocess_env, tmp_pa
     )
     proc = subprocess.Popen(
         [
-            sys.executable,
-            "-m",
-            "moirs",
+            *MOIRS,
             "record",
             "-o",
             str(out),
@@ -173,22 +170,10 @@ def test_sigterm_stops_the_recorder_cleanly(zenoh_router, subprocess_env, tmp_pa
 
 def test_cli_errors_are_one_line_with_status_2(subprocess_env, tmp_path: Path) -> None:
     missing = tmp_path / "missing.mcap"
-    result = subprocess.run(
-        [sys.executable, "-m", "moirs", "replay", str(missing)],
-        env=subprocess_env,
-        capture_output=True,
-        text=True,
-        timeout=30,
-    )
+    result = run_moirs("replay", str(missing), env=subprocess_env, timeout_s=30)
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0 and str(missing) in result.stderr
-    result = subprocess.run(
-        [sys.executable, "-m", "moirs", "replay", "x", "--rate", "-1"],
-        env=subprocess_env,
-        capture_output=True,
-        text=True,
-        timeout=30,
-    )
+    result = run_moirs("replay", "x", "--rate", "-1", env=subprocess_env, timeout_s=30)
     assert result.returncode == 2 and "'-1'" in result.stderr
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,18 +18,14 @@ from mcap.reader import make_reader
 
 from common import keys
 from moirs.harness import UpProcess, get_bytes
+from tests.conftest import run_moirs
 
 SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
 
 
 def _moirs(*args: str) -> str:
-    out = subprocess.run(
-        [sys.executable, "-m", "moirs", *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=True,
-    )
+    out = run_moirs(*args)
+    assert out.returncode == 0, out.stderr
     return out.stdout
 
 

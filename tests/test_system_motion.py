@@ -47,7 +47,9 @@ def test_plan_execute_reaches_the_goal_and_tracks_the_path(tmp_path: Path) -> No
         goal = [0.5, -0.4, 0.8]
         request = {"goal": {"joints": goal}, "execute": True, "options": {"seed": 3}}
         replies = list(up.session.get(keys.planner_plan(), payload=json.dumps(request), timeout=30))
-        assert replies and replies[0].ok is not None, replies[0].err.payload.to_bytes() if replies else "no reply"
+        assert replies and replies[0].ok is not None, (
+            replies[0].err.payload.to_bytes() if replies else "no reply"
+        )
         trajectory = json.loads(replies[0].ok.payload.to_bytes())
         assert trajectory["model_id"] == info["model_id"]
         planned = np.array([p["q"] for p in trajectory["points"]])

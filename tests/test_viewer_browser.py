@@ -10,7 +10,6 @@ import re
 import shutil
 import signal
 import subprocess
-import sys
 import threading
 import urllib.request
 from collections.abc import Iterator
@@ -20,7 +19,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.conftest import REPO
+from tests.conftest import MOIRS, REPO
 
 SEQUENCE = "H1-H4-L4"
 _URL = re.compile(r"http://127\.0\.0\.1:(\d+)/")
@@ -35,7 +34,7 @@ def page(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         "HOME": str(tmp_path_factory.mktemp("home")),
     }
     child = subprocess.Popen(
-        [sys.executable, "-m", "moirs", "view", "--sequence", SEQUENCE, "--port", "0"],
+        [*MOIRS, "view", "--sequence", SEQUENCE, "--port", "0"],
         cwd=REPO,
         env=env,
         stdout=subprocess.PIPE,

@@ -6,7 +6,6 @@ import json
 import re
 import signal
 import subprocess
-import sys
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -19,7 +18,7 @@ from common.messages import ModelInfo, Scene, Status, Trajectory
 from common.sequence import model_id, parse_sequence
 from common.service import Service, put
 from common.urdf import sequence_to_urdf
-from tests.conftest import wait_for
+from tests.conftest import MOIRS, wait_for
 from viewer.live import LiveView
 from viewer.model import ArmModel, tool_trace
 from viewer.scene import start_server
@@ -303,9 +302,7 @@ def test_moirs_view_runs_as_a_service_and_stops_on_sigint(
 ) -> None:
     child = subprocess.Popen(
         [
-            sys.executable,
-            "-m",
-            "moirs",
+            *MOIRS,
             "view",
             "--port",
             "0",

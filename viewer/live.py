@@ -27,6 +27,7 @@ import zenoh
 from numpy.typing import NDArray
 
 from common import keys
+from common.cli_types import number
 from common.messages import (
     Goal,
     JointState,
@@ -263,7 +264,7 @@ class LiveView:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--port",
-        type=int,
+        type=number("port", minimum=0, maximum=65535, integer=True),
         default=8080,
         help="HTTP port on 127.0.0.1 (default: 8080; 0 picks a free one)",
     )

@@ -9,11 +9,16 @@ and realized joint-axis geometry with the residuals (docs/dh-conversion.md).
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
+
+from moirs.commands._common import (
+    add_catalogue_argument,
+    catalogue_of,
+    warning_lines,
+    write_report,
+)
 
 __all__ = ["add_arguments", "run", "to_json"]
 
@@ -26,13 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="exact twists (a custom printed twist unit) instead of the hardware grid",
     )
-    parser.add_argument(
-        "--catalogue",
-        action="append",
-        default=[],
-        metavar="FILE",
-        help="extra module catalogue data file (repeatable)",
-    )
+    add_catalogue_argument(parser)
 
 
 def to_json(conversion: Any) -> dict[str, Any]:
@@ -90,22 +89,16 @@ def _text(doc: dict[str, Any]) -> str:
         f"max joint residual: a {m['a']:.4f} m, alpha {m['alpha']:.4f} rad "
         f"({math.degrees(m['alpha']):.1f} deg), d {m['d']:.4f} m"
     )
-    if doc["warnings"]:
-        lines += ["", "warnings:"] + [f"  - {w}" for w in doc["warnings"]]
+    lines += warning_lines(doc["warnings"])
     return "\n".join(lines) + "\n"
 
 
 def run(args: argparse.Namespace) -> int:
-    from common.catalogue import default_catalogue, load_catalogue
     from common.dh import load_dh
     from common.dh_sequence import dh_to_sequence
 
-    catalogue = load_catalogue(args.catalogue) if args.catalogue else default_catalogue()
-    conversion = dh_to_sequence(load_dh(args.file), continuous=args.continuous, catalogue=catalogue)
-    doc = to_json(conversion)
-    if args.json:
-        json.dump(doc, sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
-    else:
-        sys.stdout.write(_text(doc))
+    conversion = dh_to_sequence(
+        load_dh(args.file), continuous=args.continuous, catalogue=catalogue_of(args.catalogue)
+    )
+    write_report(to_json(conversion), args.json, _text)
     return 0

@@ -8,45 +8,27 @@ epsilon rule, and any warnings. ``--json`` prints the model info instead, the pa
 from __future__ import annotations
 
 import argparse
-import json
-import math
-import sys
 from typing import Any
 
-from moirs.commands._common import add_model_arguments, load_sequence
+from common.cli_types import number
+from moirs.commands._common import add_model_arguments, load_sequence, warning_lines, write_report
 
 __all__ = ["add_arguments", "run"]
-
-
-def _payload(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"payload {text!r}: expected a mass in kg") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"payload {text!r}: expected a finite mass >= 0 kg")
-    return value
-
-
-def _samples(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"samples {text!r}: expected a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"samples {text!r}: expected at least 1")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the model info as JSON")
     parser.add_argument(
-        "--payload", type=_payload, default=0.0, metavar="KG", help="point mass at the tool, kg"
+        "--payload",
+        type=number("payload", "kg", minimum=0),
+        default=0.0,
+        metavar="KG",
+        help="point mass at the tool, kg",
     )
     parser.add_argument(
         "--samples",
-        type=_samples,
+        type=number("samples", minimum=1, integer=True),
         default=2000,
         help="collision samples for the SRDF (default 2000)",
     )
@@ -92,8 +74,7 @@ def _text(info: dict[str, Any]) -> str:
         f"SRDF: {sum(col['disabled'].values())} pairs disabled ({col['disabled']}), "
         f"{col['enabled']} checked; {col['samples']} samples, seed {col['seed']}"
     )
-    if info["warnings"]:
-        lines += ["", "warnings:"] + [f"  - {w}" for w in info["warnings"]]
+    lines += warning_lines(info["warnings"])
     return "\n".join(lines) + "\n"
 
 
@@ -104,10 +85,5 @@ def run(args: argparse.Namespace) -> int:
     model = build_complete_model(
         sequence, catalogue=catalogue, payload_kg=args.payload, samples=args.samples
     )
-    info = dict(model.info)
-    if args.json:
-        json.dump(info, sys.stdout, indent=2, allow_nan=False)
-        sys.stdout.write("\n")
-    else:
-        sys.stdout.write(_text(info))
+    write_report(dict(model.info), args.json, _text)
     return 0

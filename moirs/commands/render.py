@@ -11,9 +11,8 @@ import math
 import sys
 from pathlib import Path
 
-from common.assembly import grid_warnings, rule_violations
-from common.catalogue import Catalogue, default_catalogue, load_catalogue
-from common.sequence import Sequence, parse_sequence
+from common.cli_types import number
+from moirs.commands._common import add_catalogue_argument, load_sequence
 
 __all__ = ["add_arguments", "run"]
 
@@ -35,40 +34,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--degrees", action="store_true", help="read --q in degrees")
     parser.add_argument(
         "--azimuth",
-        type=float,
+        type=number("azimuth", "deg"),
         default=DEFAULT_AZIMUTH_DEG,
         help=f"camera azimuth about z from +x, deg (default: {DEFAULT_AZIMUTH_DEG})",
     )
     parser.add_argument(
         "--elevation",
-        type=float,
+        type=number("elevation", "deg"),
         default=DEFAULT_ELEVATION_DEG,
         help=f"camera elevation, deg (default: {DEFAULT_ELEVATION_DEG})",
     )
-    parser.add_argument(
-        "--catalogue",
-        action="append",
-        default=[],
-        metavar="FILE",
-        help="extra catalogue data file (repeatable)",
-    )
-
-
-def _load(text: str, extra_catalogues: list[str]) -> tuple[Sequence, Catalogue]:
-    catalogue = load_catalogue(extra_catalogues) if extra_catalogues else default_catalogue()
-    sequence = parse_sequence(text, catalogue)
-    for violation in rule_violations(sequence, catalogue):
-        print(f"warning: {violation.message} (drawn anyway)", file=sys.stderr)
-    for warning in grid_warnings(sequence, catalogue):
-        print(f"warning: {warning.message}", file=sys.stderr)
-    return sequence, catalogue
+    add_catalogue_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     from viewer.raster import write_png
     from viewer.render import render_sequence
 
-    sequence, catalogue = _load(args.sequence, args.catalogue)
+    # A rule-breaking arm is still drawn: its violations are only warnings here.
+    sequence, catalogue = load_sequence(args.sequence, args.catalogue, rules=False)
     q = args.q
     if q is not None and args.degrees:
         q = [math.radians(x) for x in q]

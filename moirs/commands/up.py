@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 
+from common.cli_types import number
 from common.keys import DEFAULT_ROBOT
 
 __all__ = ["DEFAULT_SEQUENCE", "Child", "Supervisor", "add_arguments", "run"]
@@ -141,7 +142,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="comma-separated subset of services to run (default: all installed)",
     )
     parser.add_argument(
-        "--duration", type=float, metavar="S", help="stop by itself after S seconds (for scripts)"
+        "--duration",
+        type=number("duration", "s", minimum=0, exclusive_minimum=True),
+        metavar="S",
+        help="stop by itself after S seconds (for scripts)",
     )
 
 

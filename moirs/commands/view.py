@@ -11,7 +11,7 @@ import argparse
 import threading
 
 from common.service import service_cli
-from moirs.commands._common import load_sequence
+from moirs.commands._common import add_catalogue_argument, load_sequence
 
 __all__ = ["add_arguments", "run"]
 
@@ -25,13 +25,7 @@ def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SEQ",
         help="show this sequence with joint sliders, with no services running",
     )
-    parser.add_argument(
-        "--catalogue",
-        action="append",
-        default=[],
-        metavar="FILE",
-        help="extra catalogue data file (repeatable; with --sequence)",
-    )
+    add_catalogue_argument(parser, help="extra catalogue data file (repeatable; with --sequence)")
 
 
 def _live_main(conf: object, args: argparse.Namespace) -> int:

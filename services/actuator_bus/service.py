@@ -16,6 +16,7 @@ import zenoh
 
 from common import keys
 from common.canbus.args import add_can_arguments, open_can_bus
+from common.cli_types import number
 from common.exceptions import MessageError, MoirsError
 from common.messages import JSON_ENCODING, ModelInfo, Sequence, Status, Stop, Trajectory
 from common.service import ReplyError, Service, request
@@ -119,18 +120,11 @@ class BusService:
         self.bus.stop(message.reason or "")
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number > 0")
-    return value
+_positive_hz = number("cycle rate", "Hz", minimum=0, exclusive_minimum=True)
 
 
 def _cycle_hz(text: str) -> float:
-    hz = _positive(text)
+    hz = _positive_hz(text)
     try:
         interpolation_period(1.0 / hz)
     except ValueError as exc:
@@ -151,7 +145,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument(
         "--start-tolerance-rad",
-        type=_positive,
+        type=number("start tolerance", "rad", minimum=0, exclusive_minimum=True),
         default=DEFAULT_START_TOLERANCE_RAD,
         metavar="RAD",
         help="refuse a trajectory that starts farther than this from the "
@@ -159,7 +153,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument(
         "--following-error-rad",
-        type=_positive,
+        type=number("following-error window", "rad", minimum=0, exclusive_minimum=True),
         default=defaults.following_error_rad,
         metavar="RAD",
         help=f"following-error window written to 0x6065 (default: {defaults.following_error_rad})",

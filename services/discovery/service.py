@@ -21,6 +21,7 @@ import zenoh
 
 from common import keys
 from common.canbus.args import add_can_arguments, open_can_bus
+from common.closing import Closing
 from common.exceptions import CanProtocolError, ChainEmptyError
 from common.messages import JSON_ENCODING, Module
 from common.messages import Sequence as SequenceMessage
@@ -57,7 +58,7 @@ def sequence_message(modules: list[DetectedModule]) -> SequenceMessage | None:
     )
 
 
-class Discovery:
+class Discovery(Closing):
     """Discovery on ``bus``; publishes through ``service`` when given, and to ``listeners``."""
 
     TICK = 0.01
@@ -103,9 +104,6 @@ class Discovery:
 
     def __enter__(self) -> Discovery:
         return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # -- the loop ---------------------------------------------------------------------------
     def _run(self) -> None:

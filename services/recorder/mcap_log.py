@@ -21,6 +21,7 @@ from typing import IO
 
 from mcap.writer import CompressionType, Writer
 
+from common.closing import Closing
 from common.messages import JSON_ENCODING, LivelinessChange, Message, message_type_for_key
 from common.validation import schema_bytes
 
@@ -46,7 +47,7 @@ def message_encoding_for(key: str, zenoh_encoding: str) -> tuple[str, type[Messa
     return _mime(zenoh_encoding) or "application/octet-stream", None
 
 
-class McapLog:
+class McapLog(Closing):
     """An MCAP file being written; ``channel(...)`` returns a channel id, registering once.
 
     ``chunk_size`` bounds a chunk in bytes; :meth:`flush` ends the current chunk early, which
@@ -135,9 +136,3 @@ class McapLog:
         self._writer.finish()
         if self._stream is not None:
             self._stream.close()
-
-    def __enter__(self) -> McapLog:
-        return self
-
-    def __exit__(self, *_exc: object) -> None:
-        self.close()

@@ -22,6 +22,7 @@ from datetime import UTC, datetime
 import zenoh
 
 from common import keys
+from common.cli_types import number
 from common.service import Service
 from services.recorder.mcap_log import KIND_DELETE, KIND_PUT, McapLog
 
@@ -148,16 +149,6 @@ class Recorder:
             raise
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a time in seconds > 0, got {text!r}")
-    return value
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "-o",
@@ -176,7 +167,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--flush-interval",
-        type=_positive_seconds,
+        type=number("flush interval", "s", minimum=0, exclusive_minimum=True),
         default=0.5,
         metavar="S",
         help="end the MCAP chunk at least this often, bounding what a crash loses (default: 0.5 s)",

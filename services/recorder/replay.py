@@ -22,6 +22,7 @@ from mcap.exceptions import McapError
 from mcap.reader import McapReader, NonSeekingReader, SeekingReader
 from mcap.records import Channel, Message
 
+from common.cli_types import number
 from common.exceptions import MoirsError
 from common.messages import LivelinessChange
 from services.recorder.mcap_log import KIND_DELETE, KIND_LIVELINESS
@@ -151,23 +152,11 @@ def replay(
     return ReplayStats(messages=sent, duration_s=time.monotonic() - start_wall)
 
 
-def _rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(
-            f"expected a rate >= 0 (0: as fast as possible), got {text!r}"
-        )
-    return value
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", metavar="FILE", help="MCAP recording to replay")
     parser.add_argument(
         "--rate",
-        type=_rate,
+        type=number("rate", "(0: as fast as possible)", minimum=0),
         default=1.0,
         metavar="R",
         help="time scale: 2 replays twice as fast, 0 as fast as possible (default: 1)",
