@@ -113,20 +113,33 @@ def _screenshot(url: str, out: Path, user_data: Path) -> subprocess.CompletedPro
     )
 
 
-def test_headless_chromium_draws_the_arm(page: str, tmp_path: Path) -> None:
-    shot = tmp_path / "page.png"
-    result = _screenshot(page, shot, tmp_path / "chromium")
-    assert shot.exists(), f"no screenshot; chromium said:\n{result.stderr[-3000:]}"
+def _arm_pixels(shot: Path) -> tuple[np.ndarray, dict[str, int]]:
     pixels = np.asarray(Image.open(shot).convert("RGB")).astype(int)
-    assert pixels.shape == (700, 1000, 3)
-    assert pixels.std() > 10, "the screenshot is blank"
     # The initial camera looks at the arm, so the arm is in the middle of the canvas; the
     # panel (top right) and notices (top left) are outside this window.
     middle = pixels[250:650, 250:750]
     r, g, b = middle[..., 0], middle[..., 1], middle[..., 2]
-    casing_orange = (r > 150) & (r - b > 60) & (g > b)
-    twist_blue = (b > 150) & (b - r > 40)
-    actuator_dark = (r < 110) & (g < 110) & (b < 120)
-    assert casing_orange.sum() > 100, "no casing-orange pixels: the arm was not drawn"
-    assert twist_blue.sum() > 100, "no twist-unit blue pixels: the arm was not drawn"
-    assert actuator_dark.sum() > 100, "no dark actuator pixels: the arm was not drawn"
+    counts = {
+        "casing orange": int(((r > 150) & (r - b > 60) & (g > b)).sum()),
+        "twist-unit blue": int(((b > 150) & (b - r > 40)).sum()),
+        "actuator dark": int(((r < 110) & (g < 110) & (b < 120)).sum()),
+    }
+    return pixels, counts
+
+
+def test_headless_chromium_draws_the_arm(page: str, tmp_path: Path) -> None:
+    # --screenshot fires after the virtual-time budget, which does not wait for viser's
+    # websocket to deliver the scene; on a loaded machine the first shot can precede it.
+    # So up to three shots: a page that never draws the arm fails all three.
+    attempts = []
+    for attempt in range(3):
+        shot = tmp_path / f"page{attempt}.png"
+        result = _screenshot(page, shot, tmp_path / f"chromium{attempt}")
+        assert shot.exists(), f"no screenshot; chromium said:\n{result.stderr[-3000:]}"
+        pixels, counts = _arm_pixels(shot)
+        assert pixels.shape == (700, 1000, 3)
+        assert pixels.std() > 10, "the screenshot is blank"
+        attempts.append(counts)
+        if min(counts.values()) > 100:
+            break
+    assert min(attempts[-1].values()) > 100, f"the arm was not drawn: pixel counts {attempts}"
