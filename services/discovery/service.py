@@ -62,7 +62,7 @@ class Discovery(Closing):
     """Discovery on ``bus``; publishes through ``service`` when given, and to ``listeners``."""
 
     TICK = 0.01
-    PROBE_PERIOD = 0.05
+    PROBE_PERIOD = 0.02
     BUS_STATE_PERIOD = 1.0
     #: back-off after an unexpected error in the loop, so a broken bus is not hammered
     ERROR_BACKOFF = 0.2
