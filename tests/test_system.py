@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -87,6 +89,36 @@ def test_models_match_the_cli_then_follow_a_plug(system: tuple[UpProcess, Path])
     assert new_urdf is not None and b'name="joint_4"' in new_urdf
     # One model at a time: the URDF the queryable answers with belongs to the new info.
     assert new_urdf.decode() == _moirs("urdf", new["sequence"])
+
+
+def _child_running(up: UpProcess, command: str) -> int | None:
+    for pid in _descendants(up.process.pid):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"moirs" in argv and command.encode() in argv and _pid_alive(pid):
+            return pid
+    return None
+
+
+def test_a_crashed_service_is_restarted(system: tuple[UpProcess, Path]) -> None:
+    up, _ = system
+    up.wait_info(lambda i: i.get("dof", 0) >= 3)
+    pid = _child_running(up, "modelgen")
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        new_pid = _child_running(up, "modelgen")
+        if new_pid is not None and new_pid != pid:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("modelgen was not restarted")
+    # The new modelgen asks discovery for the latest sequence and serves the model again.
+    info = up.wait_info(lambda i: i.get("dof", 0) >= 3, timeout_s=30)
+    assert info["model_id"]
 
 
 def test_ctrl_c_leaves_no_orphans_and_a_valid_mcap(system: tuple[UpProcess, Path]) -> None:
