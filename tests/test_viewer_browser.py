@@ -131,15 +131,16 @@ def test_headless_chromium_draws_the_arm(page: str, tmp_path: Path) -> None:
     # --screenshot fires after the virtual-time budget, which does not wait for viser's
     # websocket to deliver the scene; on a loaded machine the first shot can precede it.
     # So up to three shots: a page that never draws the arm fails all three.
-    attempts = []
+    attempts: list[tuple[int, dict[str, int]]] = []
     for attempt in range(3):
         shot = tmp_path / f"page{attempt}.png"
         result = _screenshot(page, shot, tmp_path / f"chromium{attempt}")
         assert shot.exists(), f"no screenshot; chromium said:\n{result.stderr[-3000:]}"
         pixels, counts = _arm_pixels(shot)
         assert pixels.shape == (700, 1000, 3)
-        assert pixels.std() > 10, "the screenshot is blank"
-        attempts.append(counts)
-        if min(counts.values()) > 100:
+        attempts.append((int(pixels.std()), counts))
+        if pixels.std() > 10 and min(counts.values()) > 100:
             break
-    assert min(attempts[-1].values()) > 100, f"the arm was not drawn: pixel counts {attempts}"
+    spread, counts = attempts[-1]
+    assert spread > 10, f"the screenshot is blank (pixel spread, counts): {attempts}"
+    assert min(counts.values()) > 100, f"the arm was not drawn (pixel spread, counts): {attempts}"
