@@ -181,7 +181,16 @@ class ZenohBus(can.BusABC):
         self._publisher = self.session.declare_publisher(
             key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
         )
-        self._subscriber = self.session.declare_subscriber(key, self._on_sample)
+        # With a session of its own, a bus that does not want its own frames asks Zenoh not
+        # to deliver them at all: at 500 Hz that is half the frames this process would decode.
+        # A shared session may hold other buses on the channel, so it takes local frames too
+        # and the sender id tells them apart.
+        skip_own = self._own_session and not self.receive_own_messages
+        self._subscriber = self.session.declare_subscriber(
+            key,
+            self._on_sample,
+            allowed_origin=zenoh.Locality.REMOTE if skip_own else zenoh.Locality.ANY,
+        )
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
