@@ -112,6 +112,11 @@ class LiveView:
                 _decoding(Scene, self._on_scene),
                 self.service.session.get(keys.scene(robot), timeout=timeout_s),
             ),
+            (
+                # The bus puts its status only on change: a viewer started later asks.
+                _decoding(Status, self._on_status),
+                self.service.session.get(keys.bus_status(robot), timeout=timeout_s),
+            ),
         ]
         for handle, replies in handlers:
             for reply in replies:

@@ -231,6 +231,12 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_record:
             print(f"  recording: {args.record}", flush=True)
         print(f"  services: {', '.join(c.name for c in supervisor.children)}", flush=True)
+        if args.view:
+            print(
+                f"  view: http://127.0.0.1:8080/ (if taken, the next free port: see "
+                f"{args.log_dir}/view.log)",
+                flush=True,
+            )
         print("  Ctrl-C stops everything", flush=True)
         supervisor.start()
         deadline = None if args.duration is None else time.monotonic() + args.duration
