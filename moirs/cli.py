@@ -22,20 +22,24 @@ __all__ = ["COMMANDS", "main"]
 
 #: command name -> (module path, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    # the whole system
     "up": ("moirs.commands.up", "the whole system on the simulated arm, with a Zenoh router"),
+    # tools on a sequence, no services needed
     "urdf": ("moirs.commands.urdf", "URDF of a sequence"),
     "info": ("moirs.commands.info", "kinematics and dynamics summary of a sequence"),
     "dh2seq": ("moirs.commands.dh2seq", "a DH table to a sequence, with its fidelity"),
-    "discovery": ("services.discovery.cli", "enumerate the CAN chain and publish its sequence"),
-    "sim": ("simulator.cli", "simulate a chain of joint modules on a CAN bus"),
-    "actuator-bus": ("services.actuator_bus.cli", "stream trajectories to the CiA 402 drives"),
-    "modelgen": ("services.modelgen.cli", "run the model-generation service"),
-    "record": ("services.recorder.cli", "record moirs/ROBOT/** to an MCAP file"),
-    "replay": ("services.recorder.replay_cli", "republish an MCAP recording into Zenoh"),
-    "view": ("moirs.commands.view", "the arm in the browser: live, or a static --sequence"),
     "render": ("moirs.commands.render", "PNG picture of a sequence, with no display or GPU"),
-    "planner": ("services.planner.cli", "run the motion-planning service"),
+    "view": ("moirs.commands.view", "the arm in the browser: live, or a static --sequence"),
+    # clients of a running system
     "plan": ("moirs.commands.plan", "plan (and optionally execute) a motion via the planner"),
+    "replay": ("services.recorder.replay_cli", "republish an MCAP recording into Zenoh"),
+    # one service or tool each, as moirs up and docker-compose run them
+    "sim": ("simulator.cli", "simulate a chain of joint modules on a CAN bus"),
+    "discovery": ("services.discovery.cli", "enumerate the CAN chain and publish its sequence"),
+    "modelgen": ("services.modelgen.cli", "run the model-generation service"),
+    "planner": ("services.planner.cli", "run the motion-planning service"),
+    "actuator-bus": ("services.actuator_bus.cli", "stream trajectories to the CiA 402 drives"),
+    "record": ("services.recorder.cli", "record moirs/ROBOT/** to an MCAP file"),
 }
 
 
@@ -53,7 +57,10 @@ def _command_from_argv(argv: Sequence[str]) -> str | None:
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    parser = _Parser(prog="moirs", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser = _Parser(
+        prog="moirs",
+        description="moirs: plug-and-play software for modular, reconfigurable robot arms.",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for name, (module_path, help_text) in COMMANDS.items():

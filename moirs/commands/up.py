@@ -123,14 +123,23 @@ class Supervisor:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sequence", default=DEFAULT_SEQUENCE, help="the simulated arm")
-    parser.add_argument("--robot", default=os.environ.get("MOIRS_ROBOT", DEFAULT_ROBOT))
+    parser.add_argument(
+        "--robot",
+        default=os.environ.get("MOIRS_ROBOT", DEFAULT_ROBOT),
+        help="robot name, the {robot} of every key (default: $MOIRS_ROBOT or arm)",
+    )
     parser.add_argument(
         "--listen",
         default=DEFAULT_LISTEN,
         metavar="ENDPOINT",
         help=f"where the embedded router listens (default {DEFAULT_LISTEN})",
     )
-    parser.add_argument("--log-dir", type=Path, default=Path("logs"), help="default: ./logs")
+    parser.add_argument(
+        "--log-dir",
+        type=Path,
+        default=Path("logs"),
+        help="service logs and the MCAP (default: ./logs)",
+    )
     parser.add_argument(
         "--record", metavar="FILE", help="MCAP file (default: LOG_DIR/moirs-<time>.mcap)"
     )
