@@ -14,9 +14,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from common import keys
-from moirs.harness import UpProcess
+from moirs.harness import UpProcess, get_bytes
 
 GOAL_TOLERANCE_RAD = 0.01
 PATH_TOLERANCE_RAD = 0.05
@@ -27,6 +28,7 @@ def test_plan_execute_reaches_the_goal_and_tracks_the_path(tmp_path: Path) -> No
         info = up.wait_info(lambda i: i.get("dof") == 3)
         states: list[np.ndarray] = []
         statuses: list[str] = []
+        reasons: list[str] = []
         lock = threading.Lock()
 
         def on_state(sample) -> None:  # type: ignore[no-untyped-def]
@@ -34,14 +36,27 @@ def test_plan_execute_reaches_the_goal_and_tracks_the_path(tmp_path: Path) -> No
                 states.append(np.array(json.loads(sample.payload.to_bytes())["position"]))
 
         def on_status(sample) -> None:  # type: ignore[no-untyped-def]
+            status = json.loads(sample.payload.to_bytes())
             with lock:
-                statuses.append(json.loads(sample.payload.to_bytes())["state"])
+                statuses.append(status["state"])
+                reasons.append(f"{status['state']}: {status.get('reason', '')}")
 
         up.session.declare_subscriber(keys.bus_joint_states(), on_state)
         up.session.declare_subscriber(keys.bus_status(), on_status)
+        # The bus says when its drives of this model are up; a trajectory before that is
+        # refused ("no model is ready on the bus yet"), as it should be.
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not states:
+        while time.monotonic() < deadline:
+            status = json.loads(get_bytes(up.session, keys.bus_status()) or b"{}")
+            if (
+                status.get("state") == "idle"
+                and status.get("model_id") == info["model_id"]
+                and str(status.get("reason", "")).startswith("ready")
+            ):
+                break
             time.sleep(0.05)
+        else:
+            pytest.fail(f"the bus never became ready: {reasons}")
         assert states, "no joint states from the actuator bus"
 
         goal = [0.5, -0.4, 0.8]
@@ -62,7 +77,7 @@ def test_plan_execute_reaches_the_goal_and_tracks_the_path(tmp_path: Path) -> No
                     break
             time.sleep(0.05)
         with lock:
-            assert "executing" in statuses and statuses[-1] == "idle", statuses
+            assert "executing" in statuses and statuses[-1] == "idle", reasons
             start = len(states) - 1
             seen = list(states)
         time.sleep(0.3)
