@@ -175,6 +175,7 @@ def test_executes_to_the_goal_and_tracks_the_plan(rig: Rig) -> None:
     q0 = rig.joint_state()["position"]
     goal = [0.8, -0.7, 1.0]
     trajectory, path = _trajectory(model_id, q0, goal)
+    wall_sent = time.time()
     t_sent = rig.send(trajectory)
     rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
     t_done, _ = rig.wait_status(
@@ -182,9 +183,15 @@ def test_executes_to_the_goal_and_tracks_the_plan(rig: Rig) -> None:
     )
     time.sleep(0.3)
     np.testing.assert_allclose(rig.joint_state()["position"], goal, atol=GOAL_TOLERANCE_RAD)
-    # Tracking: each measured sample is near the plan within a few cycles of its time.
+    # Tracking: each measured sample is near the plan within a few cycles of its time. The
+    # time is the bus's own stamp of the TPDOs (wall clock, like python-can's), so a loaded
+    # machine's delay in delivering joint states to this test does not count as lag.
     with rig.lock:
-        during = [(t - t_sent, s["position"]) for t, s in rig.states if t_sent < t < t_done]
+        during = [
+            (s["stamp_ns"] / 1e9 - wall_sent, s["position"])
+            for t, s in rig.states
+            if t_sent < t < t_done
+        ]
     assert len(during) > path.duration * CYCLE_HZ * 0.6
     plan = np.array(
         [
@@ -195,7 +202,9 @@ def test_executes_to_the_goal_and_tracks_the_plan(rig: Rig) -> None:
     plan_t = np.arange(-0.1, path.duration + 0.1, 0.002)
     worst = 0.0
     for t, q in during:
-        window = plan[(plan_t > t - 0.06) & (plan_t < t + 0.02)]
+        # The bus starts when the trajectory reaches it, a little after it was sent, and
+        # its setpoints lead the measured positions by two cycles.
+        window = plan[(plan_t > t - 0.1) & (plan_t < t + 0.02)]
         worst = max(worst, float(np.min(np.max(np.abs(window - np.array(q)), axis=1))))
     assert worst < TRACKING_BOUND_RAD
 
