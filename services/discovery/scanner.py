@@ -72,7 +72,7 @@ class ChainScanner:
     SDO_TIMEOUT = 0.02
     SDO_TRIES = 4
     #: a heartbeat silent this many periods gets an SDO ping
-    SILENCE_FACTOR = 1.5
+    SILENCE_FACTOR = 1.25
     PING_TRIES = 3
     #: an SDO answer this recent counts as proof that a module still has its id
     CONFIRMED_NS = 20_000_000

@@ -111,7 +111,11 @@ class Discovery(Closing):
         while not self._stop.is_set():
             try:
                 now = time.monotonic()
-                changed = self._check_heartbeats()
+                if self._check_heartbeats():
+                    # A cut is news at once: publish it before chasing the chain's end, which
+                    # costs a full probe (3 x 10 ms) and is only needed if a module was added.
+                    self._publish()
+                changed = False
                 if now >= next_probe:
                     # While modules keep turning up, chase the chain's end with full retries.
                     enumerating = self.latest is None or changed
