@@ -136,3 +136,32 @@ def test_ctrl_c_leaves_no_orphans_and_a_valid_mcap(system: tuple[UpProcess, Path
         assert summary is not None and summary.statistics is not None
         topics = {ch.topic for ch in summary.channels.values()}
     assert keys.model_urdf() in topics and keys.discovery_sequence() in topics
+
+
+def test_sigkill_of_moirs_up_takes_its_children_along(tmp_path: Path) -> None:
+    up = UpProcess(tmp_path, only=("sim", "discovery"))
+    try:
+        # Wait until both are up and connected: a child still starting would die anyway when
+        # it found no router, which would prove nothing.
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            alive = {
+                str(r.ok.key_expr)
+                for r in up.session.liveliness().get(keys.alive_all(), timeout=1)
+                if r.ok is not None
+            }
+            if {keys.alive("arm", "sim"), keys.alive("arm", "discovery")} <= alive:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("sim and discovery did not come up")
+        children = _descendants(up.process.pid)
+        assert len(children) >= 2, children
+        up.process.kill()  # no clean stop: the supervisor gets no chance to stop anything
+        up.process.wait(10)
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and any(_pid_alive(p) for p in children):
+            time.sleep(0.1)
+        assert not {p for p in children if _pid_alive(p)}, "children outlived moirs up"
+    finally:
+        up.stop()

@@ -36,6 +36,18 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 SERVICES = ("sim", "discovery", "modelgen", "planner", "actuator-bus")
 
 
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when ``moirs up`` dies, even by SIGKILL (Linux).
+
+    A clean stop never needs it; it is what keeps a killed supervisor from leaving orphans.
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
+
+
 @dataclass
 class Child:
     """One supervised process. ``restarts`` counts crashes it was restarted after."""
@@ -59,6 +71,7 @@ class Child:
             # Own process group: a terminal's Ctrl-C reaches only us, and we stop the
             # children in order; killpg also takes any grandchildren.
             start_new_session=True,
+            preexec_fn=_die_with_parent,
         )
 
     def stop(self, timeout_s: float) -> None:
