@@ -21,7 +21,7 @@ from common.kinematics import KinematicModel, build_model
 from common.sequence import Sequence, model_id
 from common.urdf import sequence_to_urdf
 
-__all__ = ["Robot", "build_robot", "frame_placement", "tool_placement"]
+__all__ = ["Robot", "build_robot", "tool_placement"]
 
 TOOL_FRAME = "tool"
 
@@ -75,13 +75,6 @@ def build_robot(
         tool_frame_id=int(model.getFrameId(TOOL_FRAME)),
         joint_frame_ids=tuple(int(model.getJointId(n)) for n in kin.joint_names),
     )
-
-
-def frame_placement(robot: Robot, q: ArrayLike, frame_id: int) -> pin.SE3:
-    """Placement of a frame in the base frame (runs FK on ``robot.data``)."""
-    q_arr: NDArray[np.float64] = np.asarray(q, dtype=float)
-    pin.framesForwardKinematics(robot.model, robot.data, q_arr)
-    return robot.data.oMf[frame_id]
 
 
 def tool_placement(robot: Robot, q: ArrayLike) -> pin.SE3:

@@ -230,13 +230,6 @@ class SimChain(Closing):
         log.info("unplugged %d module(s) from position %d", len(removed), position)
         return removed
 
-    def position_of(self, module: SimModule) -> int | None:
-        with self._lock:
-            for i, m in enumerate(self._modules, start=1):
-                if m is module:
-                    return i
-        return None
-
     def _reachable(self) -> list[SimModule]:
         reachable = []
         with self._lock:

@@ -20,7 +20,6 @@ import can
 import canopen
 
 from common.canbus.objects import (
-    COB_HEARTBEAT,
     COB_LSS_RX,
     COB_LSS_TX,
     COB_NMT,
@@ -223,6 +222,3 @@ class SimModule:
 
     def _send_lss(self, data: bytes) -> None:
         self.transmit(can.Message(arbitration_id=COB_LSS_RX, data=data, is_extended_id=False))
-
-    def heartbeat_cob_id(self) -> int | None:
-        return None if self.node_id is None else COB_HEARTBEAT + self.node_id

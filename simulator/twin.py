@@ -181,12 +181,6 @@ class ArmTwin(Closing):
             v_ref = np.where(frac < 1.0, delta / self._seg_T, 0.0)
             step(arm, state, q_ref, v_ref, self.dt_s)
 
-    def run_for(self, seconds: float) -> None:
-        """Integrate ``seconds`` of simulated time at once, not in real time (tests, tools)."""
-        for _ in range(round(seconds / self.dt_s)):
-            self._clock_s += self.dt_s
-            self._step_once()
-
     def _run(self) -> None:
         dt_ns = round(self.dt_s * 1e9)
         next_ns = time.perf_counter_ns()

@@ -26,6 +26,7 @@ from common.kinematics import (
     joint_axes,
     joint_placements,
     tool_placement,
+    unit_transform,
 )
 from common.sequence import parse_sequence
 
@@ -105,3 +106,16 @@ def test_limits_come_from_the_catalogue() -> None:
         model.velocity_limit_rad_s, [12.2 * 2 * math.pi / 60, 20.3 * 2 * math.pi / 60]
     )
     np.testing.assert_allclose(model.effort_limit_nm, [30.5, 6.8])
+
+
+def test_eq3_the_chain_is_the_product_of_the_unit_transforms() -> None:
+    model = build_model(parse_sequence("H1-H4(pivot=90,port=30)-L3(pivot=-45,port=60)-L2"))
+    q = np.random.default_rng(5).uniform(-math.pi, math.pi, model.nq)
+    product = np.eye(4)
+    for unit, qi in zip(model.units, q, strict=True):
+        product = product @ unit_transform(unit, qi)
+    np.testing.assert_allclose(product, tool_placement(model, q), atol=1e-14)
+    # A^1 of eq. 7 at q = 0 by hand: H1 has no link, so it is Trans(0, 0, z01 + z12).
+    np.testing.assert_allclose(
+        unit_transform(model.units[0], 0.0)[:3, 3], [0, 0, 0.147], atol=1e-15
+    )

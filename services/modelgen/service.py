@@ -19,6 +19,7 @@ import zenoh
 from common import keys
 from common.exceptions import MoirsError
 from common.messages import JSON_ENCODING, Sequence
+from common.sequence import Sequence as ParsedSequence
 from common.sequence import format_sequence, model_id, parse_sequence
 from common.service import LatestValues, Service, request
 from common.validation import encode_json, validate
@@ -42,12 +43,11 @@ class PublishedModel:
     build_time_s: float
 
 
-def build_published(sequence_text: str, robot: str) -> PublishedModel:
+def build_published(seq: ParsedSequence, robot: str) -> PublishedModel:
     """Build the whole model of a sequence (issue 3's ``build_complete_model``)."""
     from common.model import build_complete_model
 
     t0 = time.perf_counter()
-    seq = parse_sequence(sequence_text)
     model = build_complete_model(seq, name=robot)
     info = dict(model.info)
     info.setdefault("model_id", model_id(seq))
@@ -139,10 +139,10 @@ class Modelgen:
             if self.latest.clear():
                 self.svc.log.warning("chain is empty: model withdrawn until a module is plugged")
             return
-        wanted = model_id(parse_sequence(text))
-        model = self.cache.get(wanted)
+        seq = parse_sequence(text)
+        model = self.cache.get(model_id(seq))
         if model is None:
-            model = build_published(text, self.svc.robot)
+            model = build_published(seq, self.svc.robot)
             self.cache.put(model)
             self.svc.log.info(
                 "built %s (%s) in %.1f ms", model.sequence, model.model_id, model.build_time_s * 1e3

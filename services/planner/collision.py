@@ -334,10 +334,6 @@ class CollisionChecker:
         return out
 
     # -- motions --------------------------------------------------------------------------
-    def displacement_bound(self, dq: ArrayLike) -> float:
-        """Bound on how far any point of the arm moves for a joint step ``dq``, metres."""
-        return float(np.abs(np.asarray(dq, dtype=float)) @ self.reach_m)
-
     def polyline_valid(self, vertices: ArrayLike) -> bool:
         """Whether the joint-space polyline through ``vertices`` is collision-free throughout.
 
