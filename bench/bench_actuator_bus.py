@@ -29,11 +29,11 @@ import zenoh
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from common import keys  # noqa: E402
 from common.canbus.busload import cycle_load  # noqa: E402
-from common.messages import Status, Trajectory, TrajectoryPoint  # noqa: E402
-from common.service import Service, put  # noqa: E402
-from common.zenoh_conf import make_config, start_router  # noqa: E402
+from common.fabric import keys  # noqa: E402
+from common.fabric.messages import Status, Trajectory, TrajectoryPoint  # noqa: E402
+from common.fabric.service import Service, put  # noqa: E402
+from common.fabric.zenoh_conf import make_config, start_router  # noqa: E402
 from services.actuator_bus.executor import BusOptions  # noqa: E402
 from services.actuator_bus.service import BusService  # noqa: E402
 

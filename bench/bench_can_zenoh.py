@@ -19,7 +19,7 @@ import can
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common.canbus.busload import frames_per_second
-from common.zenoh_conf import start_router
+from common.fabric.zenoh_conf import start_router
 
 ROUND_TRIPS = 2000
 FRAMES = 50_000

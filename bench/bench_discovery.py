@@ -19,7 +19,7 @@ import can
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from common.canbus.busload import BITRATE, frame_bits
-from common.sequence import parse_sequence
+from common.model.sequence import parse_sequence
 from services.discovery.service import Discovery
 from simulator import SimChain
 

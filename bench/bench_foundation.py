@@ -13,10 +13,10 @@ import time
 import numpy as np
 import pinocchio as pin
 
-from common.catalogue import default_catalogue
-from common.robot import build_robot, tool_placement
-from common.sequence import parse_sequence
-from common.urdf import _part_body, sequence_to_urdf
+from common.model.catalogue import default_catalogue
+from common.model.robot import build_robot, tool_placement
+from common.model.sequence import parse_sequence
+from common.model.urdf import _part_body, sequence_to_urdf
 
 SIX_DOF = "H1-H4(pivot=90)-H4-L1(pivot=90)-L4(pivot=-45,port=30)-L2(pivot=90)"
 

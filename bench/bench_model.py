@@ -19,14 +19,14 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common.dh_sequence import dh_to_sequence, sequence_to_dh
-from common.dynamics import torque_margins
-from common.limits import arm_limits, limits_to_yaml
-from common.model import build_complete_model
-from common.model_info import reach_m
-from common.robot import build_robot
-from common.sequence import parse_sequence
-from common.srdf import collision_matrix, srdf_xml
+from common.model.dh_sequence import dh_to_sequence, sequence_to_dh
+from common.model.dynamics import torque_margins
+from common.model.limits import arm_limits, limits_to_yaml
+from common.model.model import build_complete_model
+from common.model.model_info import reach_m
+from common.model.robot import build_robot
+from common.model.sequence import parse_sequence
+from common.model.srdf import collision_matrix, srdf_xml
 
 ARMS = (
     "H1-H4(pivot=90)-H4-L4-L1(pivot=90)-L2(pivot=90)",

@@ -35,8 +35,8 @@ import toppra as ta
 import toppra.algorithm as ta_algo
 import toppra.constraint as ta_constraint
 
-from common.exceptions import PlanningError
-from common.scene import farm_cell_scene
+from common.fabric.exceptions import PlanningError
+from common.model.scene import farm_cell_scene
 from services.planner.collision import CollisionChecker
 from services.planner.ik import PoseGoal
 from services.planner.model import PlanningModel, model_from_sequence

@@ -24,8 +24,8 @@ sys.path.insert(0, str(REPO))
 import zenoh  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 
-from common import keys  # noqa: E402
-from common.zenoh_conf import make_config, start_router  # noqa: E402
+from common.fabric import keys  # noqa: E402
+from common.fabric.zenoh_conf import make_config, start_router  # noqa: E402
 from services.recorder.mcap_log import McapLog  # noqa: E402
 from services.recorder.record import Recorder, RecorderOptions  # noqa: E402
 

@@ -24,12 +24,12 @@ from pathlib import Path
 
 import zenoh
 
-from common import keys
+from common.fabric import keys
 from moirs.harness import UpProcess, wait_info
 
 ECHO = """
 import sys, time, zenoh
-from common.zenoh_conf import make_config
+from common.fabric.zenoh_conf import make_config
 with zenoh.open(make_config(mode="client", connect=[sys.argv[1]])) as s:
     q = s.declare_queryable("bench/echo", lambda query: query.reply("bench/echo", b"pong"))
     print("ready", flush=True)

@@ -10,8 +10,8 @@ import time
 
 import numpy as np
 
-from common.sequence import parse_sequence
-from common.urdf import sequence_to_urdf
+from common.model.sequence import parse_sequence
+from common.model.urdf import sequence_to_urdf
 from viewer.model import ArmModel, tool_trace
 from viewer.render import render_sequence
 from viewer.scene import ArmScene, start_server

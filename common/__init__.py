@@ -1,6 +1,9 @@
-"""Shared ground of moirs: the module catalogue, the sequence notation, kinematics,
-URDF generation, message types, and the Zenoh, CAN and MCAP helpers.
+"""Shared ground of moirs, in three rooms:
 
-Heavy dependencies (pinocchio, Zenoh) are imported only by the modules that need
-them, so ``import common.sequence`` stays cheap.
+- :mod:`common.model`: the arm, from the module catalogue to the model info (paper eqs. 3-10,
+  URDF, dynamics, SRDF, limits, DH). No Zenoh, no CAN.
+- :mod:`common.fabric`: what the services share on the wire: keys, messages and schemas, the
+  shape of a service, Zenoh configuration and the errors.
+- :mod:`common.canbus`: CAN and CANopen: the object map, the ``zenoh`` python-can interface,
+  CiA 402 and bus load.
 """

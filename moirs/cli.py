@@ -8,7 +8,7 @@ Every sub-command is a module that exposes two functions::
 Modules are imported lazily, only for the command that runs, so that a light
 command such as ``moirs urdf`` does not pay for importing Zenoh or OMPL.
 A bad argument exits with status 2 and a one-line error on stderr, as argparse
-does; a :class:`common.exceptions.MoirsError` raised by ``run`` does the same.
+does; a :class:`common.fabric.exceptions.MoirsError` raised by ``run`` does the same.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from common.exceptions import MoirsError
+    from common.fabric.exceptions import MoirsError
 
     argv = list(sys.argv[1:] if argv is None else argv)
     name = _command_from_argv(argv)

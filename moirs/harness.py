@@ -23,9 +23,9 @@ from typing import Any
 
 import zenoh
 
-from common import keys
-from common.closing import Closing
-from common.zenoh_conf import free_tcp_port, make_config, open_session
+from common.fabric import keys
+from common.fabric.closing import Closing
+from common.fabric.zenoh_conf import free_tcp_port, make_config, open_session
 
 __all__ = ["UpProcess", "get_bytes", "wait_info"]
 

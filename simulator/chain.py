@@ -23,8 +23,8 @@ from typing import Any
 import can
 
 from common.canbus.objects import DEFAULT_HEARTBEAT_MS
-from common.closing import Closing
-from common.sequence import Sequence, Unit, parse_sequence, parse_unit
+from common.fabric.closing import Closing
+from common.model.sequence import Sequence, Unit, parse_sequence, parse_unit
 from simulator.drive402 import ideal_drive
 from simulator.module import DriveFactory, SimModule
 

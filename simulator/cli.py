@@ -7,10 +7,10 @@ import argparse
 import zenoh
 
 from common.canbus.args import add_can_arguments, open_can_bus
-from common.cli_types import number
-from common.exceptions import SequenceError
-from common.sequence import Sequence, parse_sequence
-from common.service import Service, service_cli
+from common.fabric.cli_types import number
+from common.fabric.exceptions import SequenceError
+from common.fabric.service import Service, service_cli
+from common.model.sequence import Sequence, parse_sequence
 from simulator.chain import Faults, SimChain
 from simulator.control import SimControl
 from simulator.twin import ArmTwin

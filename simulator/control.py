@@ -1,8 +1,9 @@
 """Plug and unplug simulated modules over Zenoh: ``moirs/{robot}/sim/plug`` and ``.../unplug``.
 
-Payloads are the :class:`~common.messages.Plug` (``{"unit": "L4(port=30)"}``) and
-:class:`~common.messages.Unplug` (``{"position": 3}``) messages. A bad payload, a bad unit or a
-position off the chain is logged as a rejection by :class:`~common.service.Service`; the
+Payloads are the :class:`~common.fabric.messages.Plug` (``{"unit": "L4(port=30)"}``) and
+:class:`~common.fabric.messages.Unplug` (``{"position": 3}``) messages. A bad payload, a bad
+unit or a
+position off the chain is logged as a rejection by :class:`~common.fabric.service.Service`; the
 simulator goes on.
 """
 
@@ -10,10 +11,10 @@ from __future__ import annotations
 
 import zenoh
 
-from common import keys
-from common.exceptions import MessageError, SequenceError
-from common.messages import Plug, Unplug
-from common.service import Service
+from common.fabric import keys
+from common.fabric.exceptions import MessageError, SequenceError
+from common.fabric.messages import Plug, Unplug
+from common.fabric.service import Service
 from simulator.chain import SimChain
 
 __all__ = ["SimControl"]

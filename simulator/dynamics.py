@@ -1,6 +1,6 @@
 """Rigid-body dynamics of the whole simulated arm: pinocchio ABA plus one position servo per joint.
 
-The arm is the pinocchio model of the current sequence (:func:`common.robot.build_robot`), so
+The arm is the pinocchio model of the current sequence (:func:`common.model.robot.build_robot`), so
 gravity, inertia and the coupling between joints come from the same URDF every other service
 uses. Each joint module is a decentralised position servo, as on the real KA-series actuators::
 
@@ -37,8 +37,8 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from common.catalogue import Actuator, Catalogue, default_catalogue
-from common.robot import Robot
+from common.model.catalogue import Actuator, Catalogue, default_catalogue
+from common.model.robot import Robot
 
 __all__ = [
     "ARMATURE_KGM2",

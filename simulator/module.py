@@ -32,7 +32,7 @@ from common.canbus.objects import (
     ModuleIdentity,
     build_object_dictionary,
 )
-from common.sequence import Unit
+from common.model.sequence import Unit
 from simulator.drive402 import ideal_drive
 from simulator.lss import LssSlave
 

@@ -26,10 +26,10 @@ from typing import TYPE_CHECKING
 import canopen
 import numpy as np
 
-from common.catalogue import Catalogue, default_catalogue
-from common.closing import Closing
-from common.robot import build_robot
-from common.sequence import Sequence, format_sequence
+from common.fabric.closing import Closing
+from common.model.catalogue import Catalogue, default_catalogue
+from common.model.robot import build_robot
+from common.model.sequence import Sequence, format_sequence
 from simulator.drive402 import Drive402
 from simulator.dynamics import DT_S, ArmModel, ArmState, arm_model, step, with_payload
 

@@ -42,7 +42,7 @@ def run_moirs(
 
 @pytest.fixture(scope="session")
 def zenoh_router() -> Iterator[object]:
-    from common.zenoh_conf import start_router
+    from common.fabric.zenoh_conf import start_router
 
     with start_router() as router:
         yield router

@@ -12,7 +12,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from common.messages import Scene, Trajectory
+from common.fabric.messages import Scene, Trajectory
 
 
 def reference_geometry(

@@ -18,10 +18,10 @@ import pytest
 import ruckig
 import zenoh
 
-from common import keys
 from common.canbus.objects import COB_RPDO1, POSITION_UNITS_PER_RAD
-from common.messages import Status, Stop, Trajectory, TrajectoryPoint
-from common.service import Service, put
+from common.fabric import keys
+from common.fabric.messages import Status, Stop, Trajectory, TrajectoryPoint
+from common.fabric.service import Service, put
 from services.actuator_bus.executor import BusOptions
 from services.actuator_bus.motion import DEFAULT_JERK_RAD_S3
 from services.actuator_bus.service import BusService

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from common.assembly import check_assembly, grid_warnings, rule_violations
-from common.exceptions import AssemblyError
-from common.sequence import parse_sequence
+from common.fabric.exceptions import AssemblyError
+from common.model.assembly import check_assembly, grid_warnings, rule_violations
+from common.model.sequence import parse_sequence
 
 
 @pytest.mark.parametrize(

@@ -23,8 +23,8 @@ from common.canbus import objects as od
 from common.canbus.busload import cycle_load, frames_per_second
 from common.canbus.cia402 import State, state_of
 from common.canbus.zenoh_bus import decode_frame, encode_frame
-from common.exceptions import CanProtocolError
-from common.messages import Sequence as SequenceMessage
+from common.fabric.exceptions import CanProtocolError
+from common.fabric.messages import Sequence as SequenceMessage
 from services.discovery.service import Discovery
 from simulator import Faults, SimChain
 

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
-from common.zenoh_conf import Router, start_router
+from common.fabric.zenoh_conf import Router, start_router
 from tests.conftest import MOIRS, run_moirs
 
 pytestmark = pytest.mark.slow

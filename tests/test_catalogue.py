@@ -7,10 +7,10 @@ import re
 import numpy as np
 import pytest
 
-from common.catalogue import default_catalogue, load_catalogue
-from common.exceptions import CatalogueError
-from common.sequence import parse_sequence
-from common.urdf import sequence_to_urdf
+from common.fabric.exceptions import CatalogueError
+from common.model.catalogue import default_catalogue, load_catalogue
+from common.model.sequence import parse_sequence
+from common.model.urdf import sequence_to_urdf
 
 
 def test_table1_numbers_come_from_the_paper() -> None:
@@ -89,7 +89,7 @@ unit_types:
     seq = parse_sequence("H5(port=30)-M1-L5", cat)
     urdf = sequence_to_urdf(seq, catalogue=cat)
     assert '<origin xyz="0.4 0 0" rpy="0.5235987755982988 0 0"/>' in urdf
-    from common.assembly import rule_violations
+    from common.model.assembly import rule_violations
 
     assert rule_violations(seq, cat) == []  # M sits between H and L by peak torque
     assert rule_violations(parse_sequence("H1-L1-M1", cat), cat)[0].rule == 1

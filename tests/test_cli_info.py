@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from common.messages import ModelInfo
-from common.validation import validate
+from common.fabric.messages import ModelInfo
+from common.fabric.validation import validate
 from tests.conftest import run_moirs
 
 TABLE_B = """a,alpha,d,theta

@@ -1,4 +1,4 @@
-"""``common.cli_types.number``: what a numeric flag accepts, and the error it gives otherwise."""
+"""``common.fabric.cli_types.number``: what a numeric flag accepts, and the error it gives otherwise."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import pytest
 
-from common.cli_types import number
+from common.fabric.cli_types import number
 
 
 @pytest.mark.parametrize(

@@ -10,12 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.catalogue import default_catalogue
-from common.dh import DHRow, DHTable, dh_axes, dh_from_axes, load_dh, parse_dh
-from common.dh_sequence import dh_to_sequence, sequence_to_dh
-from common.exceptions import DHError
-from common.kinematics import build_model, joint_axes
-from common.sequence import Sequence, Unit
+from common.fabric.exceptions import DHError
+from common.model.catalogue import default_catalogue
+from common.model.dh import DHRow, DHTable, dh_axes, dh_from_axes, load_dh, parse_dh
+from common.model.dh_sequence import dh_to_sequence, sequence_to_dh
+from common.model.kinematics import build_model, joint_axes
+from common.model.sequence import Sequence, Unit
 
 angle = st.floats(-math.pi + 0.05, math.pi - 0.05)
 

@@ -8,8 +8,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from common.catalogue import default_catalogue
-from common.dynamics import (
+from common.model.catalogue import default_catalogue
+from common.model.dynamics import (
     _batch_gravity,
     batch_joint_placements,
     center_of_mass,
@@ -18,8 +18,8 @@ from common.dynamics import (
     rnea,
     torque_margins,
 )
-from common.robot import build_robot
-from common.sequence import parse_sequence
+from common.model.robot import build_robot
+from common.model.sequence import parse_sequence
 
 G = 9.81
 WALL = (0.0, -G, 0.0)  # base on a wall: the planar arm's vertical joint axes become horizontal

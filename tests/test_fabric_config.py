@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from common import keys
-from common.zenoh_conf import (
+from common.fabric import keys
+from common.fabric.zenoh_conf import (
     DEFAULT_CONNECT,
     ZenohConfigError,
     add_zenoh_arguments,

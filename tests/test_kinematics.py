@@ -20,7 +20,7 @@ import math
 import numpy as np
 import pytest
 
-from common.kinematics import (
+from common.model.kinematics import (
     axis_relation,
     build_model,
     joint_axes,
@@ -28,7 +28,7 @@ from common.kinematics import (
     tool_placement,
     unit_transform,
 )
-from common.sequence import parse_sequence
+from common.model.sequence import parse_sequence
 
 X23 = 0.22
 X01_IP2 = -0.0297

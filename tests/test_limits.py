@@ -7,9 +7,9 @@ import math
 import pytest
 import yaml
 
-from common.catalogue import default_catalogue
-from common.kinematics import build_model
-from common.limits import (
+from common.model.catalogue import default_catalogue
+from common.model.kinematics import build_model
+from common.model.limits import (
     ACCELERATION_TIME_S,
     JERK_TIME_S,
     LimitsError,
@@ -17,7 +17,7 @@ from common.limits import (
     limits_from_yaml,
     limits_to_yaml,
 )
-from common.sequence import parse_sequence
+from common.model.sequence import parse_sequence
 
 
 def test_per_joint_limits_defaults_and_round_trip() -> None:

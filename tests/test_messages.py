@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from common.exceptions import MessageError
-from common.messages import (
+from common.fabric.exceptions import MessageError
+from common.fabric.messages import (
     ErrorReply,
     JointState,
     ModelInfo,
@@ -22,7 +22,7 @@ from common.messages import (
     Unplug,
     message_type_for_key,
 )
-from common.validation import schema_names, schema_of
+from common.fabric.validation import schema_names, schema_of
 
 GOOD = {
     Sequence: {
@@ -216,7 +216,7 @@ def test_joint_state_decoding_is_fast_enough_for_500_hz() -> None:
 def test_docs_carry_the_current_schemas() -> None:
     from pathlib import Path
 
-    from common.validation import schema_bytes
+    from common.fabric.validation import schema_bytes
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "keys-and-messages.md").read_text()
     for name in schema_names():

@@ -6,9 +6,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from common.exceptions import MessageError, PlanningError
-from common.messages import Obstacle, PlanRequest, Pose, Scene
-from common.scene import farm_cell_scene, load_scene, scene_targets
+from common.fabric.exceptions import MessageError, PlanningError
+from common.fabric.messages import Obstacle, PlanRequest, Pose, Scene
+from common.model.scene import farm_cell_scene, load_scene, scene_targets
 from services.planner.collision import CollisionChecker
 from services.planner.ik import PoseGoal, solve_ik
 from services.planner.model import model_from_sequence

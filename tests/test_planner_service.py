@@ -7,16 +7,16 @@ import time
 import numpy as np
 import pytest
 
-from common import keys
-from common.kinematics import build_model
-from common.limits import arm_limits, limits_to_yaml
-from common.messages import JointState, ModelInfo, PlanRequest, Scene, Trajectory
-from common.robot import build_robot
-from common.scene import farm_cell_scene, scene_targets
-from common.sequence import model_id, parse_sequence
-from common.service import ReplyError, Service, put, request
-from common.srdf import build_srdf
-from common.urdf import sequence_to_urdf
+from common.fabric import keys
+from common.fabric.messages import JointState, ModelInfo, PlanRequest, Scene, Trajectory
+from common.fabric.service import ReplyError, Service, put, request
+from common.model.kinematics import build_model
+from common.model.limits import arm_limits, limits_to_yaml
+from common.model.robot import build_robot
+from common.model.scene import farm_cell_scene, scene_targets
+from common.model.sequence import model_id, parse_sequence
+from common.model.srdf import build_srdf
+from common.model.urdf import sequence_to_urdf
 from moirs.cli import main as moirs_main
 from services.planner.service import Planner
 from tests.conftest import wait_for

@@ -14,8 +14,8 @@ import zenoh
 from conftest import MOIRS, wait_for
 from mcap.reader import SeekingReader, make_reader
 
-from common import keys
-from common.messages import JointState, LivelinessChange, Sequence
+from common.fabric import keys
+from common.fabric.messages import JointState, LivelinessChange, Sequence
 from services.recorder.record import Recorder, RecorderOptions
 from services.recorder.recover import recover
 from services.recorder.replay import replay

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from common import keys
+from common.fabric import keys
 from services.recorder.replay import replay
 from tests.conftest import MOIRS
 

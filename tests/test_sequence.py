@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common.exceptions import SequenceError
-from common.sequence import Unit, format_sequence, model_id, parse_sequence, parse_unit
+from common.fabric.exceptions import SequenceError
+from common.model.sequence import Unit, format_sequence, model_id, parse_sequence, parse_unit
 
 
 def test_parses_the_design_examples() -> None:
@@ -106,7 +106,7 @@ def units(draw: st.DrawFn) -> Unit:
 
 @given(st.lists(units(), min_size=1, max_size=6))
 def test_format_parse_round_trip(unit_list: list[Unit]) -> None:
-    from common.sequence import Sequence
+    from common.model.sequence import Sequence
 
     text = format_sequence(Sequence(tuple(unit_list)))
     parsed = parse_sequence(text)

@@ -12,10 +12,10 @@ import zenoh
 from conftest import MOIRS, run_moirs, wait_for
 from mcap.reader import SeekingReader
 
-from common import keys
-from common.exceptions import MessageError
-from common.messages import ErrorReply, ModelInfo, PlanRequest, Status, Trajectory
-from common.service import ReplyError, Service, put, request
+from common.fabric import keys
+from common.fabric.exceptions import MessageError
+from common.fabric.messages import ErrorReply, ModelInfo, PlanRequest, Status, Trajectory
+from common.fabric.service import ReplyError, Service, put, request
 
 INFO = ModelInfo(model_id="m1", dof=1, joint_names=("j1",))
 

@@ -7,9 +7,9 @@ import pinocchio as pin
 import pytest
 import ruckig
 
-from common.catalogue import default_catalogue
-from common.robot import build_robot
-from common.sequence import parse_sequence
+from common.model.catalogue import default_catalogue
+from common.model.robot import build_robot
+from common.model.sequence import parse_sequence
 from simulator.dynamics import (
     REFERENCE_ERROR_RAD,
     ArmState,

@@ -8,9 +8,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from common.robot import build_robot
-from common.sequence import parse_sequence
-from common.srdf import (
+from common.model.robot import build_robot
+from common.model.sequence import parse_sequence
+from common.model.srdf import (
     build_srdf,
     collision_matrix,
     collision_model_from_srdf,
@@ -26,7 +26,7 @@ STRAIGHT = "H1-H4-H4-L1-L4-L2"
 
 
 def _link_pairs_in_collision(robot, samples: int, seed: int) -> set[frozenset[str]]:
-    """Brute force, independent of common.srdf: every geometry pair, pinocchio + coal."""
+    """Brute force, independent of common.model.srdf: every geometry pair, pinocchio + coal."""
     geometry = pin.GeometryModel(robot.collision_model)
     geometry.addAllCollisionPairs()
     data = pin.GeometryData(geometry)

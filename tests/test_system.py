@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from common import keys
+from common.fabric import keys
 from moirs.harness import UpProcess, get_bytes
 from tests.conftest import run_moirs
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import keys
+from common.fabric import keys
 from moirs.harness import UpProcess, get_bytes
 
 GOAL_TOLERANCE_RAD = 0.01

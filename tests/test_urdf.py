@@ -13,11 +13,11 @@ import yourdfpy
 from hypothesis import given
 from hypothesis import strategies as st
 
-from common.catalogue import default_catalogue
-from common.kinematics import joint_axes, joint_placements, tool_placement
-from common.robot import build_robot
-from common.sequence import Sequence, Unit, parse_sequence
-from common.urdf import link_names, sequence_to_urdf
+from common.model.catalogue import default_catalogue
+from common.model.kinematics import joint_axes, joint_placements, tool_placement
+from common.model.robot import build_robot
+from common.model.sequence import Sequence, Unit, parse_sequence
+from common.model.urdf import link_names, sequence_to_urdf
 
 PAPER = [
     "H3-L4",
@@ -117,7 +117,7 @@ def valid_sequences(draw: st.DrawFn) -> Sequence:
 
 @given(valid_sequences())
 def test_random_valid_sequences_load_agree_and_weigh_their_parts(seq: Sequence) -> None:
-    from common.assembly import rule_violations
+    from common.model.assembly import rule_violations
 
     assert rule_violations(seq) == []
     _check_agreement(seq, samples=3, seed=len(seq))

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import zenoh
 
-from common import keys
-from common.messages import ModelInfo, Scene, Status, Trajectory
-from common.sequence import model_id, parse_sequence
-from common.service import Service, put
-from common.urdf import sequence_to_urdf
+from common.fabric import keys
+from common.fabric.messages import ModelInfo, Scene, Status, Trajectory
+from common.fabric.service import Service, put
+from common.model.sequence import model_id, parse_sequence
+from common.model.urdf import sequence_to_urdf
 from tests.conftest import MOIRS, wait_for
 from viewer.live import LiveView
 from viewer.model import ArmModel, tool_trace

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from common.sequence import parse_sequence
+from common.model.sequence import parse_sequence
 from moirs.cli import main
 from viewer.raster import encode_png
 from viewer.render import ViewerError, render_sequence

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.sequence import parse_sequence
+from common.model.sequence import parse_sequence
 from tests.conftest import wait_for
 from viewer.model import joint_frames, tool_trace
 from viewer.scene import start_server

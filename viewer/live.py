@@ -1,6 +1,6 @@
 """``moirs view``: the live arm in the browser, fed over Zenoh (design.md §3).
 
-The viewer is a Zenoh client with the shape of every moirs service (:mod:`common.service`):
+The viewer is a Zenoh client with the shape of every moirs service (:mod:`common.fabric.service`):
 a liveliness token ``moirs/{robot}/alive/viewer`` and guarded callbacks, so a bad payload is
 logged and counted and the page goes on. It listens to:
 
@@ -26,9 +26,9 @@ import viser
 import zenoh
 from numpy.typing import NDArray
 
-from common import keys
-from common.cli_types import number
-from common.messages import (
+from common.fabric import keys
+from common.fabric.cli_types import number
+from common.fabric.messages import (
     Goal,
     JointState,
     Message,
@@ -40,7 +40,7 @@ from common.messages import (
     Stop,
     Trajectory,
 )
-from common.service import ReplyError, Service, put, request
+from common.fabric.service import ReplyError, Service, put, request
 from viewer.model import ArmModel, order_q, tool_trace
 from viewer.panel import Panel
 from viewer.scene import ArmScene, start_server

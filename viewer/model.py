@@ -15,7 +15,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from common.exceptions import MessageError
+from common.fabric.exceptions import MessageError
 from viewer.render import ViewerError
 
 __all__ = ["TOOL_FRAME", "ArmModel", "joint_frames", "order_q", "tool_trace"]

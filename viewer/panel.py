@@ -15,7 +15,7 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
-from common.messages import ModelInfo, Status
+from common.fabric.messages import ModelInfo, Status
 from viewer.model import ArmModel
 
 __all__ = ["Panel", "format_margins", "format_summary"]

@@ -14,10 +14,10 @@ import numpy as np
 import yourdfpy
 from numpy.typing import ArrayLike, NDArray
 
-from common.catalogue import Catalogue
-from common.exceptions import MoirsError
-from common.sequence import Sequence
-from common.urdf import sequence_to_urdf
+from common.fabric.exceptions import MoirsError
+from common.model.catalogue import Catalogue
+from common.model.sequence import Sequence
+from common.model.urdf import sequence_to_urdf
 from viewer.raster import frame_camera, rasterise, shadow_mask, to_uint8
 
 __all__ = [
@@ -176,7 +176,7 @@ def render_sequence(
     elevation_deg: float = DEFAULT_ELEVATION_DEG,
     catalogue: Catalogue | None = None,
 ) -> NDArray[np.uint8]:
-    """An RGB image of a parsed sequence, built with :func:`common.urdf.sequence_to_urdf`."""
+    """An RGB image of a parsed sequence, built with :func:`common.model.urdf.sequence_to_urdf`."""
     return render_urdf(
         sequence_to_urdf(sequence, catalogue=catalogue),
         q,

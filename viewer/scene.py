@@ -21,7 +21,7 @@ import viser
 from numpy.typing import ArrayLike, NDArray
 from viser.extras import ViserUrdf
 
-from common.messages import Obstacle
+from common.fabric.messages import Obstacle
 from viewer.model import ArmModel, joint_frames, tool_trace
 from viewer.render import load_urdf
 

@@ -10,9 +10,9 @@ import numpy as np
 import viser
 from numpy.typing import NDArray
 
-from common.catalogue import Catalogue
-from common.sequence import Sequence, format_sequence, model_id
-from common.urdf import sequence_to_urdf
+from common.model.catalogue import Catalogue
+from common.model.sequence import Sequence, format_sequence, model_id
+from common.model.urdf import sequence_to_urdf
 from viewer.model import ArmModel, tool_trace
 from viewer.panel import Panel
 from viewer.scene import ArmScene

@@ -13,8 +13,8 @@ from typing import Any
 import can
 import zenoh
 
-from common import keys
-from common.exceptions import CanProtocolError
+from common.fabric import keys
+from common.fabric.exceptions import CanProtocolError
 
 __all__ = ["FORBIDDEN_INTERFACES", "add_can_arguments", "open_can_bus"]
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import canopen
 from canopen.objectdictionary import ODRecord, ODVariable, datatypes
 
-from common.exceptions import CanProtocolError
+from common.fabric.exceptions import CanProtocolError
 
 __all__ = [
     "COB_EMCY",

@@ -17,7 +17,8 @@ Frame encoding (one Zenoh put per frame, little-endian, 10 + len(data) bytes)::
 
 Zenoh session, first that applies: ``zenoh_session`` (an open session to share; not closed by
 :meth:`shutdown`), ``zenoh_config`` (a ``zenoh.Config`` or a file path), else
-:func:`common.zenoh_conf.make_config` from ``zenoh_mode``/``zenoh_connect``/``zenoh_listen``, which
+:func:`common.fabric.zenoh_conf.make_config` from ``zenoh_mode``/``zenoh_connect``/
+``zenoh_listen``, which
 fall back to ``$MOIRS_ZENOH_MODE``/``$MOIRS_ZENOH_CONNECT`` (comma-separated) and
 ``$ZENOH_CONFIG``. Multicast scouting is forced off unless a config file turns it on.
 """
@@ -35,8 +36,8 @@ from typing import Any
 import can
 import zenoh
 
-from common.exceptions import CanProtocolError
-from common.zenoh_conf import make_config
+from common.fabric.exceptions import CanProtocolError
+from common.fabric.zenoh_conf import make_config
 
 __all__ = ["CONNECT_ENV", "DEFAULT_CHANNEL", "MODE_ENV", "ZenohBus", "decode_frame", "encode_frame"]
 

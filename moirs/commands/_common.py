@@ -9,9 +9,9 @@ from collections.abc import Callable
 from collections.abc import Sequence as Seq
 from typing import Any
 
-from common.assembly import check_assembly, grid_warnings, rule_violations
-from common.catalogue import Catalogue, default_catalogue, load_catalogue
-from common.sequence import Sequence, parse_sequence
+from common.model.assembly import check_assembly, grid_warnings, rule_violations
+from common.model.catalogue import Catalogue, default_catalogue, load_catalogue
+from common.model.sequence import Sequence, parse_sequence
 
 __all__ = [
     "add_catalogue_argument",

@@ -3,7 +3,7 @@
 FILE is CSV with the header ``a,alpha,d,theta`` (standard DH, metres and radians), or the
 same rows as YAML or JSON. Prints the sequence, the twists and, row by row, the target
 and realized joint-axis geometry with the residuals (docs/dh-conversion.md).
-``--json`` output follows ``common/schemas/dh2seq.json``.
+``--json`` output follows ``common/fabric/schemas/dh2seq.json``.
 """
 
 from __future__ import annotations
@@ -94,8 +94,8 @@ def _text(doc: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from common.dh import load_dh
-    from common.dh_sequence import dh_to_sequence
+    from common.model.dh import load_dh
+    from common.model.dh_sequence import dh_to_sequence
 
     conversion = dh_to_sequence(
         load_dh(args.file), continuous=args.continuous, catalogue=catalogue_of(args.catalogue)

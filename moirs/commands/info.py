@@ -2,7 +2,7 @@
 
 Prints the dof, total mass, reach, the DH table, the static torque margins beside the
 epsilon rule, and any warnings. ``--json`` prints the model info instead, the payload of
-``moirs/{robot}/model/info`` (schema ``common/schemas/model_info_full.json``).
+``moirs/{robot}/model/info`` (schema ``common/fabric/schemas/model_info_full.json``).
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from common.cli_types import number
+from common.fabric.cli_types import number
 from moirs.commands._common import add_model_arguments, load_sequence, warning_lines, write_report
 
 __all__ = ["add_arguments", "run"]
@@ -79,7 +79,7 @@ def _text(info: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from common.model import build_complete_model
+    from common.model.model import build_complete_model
 
     sequence, catalogue = load_sequence(args.sequence, args.catalogue, rules=not args.no_rules)
     model = build_complete_model(

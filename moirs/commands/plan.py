@@ -11,7 +11,7 @@ import json
 import math
 import time
 
-from common.exceptions import MoirsError
+from common.fabric.exceptions import MoirsError
 
 __all__ = ["add_arguments", "run"]
 
@@ -29,7 +29,7 @@ def _floats(text: str) -> list[float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from common.zenoh_conf import add_zenoh_arguments
+    from common.fabric.zenoh_conf import add_zenoh_arguments
 
     goal = parser.add_mutually_exclusive_group(required=True)
     goal.add_argument("--joints", type=_floats, metavar="Q1,Q2,...", help="goal joint angles")
@@ -66,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _request(args: argparse.Namespace, scene: object | None) -> dict[str, object]:
-    from common.scene import scene_targets
+    from common.model.scene import scene_targets
 
     scale = math.pi / 180 if args.deg else 1.0
     goal: dict[str, object]
@@ -105,9 +105,9 @@ def _request(args: argparse.Namespace, scene: object | None) -> dict[str, object
 
 
 def _put_scene(session: object, robot: str, scene: object, timeout_s: float) -> None:
-    from common import keys
-    from common.messages import Scene
-    from common.service import ReplyError, put, request
+    from common.fabric import keys
+    from common.fabric.messages import Scene
+    from common.fabric.service import ReplyError, put, request
 
     put(session, keys.scene(robot), scene)  # type: ignore[arg-type]
     deadline = time.monotonic() + timeout_s
@@ -146,11 +146,11 @@ def _summary(reply: object) -> str:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from common import keys
-    from common.messages import PlanRequest, Trajectory
-    from common.scene import farm_cell_scene, load_scene
-    from common.service import ReplyError, request
-    from common.zenoh_conf import zenoh_config_from_args
+    from common.fabric import keys
+    from common.fabric.messages import PlanRequest, Trajectory
+    from common.fabric.service import ReplyError, request
+    from common.fabric.zenoh_conf import zenoh_config_from_args
+    from common.model.scene import farm_cell_scene, load_scene
 
     scene = None
     if args.scene is not None:

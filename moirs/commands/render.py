@@ -11,7 +11,7 @@ import math
 import sys
 from pathlib import Path
 
-from common.cli_types import number
+from common.fabric.cli_types import number
 from moirs.commands._common import add_catalogue_argument, load_sequence
 
 __all__ = ["add_arguments", "run"]

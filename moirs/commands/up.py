@@ -25,8 +25,8 @@ from pathlib import Path
 from types import FrameType
 from typing import IO
 
-from common.cli_types import number
-from common.keys import DEFAULT_ROBOT
+from common.fabric.cli_types import number
+from common.fabric.keys import DEFAULT_ROBOT
 
 __all__ = ["DEFAULT_SEQUENCE", "Child", "Supervisor", "add_arguments", "run"]
 
@@ -205,9 +205,9 @@ def _children(args: argparse.Namespace, endpoint: str, installed: set[str]) -> l
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from common import keys
-    from common.sequence import parse_sequence
-    from common.zenoh_conf import make_config
+    from common.fabric import keys
+    from common.fabric.zenoh_conf import make_config
+    from common.model.sequence import parse_sequence
     from moirs.cli import COMMANDS
 
     parse_sequence(args.sequence)  # a bad sequence fails here, with its message, exit 2

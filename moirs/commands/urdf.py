@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from common.urdf import sequence_to_urdf
+    from common.model.urdf import sequence_to_urdf
 
     sequence, catalogue = load_sequence(args.sequence, args.catalogue, rules=not args.no_rules)
     try:

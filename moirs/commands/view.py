@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import threading
 
-from common.service import service_cli
+from common.fabric.service import service_cli
 from moirs.commands._common import add_catalogue_argument, load_sequence
 
 __all__ = ["add_arguments", "run"]

@@ -1,6 +1,6 @@
 """``moirs actuator-bus``: stream trajectories to the CiA 402 drives, publish joint states."""
 
-from common.service import service_cli
+from common.fabric.service import service_cli
 from services.actuator_bus import service
 
 __all__ = ["add_arguments", "run"]

@@ -48,7 +48,7 @@ from common.canbus.objects import (
     STATUSWORD,
     VELOCITY_UNITS_PER_RAD_S,
 )
-from common.exceptions import CanProtocolError
+from common.fabric.exceptions import CanProtocolError
 from services.actuator_bus.motion import BusModel
 
 __all__ = ["HEARTBEAT_TIMEOUT_FACTOR", "DriveBus", "DriveFault", "Feedback", "interpolation_period"]

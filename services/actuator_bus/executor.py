@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from common.exceptions import MoirsError
-from common.messages import JointState, Status, Trajectory
+from common.fabric.exceptions import MoirsError
+from common.fabric.messages import JointState, Status, Trajectory
 from services.actuator_bus.drives import DriveBus, DriveFault, Feedback
 from services.actuator_bus.motion import (
     DEFAULT_START_TOLERANCE_RAD,

@@ -19,11 +19,11 @@ import numpy as np
 import ruckig
 from numpy.typing import NDArray
 
-from common.catalogue import Catalogue, default_catalogue
-from common.exceptions import MoirsError
-from common.messages import ModelInfo, Trajectory
-from common.sequence import Sequence as UnitSequence
-from common.sequence import format_sequence, parse_sequence
+from common.fabric.exceptions import MoirsError
+from common.fabric.messages import ModelInfo, Trajectory
+from common.model.catalogue import Catalogue, default_catalogue
+from common.model.sequence import Sequence as UnitSequence
+from common.model.sequence import format_sequence, parse_sequence
 
 __all__ = [
     "DEFAULT_ACCELERATION_RAD_S2",

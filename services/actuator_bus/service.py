@@ -14,12 +14,12 @@ import threading
 import can
 import zenoh
 
-from common import keys
 from common.canbus.args import add_can_arguments, open_can_bus
-from common.cli_types import number
-from common.exceptions import MessageError, MoirsError
-from common.messages import JSON_ENCODING, ModelInfo, Sequence, Status, Stop, Trajectory
-from common.service import ReplyError, Service, request
+from common.fabric import keys
+from common.fabric.cli_types import number
+from common.fabric.exceptions import MessageError, MoirsError
+from common.fabric.messages import JSON_ENCODING, ModelInfo, Sequence, Status, Stop, Trajectory
+from common.fabric.service import ReplyError, Service, request
 from services.actuator_bus.drives import interpolation_period
 from services.actuator_bus.executor import ActuatorBus, BusOptions
 from services.actuator_bus.motion import DEFAULT_START_TOLERANCE_RAD, TrajectoryRefused, bus_model

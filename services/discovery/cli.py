@@ -1,6 +1,6 @@
 """``moirs discovery``: enumerate the CAN chain and publish its sequence."""
 
-from common.service import service_cli
+from common.fabric.service import service_cli
 from services.discovery import service
 
 __all__ = ["add_arguments", "run"]

@@ -24,7 +24,7 @@ from common.canbus.objects import (
     LSS_CONFIGURATION_STATE,
     LSS_WAITING_STATE,
 )
-from common.exceptions import CanProtocolError
+from common.fabric.exceptions import CanProtocolError
 
 __all__ = ["LssMaster"]
 

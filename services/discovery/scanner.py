@@ -40,8 +40,8 @@ from common.canbus.objects import (
     build_object_dictionary,
     kind_of_product_code,
 )
-from common.exceptions import CanProtocolError
-from common.sequence import Unit
+from common.fabric.exceptions import CanProtocolError
+from common.model.sequence import Unit
 from services.discovery.lss_master import LssMaster
 
 __all__ = ["ChainScanner", "DetectedModule"]

@@ -2,7 +2,8 @@
 
 One worker thread owns the bus: every ``TICK`` it checks heartbeats (an unplug cuts the chain
 there), every ``PROBE_PERIOD`` it probes for a module after the last one (a plug at the end),
-and on any change it publishes. Publishing: a put of the :class:`~common.messages.Sequence` on
+and on any change it publishes. Publishing: a put of the
+:class:`~common.fabric.messages.Sequence` on
 ``moirs/{robot}/discovery/sequence`` (a delete when the chain becomes empty), a queryable for
 the latest, and one liveliness token per module on ``moirs/{robot}/modules/{position}``.
 """
@@ -19,14 +20,14 @@ import can
 import canopen
 import zenoh
 
-from common import keys
 from common.canbus.args import add_can_arguments, open_can_bus
-from common.closing import Closing
-from common.exceptions import CanProtocolError, ChainEmptyError
-from common.messages import JSON_ENCODING, Module
-from common.messages import Sequence as SequenceMessage
-from common.sequence import Sequence, format_sequence, model_id
-from common.service import Service
+from common.fabric import keys
+from common.fabric.closing import Closing
+from common.fabric.exceptions import CanProtocolError, ChainEmptyError
+from common.fabric.messages import JSON_ENCODING, Module
+from common.fabric.messages import Sequence as SequenceMessage
+from common.fabric.service import Service
+from common.model.sequence import Sequence, format_sequence, model_id
 from services.discovery.scanner import ChainScanner, DetectedModule
 
 __all__ = ["Discovery", "add_arguments", "main", "sequence_message"]

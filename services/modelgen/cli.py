@@ -1,6 +1,6 @@
 """``moirs modelgen``: run the model-generation service."""
 
-from common.service import service_cli
+from common.fabric.service import service_cli
 from services.modelgen import service
 
 __all__ = ["add_arguments", "run"]

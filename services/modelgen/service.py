@@ -16,13 +16,13 @@ from dataclasses import dataclass
 
 import zenoh
 
-from common import keys
-from common.exceptions import MoirsError
-from common.messages import JSON_ENCODING, Sequence
-from common.sequence import Sequence as ParsedSequence
-from common.sequence import format_sequence, model_id, parse_sequence
-from common.service import LatestValues, Service, request
-from common.validation import encode_json, validate
+from common.fabric import keys
+from common.fabric.exceptions import MoirsError
+from common.fabric.messages import JSON_ENCODING, Sequence
+from common.fabric.service import LatestValues, Service, request
+from common.fabric.validation import encode_json, validate
+from common.model.sequence import Sequence as ParsedSequence
+from common.model.sequence import format_sequence, model_id, parse_sequence
 
 __all__ = ["ModelCache", "Modelgen", "PublishedModel", "add_arguments", "main"]
 
@@ -45,7 +45,7 @@ class PublishedModel:
 
 def build_published(seq: ParsedSequence, robot: str) -> PublishedModel:
     """Build the whole model of a sequence (issue 3's ``build_complete_model``)."""
-    from common.model import build_complete_model
+    from common.model.model import build_complete_model
 
     t0 = time.perf_counter()
     model = build_complete_model(seq, name=robot)
@@ -170,7 +170,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
     # Import the model stack (pinocchio, coal) before coming up, not on the first sequence.
-    import common.model  # noqa: F401
+    import common.model.model  # noqa: F401
 
     with zenoh.open(conf) as session, Service(session, args.robot, "modelgen") as svc:
         gen = Modelgen(svc)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from common.service import service_cli
+from common.fabric.service import service_cli
 from services.planner import service
 
 __all__ = ["add_arguments", "run"]

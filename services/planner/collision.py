@@ -23,7 +23,7 @@ motion by that bound; between two checked states with margins ``c0, c1 > 0`` and
 halved, down to ``step_m`` (``resolution_m``, capped by the paddings). Hence along the whole
 motion the true distance stays above ``padding - step_m / 2``, and far from obstacles a
 motion costs a few states. States are evaluated in vectorized batches (numpy FK of
-:func:`common.dynamics.batch_joint_placements`), one batch per bisection level.
+:func:`common.model.dynamics.batch_joint_placements`), one batch per bisection level.
 """
 
 from __future__ import annotations
@@ -37,9 +37,9 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from common.dynamics import batch_joint_placements
-from common.messages import Scene
-from common.scene import obstacle_geometry
+from common.fabric.messages import Scene
+from common.model.dynamics import batch_joint_placements
+from common.model.scene import obstacle_geometry
 from services.planner.model import PlanningModel
 from services.planner.spheres import bounding_spheres
 

@@ -18,7 +18,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from common.exceptions import PlanningError
+from common.fabric.exceptions import PlanningError
 from services.planner.collision import CollisionChecker
 from services.planner.model import PlanningModel
 

@@ -6,7 +6,7 @@ for tests and benchmarks.
 
 Joint limits: position, velocity (from the rated rpm) and effort (peak torque) come from the
 URDF; acceleration and jerk from modelgen's limits file (``model/limits``) when given, else
-from :mod:`common.limits`' defaults (full speed in 0.5 s, full acceleration in 0.05 s).
+from :mod:`common.model.limits`' defaults (full speed in 0.5 s, full acceleration in 0.05 s).
 Self-collision skips the SRDF's disabled pairs.
 """
 
@@ -19,12 +19,12 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from common.exceptions import MessageError
-from common.limits import ACCELERATION_TIME_S, JERK_TIME_S, limits_from_yaml
-from common.robot import build_robot
-from common.sequence import Sequence, model_id, parse_sequence
-from common.srdf import build_srdf
-from common.urdf import sequence_to_urdf
+from common.fabric.exceptions import MessageError
+from common.model.limits import ACCELERATION_TIME_S, JERK_TIME_S, limits_from_yaml
+from common.model.robot import build_robot
+from common.model.sequence import Sequence, model_id, parse_sequence
+from common.model.srdf import build_srdf
+from common.model.urdf import sequence_to_urdf
 
 __all__ = [
     "JointLimits",
@@ -154,7 +154,8 @@ def invariant_pairs(
 def _dynamic_limits(
     model: pin.Model, joint_names: tuple[str, ...], limits_yaml: str | None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Acceleration and jerk limits: modelgen's limits file, else :mod:`common.limits`' rule."""
+    """Acceleration and jerk limits: modelgen's limits file, else the rule of
+    :mod:`common.model.limits`."""
     velocity = np.array(model.velocityLimit, dtype=float)
     if limits_yaml is None:
         accel = velocity / ACCELERATION_TIME_S

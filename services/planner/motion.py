@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from common.exceptions import PlanningError
-from common.messages import PlanRequest, Trajectory, TrajectoryPoint
+from common.fabric.exceptions import PlanningError
+from common.fabric.messages import PlanRequest, Trajectory, TrajectoryPoint
 from services.planner.collision import CollisionChecker, CollisionOptions
 from services.planner.ik import PoseGoal, solve_ik
 from services.planner.model import PlanningModel

@@ -26,7 +26,7 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from common.exceptions import PlanningError
+from common.fabric.exceptions import PlanningError
 from services.planner.collision import CollisionChecker
 from services.planner.roadmap import roadmap_of
 

@@ -23,10 +23,10 @@ from collections import OrderedDict
 
 import zenoh
 
-from common import keys
-from common.exceptions import MessageError, PlanningError
-from common.messages import JointState, ModelInfo, PlanRequest, Scene, Trajectory
-from common.service import Service, put
+from common.fabric import keys
+from common.fabric.exceptions import MessageError, PlanningError
+from common.fabric.messages import JointState, ModelInfo, PlanRequest, Scene, Trajectory
+from common.fabric.service import Service, put
 from services.planner.collision import CollisionChecker, CollisionOptions
 from services.planner.model import PlanningModel, load_model
 from services.planner.motion import goal_from_request, options_from_request, plan_motion

@@ -38,7 +38,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
-from common.exceptions import PlanningError
+from common.fabric.exceptions import PlanningError
 from services.planner.collision import CollisionChecker
 from services.planner.model import JointLimits, PlanningModel
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from common.service import service_cli
+from common.fabric.service import service_cli
 from services.recorder import record
 
 __all__ = ["add_arguments", "run"]

@@ -21,9 +21,9 @@ from typing import IO
 
 from mcap.writer import CompressionType, Writer
 
-from common.closing import Closing
-from common.messages import JSON_ENCODING, LivelinessChange, Message, message_type_for_key
-from common.validation import schema_bytes
+from common.fabric.closing import Closing
+from common.fabric.messages import JSON_ENCODING, LivelinessChange, Message, message_type_for_key
+from common.fabric.validation import schema_bytes
 
 __all__ = ["KIND_DELETE", "KIND_LIVELINESS", "KIND_PUT", "McapLog", "message_encoding_for"]
 

@@ -21,9 +21,9 @@ from datetime import UTC, datetime
 
 import zenoh
 
-from common import keys
-from common.cli_types import number
-from common.service import Service
+from common.fabric import keys
+from common.fabric.cli_types import number
+from common.fabric.service import Service
 from services.recorder.mcap_log import KIND_DELETE, KIND_PUT, McapLog
 
 __all__ = ["Recorder", "RecorderOptions", "add_arguments", "default_output", "main"]

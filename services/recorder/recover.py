@@ -16,7 +16,7 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from common.exceptions import MoirsError
+from common.fabric.exceptions import MoirsError
 
 __all__ = ["RecoverError", "RecoverStats", "recover"]
 

@@ -22,9 +22,9 @@ from mcap.exceptions import McapError
 from mcap.reader import McapReader, NonSeekingReader, SeekingReader
 from mcap.records import Channel, Message
 
-from common.cli_types import number
-from common.exceptions import MoirsError
-from common.messages import LivelinessChange
+from common.fabric.cli_types import number
+from common.fabric.exceptions import MoirsError
+from common.fabric.messages import LivelinessChange
 from services.recorder.mcap_log import KIND_DELETE, KIND_LIVELINESS
 
 __all__ = ["ReplayError", "ReplayStats", "add_arguments", "iter_recording", "main", "replay"]
@@ -173,7 +173,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
-    from common.service import Service
+    from common.fabric.service import Service
 
     if not Path(args.file).is_file():
         raise ReplayError(f"recording {args.file!r} does not exist")

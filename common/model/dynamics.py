@@ -4,7 +4,7 @@ Dynamics: :func:`mass_matrix` (CRBA), :func:`rnea` (inverse dynamics),
 :func:`gravity_torque` and :func:`center_of_mass`, all with an optional payload in kg
 at the tool frame (a point mass) and a gravity vector in the base frame (default
 ``(0, 0, -9.81)``: the base is mounted upright). They work on a copy of the robot's
-model, so the :class:`~common.robot.Robot` is never changed.
+model, so the :class:`~common.model.robot.Robot` is never changed.
 
 Static torque margins (:func:`torque_margins`): for each joint, the worst-case holding
 torque ``|g_j(q)|`` over
@@ -33,7 +33,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from common.robot import Robot
+from common.model.robot import Robot
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -120,7 +120,7 @@ def center_of_mass(robot: Robot, q: ArrayLike, payload_kg: float = 0.0) -> tuple
 def batch_joint_placements(model: pin.Model, q: _Array) -> tuple[_Array, _Array]:
     """Rotation (N, njoints, 3, 3) and translation (N, njoints, 3) of every joint, base frame.
 
-    For the serial revolute-z chains of :mod:`common.urdf`: one batched product per joint
+    For the serial revolute-z chains of :mod:`common.model.urdf`: one batched product per joint
     replaces N calls of ``pin.forwardKinematics`` (tests hold the two equal).
     """
     n = q.shape[0]

@@ -11,7 +11,7 @@ the tool frame is the last unit's output frame.
 
 As in pinocchio, the :class:`KinematicModel` is immutable and the algorithms are
 free functions over it. This module is the readable reference; the fast path is
-pinocchio on the generated URDF (:mod:`common.robot`), and the tests hold the two
+pinocchio on the generated URDF (:mod:`common.model.robot`), and the tests hold the two
 equal to 1e-9. Placements are 4x4 homogeneous matrices, lengths in metres,
 angles in radians.
 """
@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from common.catalogue import Actuator, Catalogue, UnitType, default_catalogue
-from common.exceptions import SequenceError
-from common.sequence import Sequence, Unit
+from common.fabric.exceptions import SequenceError
+from common.model.catalogue import Actuator, Catalogue, UnitType, default_catalogue
+from common.model.sequence import Sequence, Unit
 
 __all__ = [
     "AxisRelation",

@@ -1,7 +1,8 @@
 """The JSON messages of design.md §3, one frozen dataclass per message.
 
-Each message class names its schema (``common/schemas/{SCHEMA}.json``); :meth:`Message.from_json`
-validates a received payload against it and raises :class:`~common.exceptions.MessageError`
+Each message class names its schema (``common/fabric/schemas/{SCHEMA}.json``);
+:meth:`Message.from_json`
+validates a received payload against it and raises :class:`~common.fabric.exceptions.MessageError`
 naming the bad value. Field names are a public contract: fields may be added, never renamed.
 Fields a receiver does not know are kept in ``extra`` and sent on unchanged, so an older
 service passes newer fields through.
@@ -16,9 +17,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Self
 
-from common import keys
-from common.exceptions import MessageError
-from common.validation import decode_json, encode_json, schema_of, validate
+from common.fabric import keys
+from common.fabric.exceptions import MessageError
+from common.fabric.validation import decode_json, encode_json, schema_of, validate
 
 __all__ = [
     "ERROR_KINDS",

@@ -16,16 +16,16 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-from common.assembly import check_assembly
-from common.catalogue import Catalogue, default_catalogue
-from common.dh import DHTable
-from common.dh_sequence import sequence_to_dh
-from common.dynamics import TorqueMargins, torque_margins
-from common.limits import ArmLimits, arm_limits, limits_to_yaml
-from common.model_info import info_dict
-from common.robot import Robot, build_robot
-from common.sequence import Sequence
-from common.srdf import CollisionMatrix, collision_matrix, srdf_xml
+from common.model.assembly import check_assembly
+from common.model.catalogue import Catalogue, default_catalogue
+from common.model.dh import DHTable
+from common.model.dh_sequence import sequence_to_dh
+from common.model.dynamics import TorqueMargins, torque_margins
+from common.model.limits import ArmLimits, arm_limits, limits_to_yaml
+from common.model.model_info import info_dict
+from common.model.robot import Robot, build_robot
+from common.model.sequence import Sequence
+from common.model.srdf import CollisionMatrix, collision_matrix, srdf_xml
 
 __all__ = ["CompleteModel", "build_complete_model"]
 
@@ -64,7 +64,7 @@ def build_complete_model(
     By default an assembly-rule violation is an info warning, not an error: a chain that
     is physically plugged together still needs a model, and the torque margins say what
     the rule only estimates. ``check_rules=True`` raises
-    :class:`~common.exceptions.AssemblyError` instead."""
+    :class:`~common.fabric.exceptions.AssemblyError` instead."""
     cat = catalogue or default_catalogue()
     if check_rules:
         check_assembly(sequence, cat)

@@ -12,7 +12,7 @@
 left out, ``pivot`` comes before ``port``, and numbers are written in their
 shortest exact form (``90``, ``22.5``).
 
-Angles here are in degrees, as people write them; :mod:`common.kinematics`
+Angles here are in degrees, as people write them; :mod:`common.model.kinematics`
 converts them to radians.
 """
 
@@ -24,10 +24,10 @@ import re
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from common.exceptions import SequenceError
+from common.fabric.exceptions import SequenceError
 
 if TYPE_CHECKING:
-    from common.catalogue import Catalogue
+    from common.model.catalogue import Catalogue
 
 __all__ = [
     "Sequence",

@@ -1,6 +1,7 @@
 """JSON Schema validation of message payloads, with validators compiled once.
 
-The schemas live in ``common/schemas/{name}.json`` (draft 2020-12, each with ``$id``, ``title``
+The schemas live in ``common/fabric/schemas/{name}.json`` (draft 2020-12, each with ``$id``,
+``title``
 and ``version``). Joint states arrive at up to 500 Hz, so a validator is built once per schema
 and the error path (``best_match``) is walked only when a payload is bad.
 """
@@ -15,11 +16,11 @@ from typing import Any
 import jsonschema
 from jsonschema.exceptions import best_match
 
-from common.exceptions import MessageError
+from common.fabric.exceptions import MessageError
 
 __all__ = ["decode_json", "encode_json", "schema_bytes", "schema_names", "schema_of", "validate"]
 
-_PACKAGE = "common"
+_PACKAGE = "common.fabric"
 _FOLDER = "schemas"
 
 

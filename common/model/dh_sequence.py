@@ -19,10 +19,10 @@ first.
 
 Discrete mode snaps twists to the hardware grid (pivot slot -45..90 in 15 degree steps,
 port holes every 30 degrees); ``continuous=True`` keeps them exact, as for a custom
-printed twist unit (the grid warnings of :mod:`common.assembly` then say so).
+printed twist unit (the grid warnings of :mod:`common.model.assembly` then say so).
 
 Verification builds the modular robot and extracts its DH table from its joint axes with
-:func:`common.dh.dh_from_axes`, the same convention as for the input robot, and compares
+:func:`common.model.dh.dh_from_axes`, the same convention as for the input robot, and compares
 them row by row: the residuals are what the hardware cannot realize. Link lengths and
 offsets are fixed by the catalogue, so they are reported, never hidden.
 """
@@ -35,12 +35,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.assembly import grid_warnings
-from common.catalogue import Catalogue, default_catalogue
-from common.dh import DHTable, dh_axes, dh_from_axes, dh_rows_from_axes, row_residuals
-from common.exceptions import DHError
-from common.kinematics import build_model, joint_axes, rot_x, tool_placement, translation
-from common.sequence import Sequence, Unit, format_sequence
+from common.fabric.exceptions import DHError
+from common.model.assembly import grid_warnings
+from common.model.catalogue import Catalogue, default_catalogue
+from common.model.dh import DHTable, dh_axes, dh_from_axes, dh_rows_from_axes, row_residuals
+from common.model.kinematics import build_model, joint_axes, rot_x, tool_placement, translation
+from common.model.sequence import Sequence, Unit, format_sequence
 
 __all__ = [
     "ANGLE_WEIGHT_M_PER_RAD",

@@ -1,6 +1,6 @@
 """The module catalogue: actuators, casings, twist units and link modules, as data.
 
-The catalogue is read from YAML (``common/catalogue/default.yaml``, plus any extra
+The catalogue is read from YAML (``common/model/catalogue/default.yaml``, plus any extra
 files named by the ``MOIRS_CATALOGUE`` environment variable, separated by
 ``os.pathsep``, or passed to :func:`load_catalogue`). A later file adds parts,
 actuator letters and unit types, or replaces entries of the same name, so a user
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from common.exceptions import CatalogueError
+from common.fabric.exceptions import CatalogueError
 
 __all__ = [
     "Actuator",

@@ -30,9 +30,9 @@ from typing import Any
 
 import zenoh
 
-from common.closing import Closing
-from common.exceptions import MoirsError
-from common.keys import DEFAULT_ROBOT, validate_robot
+from common.fabric.closing import Closing
+from common.fabric.exceptions import MoirsError
+from common.fabric.keys import DEFAULT_ROBOT, validate_robot
 
 __all__ = [
     "DEFAULT_CONNECT",

@@ -21,9 +21,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from common.catalogue import Catalogue, default_catalogue
-from common.exceptions import AssemblyError
-from common.sequence import Sequence, format_number
+from common.fabric.exceptions import AssemblyError
+from common.model.catalogue import Catalogue, default_catalogue
+from common.model.sequence import Sequence, format_number
 
 __all__ = [
     "GridWarning",

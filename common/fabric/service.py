@@ -9,13 +9,13 @@ A service is a module with ``main(conf: zenoh.Config, args) -> None``::
 
 and a three-line ``cli.py``::
 
-    from common.service import service_cli
+    from common.fabric.service import service_cli
     from services.modelgen import service
     add_arguments, run = service_cli(service.main, service.add_arguments)
 
 :class:`Service` declares the liveliness token ``moirs/{robot}/alive/{name}``, turns SIGINT
 and SIGTERM into a clean stop, and wraps every callback so that an exception or a bad payload
-is logged as a rejection (or answered with an :class:`~common.messages.ErrorReply`) and the
+is logged as a rejection (or answered with an :class:`~common.fabric.messages.ErrorReply`) and the
 service goes on. :class:`LatestValues` is the "put on change, queryable for the latest" idiom
 of discovery, modelgen and the scene.
 """
@@ -34,10 +34,10 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from common import keys
-from common.exceptions import MessageError, MoirsError
-from common.messages import JSON_ENCODING, ErrorReply, Message
-from common.zenoh_conf import add_zenoh_arguments, get_setting, zenoh_config_from_args
+from common.fabric import keys
+from common.fabric.exceptions import MessageError, MoirsError
+from common.fabric.messages import JSON_ENCODING, ErrorReply, Message
+from common.fabric.zenoh_conf import add_zenoh_arguments, get_setting, zenoh_config_from_args
 
 __all__ = [
     "LatestValues",

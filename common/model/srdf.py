@@ -39,8 +39,8 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from common.dynamics import batch_joint_placements
-from common.robot import TOOL_FRAME, Robot
+from common.model.dynamics import batch_joint_placements
+from common.model.robot import TOOL_FRAME, Robot
 
 __all__ = [
     "CONTACT_TOL_M",

@@ -42,7 +42,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
-from common.exceptions import DHError
+from common.fabric.exceptions import DHError
 
 __all__ = [
     "COLUMNS",

@@ -10,7 +10,7 @@ For unit ``i`` of a sequence the links are, base side first::
 output frame) are frames only: they carry no part, so no inertial.
 
 Joint origins reproduce eqs. 4-6 exactly, one elementary rotation each, so the
-URDF and :mod:`common.kinematics` agree to rounding. The robot is named
+URDF and :mod:`common.model.kinematics` agree to rounding. The robot is named
 ``mod<n>_<name>`` after the paper's convention (section 4.4).
 
 Joint limits: velocity from the rated speed (rpm -> rad/s), effort from the peak
@@ -23,9 +23,9 @@ import functools
 import math
 import re
 
-from common.catalogue import Catalogue, Part, Primitive, default_catalogue
-from common.kinematics import joint_names
-from common.sequence import Sequence, format_sequence
+from common.model.catalogue import Catalogue, Part, Primitive, default_catalogue
+from common.model.kinematics import joint_names
+from common.model.sequence import Sequence, format_sequence
 
 __all__ = ["link_names", "robot_name", "sequence_to_urdf"]
 

@@ -1,7 +1,8 @@
-"""Scenes: obstacles around the arm, as the :class:`common.messages.Scene` message carries them.
+"""Scenes: obstacles around the arm, as :class:`common.fabric.messages.Scene` carries them.
 
 The message dataclasses (``Scene``, ``Obstacle``, ``Pose``) and the JSON Schema
-(``common/schemas/scene.json``) belong to :mod:`common.messages`; this module adds what a
+(``common/fabric/schemas/scene.json``) belong to :mod:`common.fabric.messages`; this module adds
+what a
 planner or a client needs on top: loading scene files, the coal shape and placement of an
 obstacle, and the named target points a scene file may carry.
 
@@ -26,8 +27,8 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from common.exceptions import MessageError
-from common.messages import Obstacle, Pose, Scene
+from common.fabric.exceptions import MessageError
+from common.fabric.messages import Obstacle, Pose, Scene
 
 __all__ = [
     "FARM_CELL",
@@ -38,7 +39,7 @@ __all__ = [
     "scene_targets",
 ]
 
-#: name of the example vertical-farm cell shipped in ``common/scenes/``
+#: name of the example vertical-farm cell shipped in ``common/model/scenes/``
 FARM_CELL = "farm_cell"
 
 
@@ -57,7 +58,7 @@ def load_scene(path: str | Path) -> Scene:
 
 def farm_cell_scene() -> Scene:
     """The example vertical-farm cell of ``docs/scene.md`` (paper section 5.2)."""
-    data = resources.files("common").joinpath("scenes", f"{FARM_CELL}.json").read_bytes()
+    data = resources.files("common.model").joinpath("scenes", f"{FARM_CELL}.json").read_bytes()
     return Scene.from_json(data)
 
 

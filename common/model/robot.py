@@ -16,10 +16,10 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from common.catalogue import Catalogue, default_catalogue
-from common.kinematics import KinematicModel, build_model
-from common.sequence import Sequence, model_id
-from common.urdf import sequence_to_urdf
+from common.model.catalogue import Catalogue, default_catalogue
+from common.model.kinematics import KinematicModel, build_model
+from common.model.sequence import Sequence, model_id
+from common.model.urdf import sequence_to_urdf
 
 __all__ = ["Robot", "build_robot", "tool_placement"]
 

@@ -22,9 +22,9 @@ from typing import Any
 
 import yaml
 
-from common.exceptions import MoirsError
-from common.kinematics import KinematicModel
-from common.sequence import format_sequence, model_id
+from common.fabric.exceptions import MoirsError
+from common.model.kinematics import KinematicModel
+from common.model.sequence import format_sequence, model_id
 
 __all__ = [
     "ACCELERATION_TIME_S",

@@ -1,8 +1,8 @@
 """The model info: the payload of ``moirs/{robot}/model/info`` and of ``moirs info --json``.
 
-It carries the core fields of :class:`common.messages.ModelInfo` (``model_id``, ``dof``,
+It carries the core fields of :class:`common.fabric.messages.ModelInfo` (``model_id``, ``dof``,
 ``joint_names``, ``sequence``, ``limits``, ``masses``, ``static_torque_margins``) and
-extends them; the full shape is ``common/schemas/model_info_full.json`` (docs/model.md).
+extends them; the full shape is ``common/fabric/schemas/model_info_full.json`` (docs/model.md).
 ``masses`` are per unit in chain order (kg, every part of the unit, link included).
 """
 
@@ -13,14 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from common.assembly import grid_warnings, rule_violations
-from common.catalogue import Catalogue, default_catalogue
-from common.dh import DHTable
-from common.dynamics import TorqueMargins, batch_joint_placements
-from common.limits import ArmLimits
-from common.robot import Robot
-from common.sequence import format_sequence
-from common.srdf import CollisionMatrix, sample_configurations
+from common.model.assembly import grid_warnings, rule_violations
+from common.model.catalogue import Catalogue, default_catalogue
+from common.model.dh import DHTable
+from common.model.dynamics import TorqueMargins, batch_joint_placements
+from common.model.limits import ArmLimits
+from common.model.robot import Robot
+from common.model.sequence import format_sequence
+from common.model.srdf import CollisionMatrix, sample_configurations
 
 __all__ = ["REACH_SAMPLES", "info_dict", "reach_m", "unit_masses_kg"]
 
