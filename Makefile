@@ -34,7 +34,7 @@ system-deps:
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy common services simulator moirs viewer
+	$(BIN)/mypy common services simulator moirs viewer design
 
 test: system-deps lint
 	$(BIN)/pytest -q

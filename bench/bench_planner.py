@@ -13,15 +13,24 @@ collision-free configuration, so IK is part of the measured time. Measured per q
   acceleration limits, without jerk limits.
 
 Run: ``python bench/bench_planner.py [--queries N] [--no-roadmap]``; prints a Markdown table.
+
+``--round-trip`` measures instead what a client sees: ``moirs up`` (simulator, discovery,
+modelgen, planner) as a subprocess, and ``planner/plan`` queries over Zenoh, timed from the
+query to the decoded reply, against the ``ik + planning + timing`` times the reply reports:
+short joint goals (0.3-1 rad per joint, each from the last goal), decoded by the public
+``request()`` (full schema validation of the reply) and as plain JSON; then seeded random
+full-range joint goals in the farm cell, each from the last goal.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -38,6 +47,7 @@ import toppra.constraint as ta_constraint
 from common.fabric.exceptions import PlanningError
 from common.model.scene import farm_cell_scene
 from services.planner.collision import CollisionChecker
+from services.planner.escape import escape_padding
 from services.planner.ik import PoseGoal
 from services.planner.model import PlanningModel, model_from_sequence
 from services.planner.motion import PlanOptions, plan_motion
@@ -78,7 +88,7 @@ def run_arm(sequence: str, queries: int, seed: int, roadmap: bool = True) -> dic
     rng = np.random.default_rng(seed)
     data = pm.model.createData()
     start = random_valid(pm, checker, rng)
-    times, ratios, failures, planners, stops = [], [], [], [], []
+    times, cpu, ratios, failures, planners, stops = [], [], [], [], [], []
     for k in range(queries):
         q_goal = random_valid(pm, checker, rng)
         goal: np.ndarray | PoseGoal = q_goal
@@ -87,7 +97,7 @@ def run_arm(sequence: str, queries: int, seed: int, roadmap: bool = True) -> dic
             oMt = data.oMf[pm.tool_frame_id]
             rotation = oMt.rotation.copy() if pm.nq >= 6 else None
             goal = PoseGoal(oMt.translation.copy(), rotation)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             reply = plan_motion(
                 pm, checker, start, goal, PlanOptions(seed=k, timeout_s=10.0, roadmap=roadmap)
@@ -96,6 +106,7 @@ def run_arm(sequence: str, queries: int, seed: int, roadmap: bool = True) -> dic
             failures.append(f"query {k}: {exc.kind}: {exc}")
             continue
         times.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
         stats = reply.stats or {}
         planners.append(stats["planner"])
         stops.append((stats["stops"], stats["waypoints"] - 2))
@@ -109,6 +120,8 @@ def run_arm(sequence: str, queries: int, seed: int, roadmap: bool = True) -> dic
         "median_ms": float(np.median(times_ms)),
         "p95_ms": float(np.percentile(times_ms, 95)),
         "max_ms": float(np.max(times_ms)),
+        "cpu_median_ms": float(np.median(cpu)) * 1e3,
+        "cpu_p95_ms": float(np.percentile(cpu, 95)) * 1e3,
         "paths": "/".join(
             str(planners.count(kind)) for kind in ("direct", "roadmap", "RRTConnect")
         ),
@@ -120,6 +133,145 @@ def run_arm(sequence: str, queries: int, seed: int, roadmap: bool = True) -> dic
     }
 
 
+def padding_starts(queries: int, seed: int) -> int:
+    """Plans from starts inside the padding (not in contact) to random goals (issue 12)."""
+    print(
+        "| arm | success | plan+timing median | p95 | CPU median | CPU p95 "
+        "| escape alone, CPU median | p95 |\n|---|---|---|---|---|---|---|---|"
+    )
+    for sequence in ARMS:
+        pm = model_from_sequence(sequence)
+        checker = CollisionChecker(pm, farm_cell_scene())
+        rng = np.random.default_rng(seed)
+        wall: list[float] = []
+        cpu: list[float] = []
+        escape: list[float] = []
+        ok = 0
+        while len(wall) < queries:
+            q = rng.uniform(pm.limits.lower_rad, pm.limits.upper_rad)
+            if not -0.004 < checker.clearance(q) <= 0.0 or any(d <= 0 for _, d in checker.near(q)):
+                continue
+            goal = random_valid(pm, checker, rng)
+            c0 = time.thread_time()
+            escape_padding(checker, q, goal)
+            escape.append(time.thread_time() - c0)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            try:
+                plan_motion(pm, checker, q, goal, PlanOptions(seed=len(wall), timeout_s=10.0))
+                ok += 1
+            except PlanningError as exc:
+                print(f"  - {exc.kind}: {exc}")
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
+        w, c = np.array(wall) * 1e3, np.array(cpu) * 1e3
+        print(f"| `{sequence}` | {ok}/{queries} | {np.median(w):.1f} ms | {np.percentile(w, 95):.1f} ms "
+              f"| {np.median(c):.1f} ms | {np.percentile(c, 95):.1f} ms "
+              f"| {np.median(escape) * 1e3:.1f} ms | {np.percentile(escape, 95) * 1e3:.1f} ms |")  # fmt: skip
+    return 0
+
+
+def _round_trip(session: Any, body: dict[str, Any], decode: bool) -> tuple[float, dict[str, Any]]:
+    """(round trip s, reply stats) of one plan request; ``decode``: the public ``request()``."""
+    from common.fabric import keys
+    from common.fabric.messages import PlanRequest, Trajectory
+    from common.fabric.service import request
+
+    message = PlanRequest.from_dict(body)
+    payload = message.to_json()
+    t0 = time.perf_counter()
+    if decode:
+        stats = dict(
+            request(session, keys.planner_plan(), Trajectory, message, timeout_s=30).stats or {}
+        )
+        return time.perf_counter() - t0, stats
+    reply = next(iter(session.get(keys.planner_plan(), payload=payload, timeout=30)))
+    if reply.ok is None:
+        raise PlanningError("internal", reply.err.payload.to_bytes().decode())
+    stats = json.loads(reply.ok.payload.to_bytes())["stats"]
+    return time.perf_counter() - t0, stats
+
+
+def round_trips(queries: int, seed: int) -> int:
+    from common.fabric import keys
+    from common.fabric.messages import Scene
+    from common.fabric.service import ReplyError, put, request
+    from moirs.harness import UpProcess
+
+    with (
+        tempfile.TemporaryDirectory() as log,
+        UpProcess(Path(log), only=("sim", "discovery", "modelgen", "planner")) as up,
+    ):
+        info = up.wait_info(lambda i: i["dof"] == 3, 120)
+        pm = model_from_sequence(info["sequence"])
+        free = CollisionChecker(pm)
+        rng = np.random.default_rng(seed)
+        start = np.zeros(pm.nq)
+        deadline = time.monotonic() + 120
+        while True:  # until the planner has loaded the model (and its compiled loops)
+            try:
+                _round_trip(
+                    up.session, {"goal": {"joints": [0.1] * pm.nq}, "start": [0.0] * pm.nq}, True
+                )
+                break
+            except (PlanningError, ReplyError):
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        print(
+            f"# planner/plan round trip over Zenoh, {info['sequence']}, load average "
+            f"{os.getloadavg()[0]:.2f}\n"
+        )
+        print(
+            "| goals | decoded by | round trip median | p95 | ik+planning+timing median "
+            "| p95 | median of round trip - (1.5 x inside + 2 ms) |"
+        )
+        print("|---|---|---|---|---|---|---|")
+        for decode in (False, True):
+            rows: list[tuple[float, float]] = []
+            while len(rows) < queries:
+                goal = np.clip(start + rng.choice([-1, 1], pm.nq) * rng.uniform(0.3, 1.0, pm.nq),
+                               pm.limits.lower_rad, pm.limits.upper_rad)  # fmt: skip
+                if not free.is_valid(goal) or not free.motion_valid(start, goal):
+                    continue
+                body = {"goal": {"joints": goal.tolist()}, "start": start.tolist()}
+                rt, stats = _round_trip(up.session, body, decode)
+                inner = stats["ik_time_s"] + stats["planning_time_s"] + stats["timing_time_s"]
+                rows.append((rt, inner))
+                start = goal
+            a = np.array(rows) * 1e3
+            over = a[:, 0] - (1.5 * a[:, 1] + 2.0)
+            print(f"| short joint goals (direct) | {'request()' if decode else 'json.loads'} "
+                  f"| {np.median(a[:, 0]):.1f} ms | {np.percentile(a[:, 0], 95):.1f} ms "
+                  f"| {np.median(a[:, 1]):.1f} ms | {np.percentile(a[:, 1], 95):.1f} ms "
+                  f"| {np.median(over):+.1f} ms |")  # fmt: skip
+        scene = farm_cell_scene()
+        put(up.session, keys.scene(), scene)
+        while request(up.session, keys.scene(), Scene, timeout_s=5).obstacles != scene.obstacles:
+            time.sleep(0.05)
+        farm = CollisionChecker(pm, scene)
+        rows, start = [], np.zeros(pm.nq)
+        while not farm.is_valid(start):
+            start = rng.uniform(pm.limits.lower_rad, pm.limits.upper_rad)
+        for k in range(queries):
+            goal = random_valid(pm, farm, rng)
+            body = {
+                "goal": {"joints": goal.tolist()},
+                "start": start.tolist(),
+                "options": {"seed": k},
+            }
+            rt, stats = _round_trip(up.session, body, True)
+            inner = stats["ik_time_s"] + stats["planning_time_s"] + stats["timing_time_s"]
+            rows.append((rt, inner))
+            start = goal
+        a = np.array(rows) * 1e3
+        over = a[:, 0] - (1.5 * a[:, 1] + 2.0)
+        print(f"| random full-range goals, farm cell | request() | {np.median(a[:, 0]):.1f} ms "
+              f"| {np.percentile(a[:, 0], 95):.1f} ms | {np.median(a[:, 1]):.1f} ms "
+              f"| {np.percentile(a[:, 1], 95):.1f} ms | {np.median(over):+.1f} ms |")  # fmt: skip
+    print(f"\nload average {os.getloadavg()[0]:.2f} at the end")
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--queries", type=int, default=100)
@@ -127,7 +279,17 @@ def main() -> int:
     parser.add_argument(
         "--no-roadmap", action="store_true", help="OMPL right after the straight segment"
     )
+    parser.add_argument(
+        "--round-trip", action="store_true", help="planner/plan over Zenoh against moirs up"
+    )
+    parser.add_argument(
+        "--padding-starts", action="store_true", help="plans from starts inside the padding"
+    )
     args = parser.parse_args()
+    if args.round_trip:
+        return round_trips(min(args.queries, 60), args.seed)
+    if args.padding_starts:
+        return padding_starts(min(args.queries, 40), args.seed)
     ta.setup_logging("WARNING")
     print(
         f"# planner benchmark, {platform.machine()}, {time.strftime('%Y-%m-%d')}, "
@@ -135,16 +297,18 @@ def main() -> int:
         f"{os.getloadavg()[0]:.2f} at the start\n"
     )
     print(
-        "| arm | success | plan+timing median | p95 | max | direct/roadmap/OMPL paths | "
-        "duration / toppra median | p95 | max | blended waypoints stopped |"
+        "| arm | success | plan+timing median | p95 | max | CPU median | CPU p95 "
+        "| direct/roadmap/OMPL paths | duration / toppra median | p95 | max "
+        "| blended waypoints stopped |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     failed = False
     for sequence in ARMS:
         r = run_arm(sequence, args.queries, args.seed, roadmap=not args.no_roadmap)
         print(
             f"| `{r['arm']}` | {r['success']} | {r['median_ms']:.1f} ms | {r['p95_ms']:.1f} ms "
-            f"| {r['max_ms']:.0f} ms | {r['paths']} | {r['ratio_median']:.3f} "
+            f"| {r['max_ms']:.0f} ms | {r['cpu_median_ms']:.1f} ms | {r['cpu_p95_ms']:.1f} ms "
+            f"| {r['paths']} | {r['ratio_median']:.3f} "
             f"| {r['ratio_p95']:.3f} | {r['ratio_max']:.3f} | {r['stopped']} |"
         )
         for line in r["failures"]:

@@ -8,7 +8,8 @@ Every sub-command is a module that exposes two functions::
 Modules are imported lazily, only for the command that runs, so that a light
 command such as ``moirs urdf`` does not pay for importing Zenoh or OMPL.
 A bad argument exits with status 2 and a one-line error on stderr, as argparse
-does; a :class:`common.fabric.exceptions.MoirsError` raised by ``run`` does the same.
+does; a :class:`common.fabric.exceptions.MoirsError` raised by ``run`` does the same, with the
+error's ``exit_status`` if it has one (1: the router cannot be reached or nobody answered).
 """
 
 from __future__ import annotations
@@ -24,15 +25,18 @@ __all__ = ["COMMANDS", "main"]
 COMMANDS: dict[str, tuple[str, str]] = {
     # the whole system
     "up": ("moirs.commands.up", "the whole system on the simulated arm, with a Zenoh router"),
+    "certs": ("moirs.commands.certs", "a CA and one mTLS certificate per role, for --secure"),
     # tools on a sequence, no services needed
     "urdf": ("moirs.commands.urdf", "URDF of a sequence"),
     "info": ("moirs.commands.info", "kinematics and dynamics summary of a sequence"),
     "dh2seq": ("moirs.commands.dh2seq", "a DH table to a sequence, with its fidelity"),
     "render": ("moirs.commands.render", "PNG picture of a sequence, with no display or GPU"),
     "view": ("moirs.commands.view", "the arm in the browser: live, or a static --sequence"),
+    "design": ("moirs.commands.design", "the arm to build for a scene's targets from an inventory"),
     # clients of a running system
     "plan": ("moirs.commands.plan", "plan (and optionally execute) a motion via the planner"),
     "replay": ("services.recorder.replay_cli", "republish an MCAP recording into Zenoh"),
+    "export": ("moirs.commands.export", "a recording as a rosbag2 (MCAP storage, CDR)"),
     # one service or tool each, as moirs up and docker-compose run them
     "sim": ("simulator.cli", "simulate a chain of joint modules on a CAN bus"),
     "discovery": ("services.discovery.cli", "enumerate the CAN chain and publish its sequence"),
@@ -40,6 +44,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "planner": ("services.planner.cli", "run the motion-planning service"),
     "actuator-bus": ("services.actuator_bus.cli", "stream trajectories to the CiA 402 drives"),
     "record": ("services.recorder.cli", "record moirs/ROBOT/** to an MCAP file"),
+    "ros2": ("services.ros2_bridge.cli", "the arm as ROS 2 topics (rmw_zenoh) on the same router"),
+    "foxglove": ("services.foxglove.cli", "the live system over Foxglove's WebSocket protocol"),
 }
 
 
@@ -83,6 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except MoirsError as exc:
         print(f"moirs {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        # 1 when the system cannot be reached or does not answer (issue 17), else 2
+        return int(getattr(exc, "exit_status", 2))
     except KeyboardInterrupt:
         return 130

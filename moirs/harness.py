@@ -25,7 +25,7 @@ import zenoh
 
 from common.fabric import keys
 from common.fabric.closing import Closing
-from common.fabric.zenoh_conf import free_tcp_port, make_config, open_session
+from common.fabric.zenoh_conf import apply_settings, free_tcp_port, make_config, open_session
 
 __all__ = ["UpProcess", "get_bytes", "wait_info"]
 
@@ -71,9 +71,17 @@ class UpProcess(Closing):
         record: Path | None = None,
         extra: Iterable[str] = (),
         capture: bool = False,
+        secure: Path | None = None,
+        role: str = "operator",
     ) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        """``secure``: a ``moirs certs`` directory: mTLS and the ACL, and :attr:`session`
+        connects with ``role``'s certificate (:meth:`client_config` for other roles)."""
+        self.secure = secure
+        scheme = "tls" if secure is not None else "tcp"
+        self.endpoint = f"{scheme}/127.0.0.1:{free_tcp_port()}"
         argv = [sys.executable, "-m", "moirs", "up", "--listen", self.endpoint]
+        if secure is not None:
+            argv += ["--secure", str(secure)]
         argv += ["--log-dir", str(log_dir)]
         argv += ["--record", str(record)] if record is not None else ["--no-record"]
         if only:
@@ -84,7 +92,21 @@ class UpProcess(Closing):
             stderr=subprocess.STDOUT,
             text=True,
         )
-        self.session = open_session(make_config(mode="client", connect=[self.endpoint]), 30.0)
+        self.session = open_session(self.client_config(role), 30.0)
+
+    def client_config(self, role: str | None = "operator") -> zenoh.Config:
+        """A client config for this router; in secure mode with ``role``'s certificate
+        (``role=None``: none at all)."""
+        conf = make_config(mode="client", connect=[self.endpoint])
+        if self.secure is not None:
+            from common.fabric.certs import CertDir, client_settings
+
+            certs = CertDir(self.secure)
+            settings = client_settings(certs, role or "operator")
+            if role is None:  # trust the router, but show no certificate of our own
+                settings = {k: v for k, v in settings.items() if "connect_" not in k}
+            apply_settings(conf, settings)
+        return conf
 
     def wait_info(self, predicate: Callable[[Info], bool], timeout_s: float = 60.0) -> Info:
         return wait_info(self.session, predicate, timeout_s)

@@ -14,6 +14,13 @@ actuator address is the joint number, design.md §4)::
 
 A joint whose drive is not in *Operation enabled* holds its position like a brake would, with
 at most the actuator's peak torque: an arm too heavy for its modules sags even at rest.
+
+**Power-up pose.** The arm powers up where such an arm can physically be: q = 0 if that is
+clear of itself (by the padding), else the rest pose of
+:func:`common.model.clearance.power_up` (the pose that modelgen reports in ``model/info``).
+``start_q`` overrides it (``moirs sim --start``). A module plugged later comes up at its own
+zero beside the joints that stay; if that pose is not clear, the nearest clear pose to it is
+taken instead.
 """
 
 from __future__ import annotations
@@ -28,8 +35,10 @@ import numpy as np
 
 from common.fabric.closing import Closing
 from common.model.catalogue import Catalogue, default_catalogue
+from common.model.clearance import SelfCollisionError, power_up
 from common.model.robot import build_robot
 from common.model.sequence import Sequence, format_sequence
+from common.model.srdf import collision_matrix
 from simulator.drive402 import Drive402
 from simulator.dynamics import DT_S, ArmModel, ArmState, arm_model, step, with_payload
 
@@ -73,8 +82,13 @@ class ArmTwin(Closing):
         catalogue: Catalogue | None = None,
         payload_kg: float = 0.0,
         dt_s: float = DT_S,
+        start_q: tuple[float, ...] | None = None,
     ) -> None:
         self.catalogue = catalogue or default_catalogue()
+        #: the power-up pose asked for (rad), instead of the physical one; used once
+        self.start_q = start_q
+        #: the pose of each power-up and plug, rad: (sequence, q), the newest last
+        self.power_ups: list[tuple[str, tuple[float, ...]]] = []
         self.payload_kg = payload_kg
         self.dt_s = dt_s
         self.chain: SimChain | None = None
@@ -95,8 +109,8 @@ class ArmTwin(Closing):
     # -- wiring -------------------------------------------------------------------------------
     def bind(self, chain: SimChain) -> None:
         """Follow ``chain``'s physical sequence (call before the chain starts)."""
-        self.chain = chain
         self._rebuild(chain.sequence)
+        self.chain = chain  # after: the dynamics thread follows the chain from here on
 
     def drive_factory(self, node: canopen.LocalNode) -> Drive402:
         """A drive on joint ``node.id`` (give this to :class:`SimChain` as ``drive_factory``)."""
@@ -133,6 +147,9 @@ class ArmTwin(Closing):
         q = np.zeros(n)
         keep = min(n, len(old_q))
         q[:keep] = old_q[:keep]
+        if n > keep:  # a power-up, or modules plugged: where can they physically be?
+            q = self._power_up_pose(sequence, q)
+            self.power_ups.append((format_sequence(sequence), tuple(float(v) for v in q)))
         with self._lock:
             self.arm = arm
             self.state = ArmState.at_rest(arm, q) if arm is not None else None
@@ -140,6 +157,25 @@ class ArmTwin(Closing):
             self._seg_q0, self._seg_q1 = q.copy(), q.copy()
             self._seg_t0, self._seg_T = np.zeros(n), np.ones(n)
         log.info("twin: arm %s with %d joint(s)", format_sequence(sequence) or "(empty)", n)
+
+    def _power_up_pose(self, sequence: Sequence, q: np.ndarray) -> np.ndarray:
+        if self.start_q is not None:
+            start, self.start_q = np.asarray(self.start_q, dtype=float), None
+            if start.shape != q.shape:
+                raise ValueError(
+                    f"start pose {list(start)} has {start.size} joint(s): expected "
+                    f"{q.size} for {format_sequence(sequence)}"
+                )
+            return start
+        robot = build_robot(sequence, catalogue=self.catalogue)
+        try:
+            pose = power_up(robot, collision_matrix(robot), near=q)
+        except SelfCollisionError as exc:
+            log.warning("twin: %s; powering up at %s anyway", exc, np.round(q, 4).tolist())
+            return q
+        if pose.rest is not None:
+            log.info("twin: %s", pose.message())
+        return np.asarray(pose.q_rad, dtype=float)
 
     # -- the axes (called from the CAN receive thread) ---------------------------------------
     def _demand_now(self, i: int) -> float:

@@ -89,3 +89,34 @@ def first_collision(
                     )
                     return i, " - ".join(names)
     return None
+
+
+def pair_distances(
+    model: pin.Model, geom: pin.GeometryModel, configurations: np.ndarray, pairs: list[str]
+) -> np.ndarray:
+    """Exact distances (configurations, pairs), m, of geometry pairs named ``"a - b"`` (the
+    planner's names: obstacles as ``scene/NAME``), with coal on the reference geometry."""
+    index = {g.name: i for i, g in enumerate(geom.geometryObjects)}
+    ids = []
+    for pair in pairs:
+        a, b = (name.removeprefix("scene/") for name in pair.split(" - "))
+        ids.append((index[a], index[b]))
+    data, gdata = model.createData(), pin.GeometryData(geom)
+    out = np.empty((len(configurations), len(pairs)))
+    request = coal.DistanceRequest()
+    for i, q in enumerate(configurations):
+        pin.forwardKinematics(model, data, q)
+        pin.updateGeometryPlacements(model, data, geom, gdata)
+        placements = [coal.Transform3s(m.rotation, m.translation) for m in gdata.oMg]
+        for k, (a, b) in enumerate(ids):
+            result = coal.DistanceResult()
+            coal.distance(
+                geom.geometryObjects[a].geometry,
+                placements[a],
+                geom.geometryObjects[b].geometry,
+                placements[b],
+                request,
+                result,
+            )
+            out[i, k] = result.min_distance
+    return out

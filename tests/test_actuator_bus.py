@@ -1,164 +1,41 @@
 """The actuator bus against the simulated arm: real CAN frames on a virtual bus, real Zenoh.
 
-One rig for the module (router, simulated chain with its dynamics, the real discovery service,
-the actuator bus, a client): the tests run in order on it, the last one unplugs a module.
+One rig for the module (tests/bus_rig.py): the tests run in order on it, the last one unplugs
+a module.
 """
 
 from __future__ import annotations
 
-import json
-import threading
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator
 
-import can
 import numpy as np
 import pytest
-import ruckig
-import zenoh
 
-from common.canbus.objects import COB_RPDO1, POSITION_UNITS_PER_RAD
+from common.canbus.objects import POSITION_UNITS_PER_RAD
 from common.fabric import keys
-from common.fabric.messages import Status, Stop, Trajectory, TrajectoryPoint
-from common.fabric.service import Service, put
-from services.actuator_bus.executor import BusOptions
-from services.actuator_bus.motion import DEFAULT_JERK_RAD_S3
-from services.actuator_bus.service import BusService
-from services.discovery.service import Discovery
-from simulator.chain import SimChain
-from simulator.twin import ArmTwin
+from common.fabric.messages import Stop, Trajectory, TrajectoryPoint
+from common.fabric.service import put
+from common.model.catalogue import default_catalogue
+from services.actuator_bus.limits import hardware_limits
+from tests.bus_rig import HEARTBEAT_MS, Rig, make_rig, ruckig_trajectory, wait_ready
 
 ROBOT = "abtest"
 SEQUENCE = "H1-L3(pivot=90)-L3"
 CYCLE_HZ = 100.0
-HEARTBEAT_MS = 100
 #: docs/actuator-bus.md §Tracking: the measured path stays this close to the planned one
 TRACKING_BOUND_RAD = 0.03
 GOAL_TOLERANCE_RAD = 0.02
 
 
-@dataclass
-class Rig:
-    chain: SimChain
-    client: zenoh.Session
-    statuses: list[tuple[float, Status]] = field(default_factory=list)
-    states: list[tuple[float, dict]] = field(default_factory=list)
-    rpdo: list[tuple[float, int, float]] = field(default_factory=list)  # t, node, target rad
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def status(self) -> Status:
-        with self.lock:
-            return self.statuses[-1][1]
-
-    def wait_status(
-        self, pred: Callable[[Status], bool], timeout_s: float = 5.0, after: float = 0.0
-    ) -> tuple[float, Status]:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self.lock:
-                for t, status in self.statuses:
-                    if t >= after and pred(status):
-                        return t, status
-            time.sleep(0.005)
-        raise AssertionError(f"no such status within {timeout_s} s; got {self.statuses[-3:]}")
-
-    def joint_state(self) -> dict:
-        with self.lock:
-            return self.states[-1][1]
-
-    def send(self, trajectory: Trajectory) -> float:
-        t = time.monotonic()
-        put(self.client, keys.bus_trajectory(ROBOT), trajectory)
-        return t
-
-
 @pytest.fixture(scope="module")
 def rig(zenoh_router) -> Iterator[Rig]:
-    channel = f"abtest-{time.monotonic_ns()}"
-    twin = ArmTwin()
-    chain = SimChain(
-        can.Bus(interface="virtual", channel=channel),
-        SEQUENCE,
-        heartbeat_ms=HEARTBEAT_MS,
-        drive_factory=twin.drive_factory,
-    )
-    twin.bind(chain)
-    sessions = [zenoh.open(zenoh_router.client_config()) for _ in range(3)]
-    disc_session, bus_session, client = sessions
-    rig = Rig(chain, client)
-
-    def on_status(sample: zenoh.Sample) -> None:
-        with rig.lock:
-            rig.statuses.append((time.monotonic(), Status.from_json(sample.payload.to_bytes())))
-
-    def on_state(sample: zenoh.Sample) -> None:
-        with rig.lock:
-            rig.states.append((time.monotonic(), json.loads(sample.payload.to_bytes())))
-
-    def on_frame(msg: can.Message) -> None:
-        node = msg.arbitration_id - COB_RPDO1
-        if 1 <= node <= 127 and len(msg.data) == 4:
-            target = int.from_bytes(msg.data, "little", signed=True) / POSITION_UNITS_PER_RAD
-            rig.rpdo.append((msg.timestamp, node, target))
-
-    subs = [
-        client.declare_subscriber(keys.bus_status(ROBOT), on_status),
-        client.declare_subscriber(keys.bus_joint_states(ROBOT), on_state),
-    ]
-    sniffer = can.Bus(interface="virtual", channel=channel)
-    notifier = can.Notifier(sniffer, [on_frame])
-    with (
-        chain,
-        twin,
-        Service(disc_session, ROBOT, "discovery", handle_signals=False) as disc_svc,
-        Service(bus_session, ROBOT, "actuator_bus", handle_signals=False) as bus_svc,
-    ):
-        discovery = Discovery(can.Bus(interface="virtual", channel=channel), disc_svc).start()
-        bus_can = can.Bus(interface="virtual", channel=channel)
-        service = BusService(
-            bus_svc, can_bus=bus_can, options=BusOptions(cycle_hz=CYCLE_HZ)
-        ).start()
-        try:
-            yield rig
-        finally:
-            service.close()
-            discovery.close()
-            bus_can.shutdown()
-    notifier.stop()
-    sniffer.shutdown()
-    for sub in subs:
-        sub.undeclare()
-    for session in sessions:
-        session.close()
-
-
-def _trajectory(
-    model_id: str, q0, q1, *, v_max=1.0, a_max=4.0, j_max=40.0, dt=0.05
-) -> tuple[Trajectory, ruckig.Trajectory]:
-    n = len(q0)
-    inp = ruckig.InputParameter(n)
-    inp.current_position, inp.target_position = list(q0), list(q1)
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v_max] * n, [a_max] * n, [j_max] * n
-    path = ruckig.Trajectory(n)
-    ruckig.Ruckig(n).calculate(inp, path)
-    times = [*np.arange(0.0, path.duration, dt).tolist(), path.duration]
-    points = []
-    for t in times:
-        q, v, a = path.at_time(t)
-        points.append(TrajectoryPoint(t, tuple(q), tuple(v), tuple(a)))
-    names = tuple(f"joint_{i + 1}" for i in range(n))
-    return Trajectory(model_id, names, tuple(points)), path
-
-
-def _ready(rig: Rig, timeout_s: float = 5.0, after: float = 0.0) -> Status:
-    return rig.wait_status(
-        lambda s: s.state == "idle" and s.reason.startswith("ready"), timeout_s, after
-    )[1]
+    with make_rig(zenoh_router, ROBOT, SEQUENCE, cycle_hz=CYCLE_HZ) as r:
+        yield r
 
 
 def test_drives_come_up_and_joint_states_flow(rig: Rig) -> None:
-    status = _ready(rig)
+    status = wait_ready(rig)
     assert status.model_id.startswith("mod3-")
     time.sleep(0.5)
     with rig.lock:
@@ -171,10 +48,10 @@ def test_drives_come_up_and_joint_states_flow(rig: Rig) -> None:
 
 
 def test_executes_to_the_goal_and_tracks_the_plan(rig: Rig) -> None:
-    model_id = _ready(rig).model_id
+    model_id = wait_ready(rig).model_id
     q0 = rig.joint_state()["position"]
     goal = [0.8, -0.7, 1.0]
-    trajectory, path = _trajectory(model_id, q0, goal)
+    trajectory, path = ruckig_trajectory(model_id, q0, goal)
     wall_sent = time.time()
     t_sent = rig.send(trajectory)
     rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
@@ -211,9 +88,9 @@ def test_executes_to_the_goal_and_tracks_the_plan(rig: Rig) -> None:
 
 @pytest.mark.parametrize("case", ["stale", "position", "velocity", "start"])
 def test_refuses_with_a_reason(rig: Rig, case: str) -> None:
-    model_id = _ready(rig).model_id if rig.status().state != "idle" else rig.status().model_id
+    model_id = wait_ready(rig).model_id if rig.status().state != "idle" else rig.status().model_id
     q0 = list(rig.joint_state()["position"])
-    trajectory, _ = _trajectory(model_id, q0, [q0[0] + 0.2, q0[1], q0[2]])
+    trajectory, _ = ruckig_trajectory(model_id, q0, [q0[0] + 0.2, q0[1], q0[2]])
     points = list(trajectory.points)
     if case == "stale":
         trajectory = Trajectory("mod3-000000000000", trajectory.joint_names, trajectory.points)
@@ -222,14 +99,14 @@ def test_refuses_with_a_reason(rig: Rig, case: str) -> None:
         p = points[-1]
         points[-1] = TrajectoryPoint(p.t, (3.5, *p.q[1:]), p.v, p.a)  # past 170°
         trajectory = Trajectory(model_id, trajectory.joint_names, tuple(points))
-        expected = "outside its limits"
+        expected = "position 3.5000 rad over its upper limit 2.9671 rad"
     elif case == "velocity":
         p = points[1]
         points[1] = TrajectoryPoint(p.t, p.q, (p.v[0], 5.0, p.v[2]), p.a)  # L: 2.1 rad/s
         trajectory = Trajectory(model_id, trajectory.joint_names, tuple(points))
-        expected = "velocity limit"
+        expected = "joint_2 velocity 5.0000 rad/s over its limit 2.1258 rad/s"
     else:
-        trajectory, _ = _trajectory(model_id, [q0[0] + 0.3, q0[1], q0[2]], q0)
+        trajectory, _ = ruckig_trajectory(model_id, [q0[0] + 0.3, q0[1], q0[2]], q0)
         expected = "from the measured position"
     t_sent = rig.send(trajectory)
     _, status = rig.wait_status(lambda s: s.reason.startswith("refused"), 2.0, t_sent)
@@ -242,7 +119,7 @@ def test_refuses_with_a_reason(rig: Rig, case: str) -> None:
 def test_stop_decelerates_within_the_jerk_limit(rig: Rig) -> None:
     model_id = rig.status().model_id
     q0 = rig.joint_state()["position"]
-    trajectory, path = _trajectory(model_id, q0, [-0.8, 0.9, -1.0], v_max=0.9)
+    trajectory, path = ruckig_trajectory(model_id, q0, [-0.8, 0.9, -1.0], v_max=0.9)
     t_sent = rig.send(trajectory)
     rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
     time.sleep(0.6)  # at cruise velocity
@@ -258,7 +135,9 @@ def test_stop_decelerates_within_the_jerk_limit(rig: Rig) -> None:
     period = 1.0 / CYCLE_HZ
     quantisation = 8 / POSITION_UNITS_PER_RAD / period**3  # 1 µrad steps, 3rd difference
     stop_wall = time.time() - (time.monotonic() - t_stop)
+    kinds = [u[0] for u in SEQUENCE.split("-")]
     for node in (1, 2, 3):
+        jerk_limit = hardware_limits(default_catalogue().actuators[kinds[node - 1]]).jerk_rad_s3
         q = np.array(
             [
                 x
@@ -267,20 +146,20 @@ def test_stop_decelerates_within_the_jerk_limit(rig: Rig) -> None:
             ]
         )
         jerk = np.diff(q, 3) / period**3
-        assert np.max(np.abs(jerk)) <= DEFAULT_JERK_RAD_S3 * 1.05 + quantisation
+        assert np.max(np.abs(jerk)) <= jerk_limit * 1.05 + quantisation
 
 
 def test_a_new_model_while_executing_stops_then_brings_it_up(rig: Rig) -> None:
     status = rig.status()
     q0 = rig.joint_state()["position"]
-    trajectory, _ = _trajectory(status.model_id, q0, [0.5, 0.5, 0.5], v_max=0.5)
+    trajectory, _ = ruckig_trajectory(status.model_id, q0, [0.5, 0.5, 0.5], v_max=0.5)
     t_sent = rig.send(trajectory)
     rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
     time.sleep(0.3)
     rig.chain.plug("L1")
     _, stopping = rig.wait_status(lambda s: s.state == "stopping", 3.0, t_sent)
     assert "new model" in stopping.reason
-    ready = _ready(rig, 5.0, t_sent)
+    ready = wait_ready(rig, 5.0, t_sent)
     assert ready.model_id.startswith("mod4-")
     time.sleep(0.1)
     assert rig.joint_state()["name"] == ["joint_1", "joint_2", "joint_3", "joint_4"]
@@ -290,7 +169,7 @@ def test_unplug_mid_motion_faults_and_the_rest_come_to_rest(rig: Rig) -> None:
     status = rig.status()
     assert status.state == "idle"
     q0 = rig.joint_state()["position"]
-    trajectory, _ = _trajectory(status.model_id, q0, [-0.5, 0.2, -0.4, 0.8], v_max=0.8)
+    trajectory, _ = ruckig_trajectory(status.model_id, q0, [-0.5, 0.2, -0.4, 0.8], v_max=0.8)
     t_sent = rig.send(trajectory)
     rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
     time.sleep(0.4)
@@ -309,7 +188,7 @@ def test_unplug_mid_motion_faults_and_the_rest_come_to_rest(rig: Rig) -> None:
         assert state["name"] == ["joint_1", "joint_2"]
     assert np.all(np.abs(state["velocity"][:2]) < 0.01)
     # Discovery sees the shorter chain, the model is rebuilt: ready again, nothing lingers.
-    ready = _ready(rig, 5.0, t_fault)
+    ready = wait_ready(rig, 5.0, t_fault)
     assert ready.model_id.startswith("mod2-")
     time.sleep(0.2)
     assert rig.joint_state()["name"] == ["joint_1", "joint_2"]

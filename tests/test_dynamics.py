@@ -1,24 +1,35 @@
-"""Dynamics through pinocchio and the static torque margins, against hand computations."""
+"""Dynamics through pinocchio and the static torque margins, against hand computations.
+
+The dynamics are built once per arm and copy nothing per call (issue 13 item 2): every
+public helper is held against pinocchio run on an independent copy of the model with the
+payload added by hand, over seeded random q, v, a and payloads on several arms."""
 
 from __future__ import annotations
 
+import gc
 import math
+import threading
+import weakref
 
 import numpy as np
 import pinocchio as pin
 import pytest
 
+from common.model import dynamics
 from common.model.catalogue import default_catalogue
 from common.model.dynamics import (
-    _batch_gravity,
+    PAYLOAD_MODELS_KEPT,
+    ArmDynamics,
+    arm_dynamics,
     batch_joint_placements,
     center_of_mass,
+    dynamics_of,
     gravity_torque,
     mass_matrix,
     rnea,
-    torque_margins,
 )
-from common.model.robot import build_robot
+from common.model.margins import _batch_gravity, torque_margins
+from common.model.robot import Robot, build_robot
 from common.model.sequence import parse_sequence
 
 G = 9.81
@@ -151,3 +162,127 @@ def test_negative_payload_is_rejected() -> None:
     robot = build_robot(parse_sequence("H3-L4"), geometry=False)
     with pytest.raises(ValueError, match="payload -1"):
         gravity_torque(robot, [0, 0], payload_kg=-1)
+
+
+# Built once, no copy per call (issue 13 item 2).
+
+ARMS = (
+    "H3-L4",
+    "H1-H4(pivot=90)-L4(port=30)",
+    "H1-H4(pivot=90)-H4(port=90)-L1-L4(port=90)-L2",
+    "H2(pivot=90)-H4(pivot=-45)-H4(pivot=-45,port=90)-L2(pivot=90)-L4(port=30)-L1(pivot=90)",
+)
+
+
+def _reference(robot: Robot, payload_kg: float, gravity: tuple[float, float, float]) -> pin.Model:
+    """An independent model: the robot's, copied, with the payload's inertia added by hand."""
+    model = pin.Model(robot.model)
+    model.gravity = pin.Motion(np.array(gravity), np.zeros(3))
+    frame = model.frames[model.getFrameId("tool")]
+    point = pin.Inertia(payload_kg, frame.placement.translation, np.zeros((3, 3)))
+    model.inertias[frame.parentJoint] = model.inertias[frame.parentJoint] + point
+    return model
+
+
+@pytest.fixture(scope="module", params=ARMS)
+def robot(request: pytest.FixtureRequest) -> Robot:
+    return build_robot(parse_sequence(request.param), geometry=False)
+
+
+@pytest.mark.parametrize("gravity", [(0.0, 0.0, -9.81), WALL])
+def test_public_api_agrees_with_raw_pinocchio(
+    robot: Robot, gravity: tuple[float, float, float]
+) -> None:
+    rng = np.random.default_rng(len(robot.sequence.units))
+    dyn = arm_dynamics(robot, gravity)
+    lo, hi = robot.model.lowerPositionLimit, robot.model.upperPositionLimit
+    for payload in (0.0, 0.25, 1.3, *rng.uniform(0.01, 3.0, 5)):
+        ref = _reference(robot, float(payload), gravity)
+        data = ref.createData()
+        for _ in range(12):
+            q, v, a = rng.uniform(lo, hi), rng.normal(size=robot.nq), rng.normal(size=robot.nq)
+            g_ref = pin.computeGeneralizedGravity(ref, data, q).copy()
+            assert gravity_torque(dyn, q, payload) == pytest.approx(g_ref, rel=1e-12, abs=1e-12)
+            # The Robot form goes through the per-robot cache: the same numbers.
+            assert gravity_torque(robot, q, payload, gravity) == pytest.approx(g_ref, abs=1e-12)
+            tau_ref = pin.rnea(ref, data, q, v, a).copy()
+            assert np.abs(tau_ref).max() > 1e-3  # a loaded state: the comparison means something
+            assert rnea(dyn, q, v, a, payload) == pytest.approx(tau_ref, rel=1e-12, abs=1e-12)
+            assert rnea(dyn, q, 0 * v, 0 * a, payload) == pytest.approx(g_ref, abs=1e-12)
+            m_ref = pin.crba(ref, data, q)
+            m_ref = np.triu(m_ref) + np.triu(m_ref, 1).T
+            assert mass_matrix(dyn, q, payload) == pytest.approx(m_ref, rel=1e-12, abs=1e-14)
+            pin.forwardKinematics(ref, data, q)
+            masses = [ref.inertias[j].mass for j in range(ref.njoints)]
+            com = sum(
+                m * data.oMi[j].act(ref.inertias[j].lever) for j, m in enumerate(masses)
+            ) / sum(masses)
+            total, com_api = center_of_mass(dyn, q, payload)
+            assert total == pytest.approx(sum(masses)) and com_api == pytest.approx(com)
+
+
+def test_results_do_not_alias_the_reused_data(robot: Robot) -> None:
+    dyn = arm_dynamics(robot)
+    q1, q2 = np.full(robot.nq, 0.4), np.full(robot.nq, -1.1)
+    first = gravity_torque(dyn, q1, 0.5)
+    kept = first.copy()
+    gravity_torque(dyn, q2, 0.5)
+    rnea(dyn, q2, q1, q2, 0.5)
+    assert np.array_equal(first, kept)
+
+
+def test_built_once_no_copy_per_call(robot: Robot) -> None:
+    dyn = arm_dynamics(robot)
+    assert dyn.model is robot.model  # default gravity: the robot's own model, not a copy
+    assert dynamics_of(robot) is dynamics_of(robot)  # the Robot form is cached
+    pair = dyn.with_payload(0.7)
+    gravity_torque(dyn, np.zeros(robot.nq), 0.7)
+    assert dyn.with_payload(0.7) is pair  # one model per payload value, kept
+    assert dyn.with_payload(0.0) == (dyn.model, dyn.data)
+    wall = arm_dynamics(robot, WALL)
+    assert wall.model is not robot.model and np.allclose(robot.model.gravity.linear, [0, 0, -9.81])
+    # Payload models are bounded: the oldest value goes first.
+    for k in range(PAYLOAD_MODELS_KEPT + 3):
+        dyn.with_payload(1.0 + k)
+    assert len(dyn._payloads) == PAYLOAD_MODELS_KEPT and 0.7 not in dyn._payloads
+
+
+def test_each_thread_has_its_own_data_and_the_cache_dies_with_the_robot() -> None:
+    robot = build_robot(parse_sequence("H1-H4(pivot=90)-L4(port=30)"), geometry=False)
+    mine = dynamics_of(robot)
+    other: list[ArmDynamics] = []
+    thread = threading.Thread(target=lambda r: other.append(dynamics_of(r)), args=(robot,))
+    thread.start()
+    thread.join()
+    assert other[0] is not mine and other[0].data is not mine.data
+    key, ref = id(robot), weakref.ref(robot)
+    assert key in dynamics._CACHE
+    other.clear()
+    del robot, mine
+    gc.collect()
+    assert ref() is None and key not in dynamics._CACHE
+
+
+def test_margins_take_the_built_dynamics_and_agree_with_the_robot_form() -> None:
+    robot = build_robot(parse_sequence("H1-H4(pivot=90)-L4(port=30)"), geometry=False)
+    by_dyn, by_robot = torque_margins(arm_dynamics(robot), 0.3), torque_margins(robot, 0.3)
+    assert by_dyn == by_robot and by_dyn.max_payload_kg is not None
+    wall = torque_margins(robot, gravity_m_s2=WALL)
+    assert wall != torque_margins(robot)  # the gravity really changes the load
+
+
+@pytest.mark.parametrize("bad", [-1.0, math.nan, math.inf])
+def test_bad_payload_and_gravity_are_refused_with_the_value(bad: float) -> None:
+    dyn = arm_dynamics(build_robot(parse_sequence("H3-L4"), geometry=False))
+    with pytest.raises(ValueError, match=f"payload {bad!r} kg: expected a finite mass >= 0"):
+        gravity_torque(dyn, [0, 0], bad)
+    with pytest.raises(ValueError, match="expected 3 finite numbers"):
+        gravity_torque(dyn, [0, 0], gravity_m_s2=(0.0, bad))
+    with pytest.raises(ValueError, match=r"this ArmDynamics was built for \(0.0, 0.0, -9.81\)"):
+        gravity_torque(dyn, [0, 0], gravity_m_s2=WALL)  # silently ignoring it would be wrong
+    with pytest.raises(TypeError, match="expected an ArmDynamics or a Robot"):
+        gravity_torque("H3-L4", [0, 0])  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="q has 3 values: expected 2"):
+        gravity_torque(dyn, [0, 0, 0])
+    with pytest.raises(ValueError, match="v has 1 values: expected 2"):
+        rnea(dyn, [0, 0], [0], [0, 0])

@@ -222,3 +222,80 @@ def test_docs_carry_the_current_schemas() -> None:
     for name in schema_names():
         block = f"### `{name}.json`\n\n```json\n{schema_bytes(name).decode().rstrip()}\n```"
         assert block in doc, f"docs/keys-and-messages.md has a stale copy of {name}.json"
+
+
+# -- hostile numbers, depth and size (issues 11 and 14) -------------------------------------
+@pytest.mark.parametrize(
+    ("cls", "raw", "path"),
+    [
+        (
+            Trajectory,
+            GOOD[Trajectory] | {"points": [{"t": "@", "q": [0], "v": [0], "a": [0]}]},
+            "/points/0/t",
+        ),
+        (JointState, GOOD[JointState] | {"position": ["@"]}, "/position/0"),
+        (PlanRequest, GOOD[PlanRequest] | {"goal": {"joints": [0, "@"]}}, "/goal/joints/1"),
+        (
+            Scene,
+            {"obstacles": [GOOD[Scene]["obstacles"][0] | {"size": [1, "@", 1]}]},
+            "/obstacles/0/size/1",
+        ),
+        (ModelInfo, GOOD[ModelInfo] | {"future": {"deep": "@"}}, "/future/deep"),
+        (Unplug, {"position": "@"}, "/position"),
+    ],
+)
+@pytest.mark.parametrize(
+    "token", ["1e400", "-1e400", "1E+999", "1" + "0" * 400, "-" + "9" * 330 + ".5"]
+)
+def test_non_finite_numbers_are_rejected_naming_the_path(cls, raw, path, token) -> None:
+    text = json.dumps(raw).replace('"@"', token)
+    with pytest.raises(MessageError, match=f"at {path}: .* is not a finite number") as err:
+        cls.from_json(text)
+    assert len(str(err.value)) < 400
+
+
+def test_finite_extremes_and_lookalikes_pass() -> None:
+    state = JointState.from_json(
+        '{"stamp_ns": 1, "name": ["e123", "j"], "position": [1e308, -1e-300], "velocity": [], "effort": []}'
+    )
+    assert state.position == (1e308, -1e-300) and state.name[0] == "e123"
+
+
+@pytest.mark.parametrize("depth", [33, 100, 999, 10_000])
+def test_deep_nesting_is_a_message_error(depth: int) -> None:
+    body = {"goal": {"joints": [0.1]}, "options": {"x": "@"}}
+    text = json.dumps(body).replace('"@"', "[" * depth + "]" * depth)
+    with pytest.raises(MessageError, match="nest deeper than 32 levels"):
+        PlanRequest.from_json(text)
+    ok = json.dumps(body).replace('"@"', "[" * 20 + "]" * 20)  # 23 levels in all: fine
+    assert PlanRequest.from_json(ok).options is not None
+
+
+def test_brackets_inside_strings_do_not_count_as_depth() -> None:
+    text = json.dumps({"reason": "[" * 100 + '\\"{' * 50})
+    assert Stop.from_json(text).reason is not None
+
+
+@pytest.mark.parametrize(
+    "cls", [Plug, Unplug, Stop, JointState, Scene, Trajectory], ids=lambda c: c.__name__
+)
+def test_oversize_payloads_are_refused_before_decoding(cls) -> None:
+    data = b"x" * (cls.MAX_BYTES + 1)  # not JSON either: the size is checked first
+    with pytest.raises(
+        MessageError, match=f"payload of {cls.MAX_BYTES + 1} bytes is over the limit"
+    ):
+        cls.from_json(data)
+
+
+def test_a_huge_bad_value_gives_a_short_error() -> None:
+    with pytest.raises(MessageError) as err:
+        Status.from_json(json.dumps({"state": "s" * 50_000, "reason": "", "model_id": ""}))
+    assert len(str(err.value)) < 600 and "characters in all" in str(err.value)
+
+
+def test_a_10000_obstacle_scene_with_a_duplicate_is_refused_by_name() -> None:
+    box = GOOD[Scene]["obstacles"][0]
+    obstacles = [box | {"name": f"o{i}"} for i in range(10_000)] + [box | {"name": "o42"}]
+    with pytest.raises(MessageError, match=r"\['o42'\] are not unique"):
+        Scene.from_json(json.dumps({"obstacles": obstacles}))
+    assert len(Scene.from_json(json.dumps({"obstacles": obstacles[:-1]})).obstacles) == 10_000

@@ -2,19 +2,29 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
+
 import numpy as np
 import pinocchio as pin
 import pytest
 
 from common.fabric.exceptions import MessageError, PlanningError
-from common.fabric.messages import Obstacle, PlanRequest, Pose, Scene
+from common.fabric.messages import Obstacle, PlanRequest, Pose, Scene, Trajectory
 from common.model.scene import farm_cell_scene, load_scene, scene_targets
 from services.planner.collision import CollisionChecker
-from services.planner.ik import PoseGoal, solve_ik
+from services.planner.ik import PoseGoal, solve_goal
 from services.planner.model import model_from_sequence
 from services.planner.motion import PlanOptions, options_from_request, plan_motion
+from services.planner.reply import encode_trajectory
 from services.planner.timing import payload_model
-from tests.planner_check import dense_configurations, first_collision, reference_geometry
+from tests.planner_check import (
+    dense_configurations,
+    first_collision,
+    pair_distances,
+    reference_geometry,
+)
 
 DEFAULT_ARM = "H1-L3(pivot=90,port=45)-L1"
 SIX_DOF = "H1-H4-H4-L1-L4-L2"
@@ -45,7 +55,7 @@ def plants(arm3, farm, farm3) -> dict[str, np.ndarray]:
     """IK solutions of the farm cell's plant positions, from the home pose."""
     out = {}
     for name, position in scene_targets(farm).items():
-        out[name] = solve_ik(arm3, PoseGoal(position), np.zeros(3), checker=farm3)
+        out[name] = solve_goal(arm3, PoseGoal(position), np.zeros(3), checker=farm3)
     return out
 
 
@@ -85,11 +95,16 @@ def test_scene_file_errors_name_the_problem(tmp_path):
 
 
 def test_lower_bounds_never_exceed_exact_distances(arm6, farm):
-    checker = CollisionChecker(arm6, farm)
+    # The farm's boxes and cylinders, and a ball: every obstacle kind of the compiled bounds.
+    ball = Obstacle(name="ball", shape="sphere", pose=Pose(position=(0.2, -0.1, 0.3)), radius=0.06)
+    checker = CollisionChecker(arm6, Scene(obstacles=(*farm.obstacles, ball)))
     rng = np.random.default_rng(3)
-    for _ in range(40):
-        q = rng.uniform(arm6.limits.lower_rad, arm6.limits.upper_rad)
+    qs = rng.uniform(arm6.limits.lower_rad, arm6.limits.upper_rad, (60, 6))
+    batch = checker._bounds(qs)
+    for q, batched in zip(qs, batch, strict=True):
         bounds = checker._lower_bounds(q)
+        assert np.array_equal(bounds, batched)
+        pin.forwardKinematics(checker.model, checker.data, q)
         pin.updateGeometryPlacements(checker.model, checker.data, checker.geom, checker.gdata)
         exact = np.array([checker._exact_margin(k) for k in range(bounds.size)])
         free = exact > 0  # coal's penetration depth is not a distance: compare free pairs
@@ -230,12 +245,12 @@ def test_ik_full_pose_on_six_dof(arm6):
     rng = np.random.default_rng(2)
     q_true = rng.uniform(-1.5, 1.5, 6)
     oMt = _tool(arm6, q_true)
-    q = solve_ik(arm6, PoseGoal(oMt.translation.copy(), oMt.rotation.copy()), np.zeros(6))
+    q = solve_goal(arm6, PoseGoal(oMt.translation.copy(), oMt.rotation.copy()), np.zeros(6))
     reached = _tool(arm6, q)
     assert np.linalg.norm(reached.translation - oMt.translation) < 2e-4
     assert np.linalg.norm(pin.log3(reached.rotation.T @ oMt.rotation)) < 2e-3
     assert np.all(q >= arm6.limits.lower_rad) and np.all(q <= arm6.limits.upper_rad)
-    assert solve_ik(arm6, PoseGoal(oMt.translation.copy()), np.zeros(6), seed=4).shape == (6,)
+    assert solve_goal(arm6, PoseGoal(oMt.translation.copy()), np.zeros(6), seed=4).shape == (6,)
 
 
 def _kind(fn, *args, **kwargs) -> tuple[str, str]:
@@ -251,10 +266,10 @@ def test_error_kinds(arm3, arm6, farm3, plants):
     hit = next(
         q
         for q in (rng.uniform(-2.9, 2.9, 3) for _ in range(1000))
-        if any("scene/" in c for c in farm3.contacts(q))
+        if any(d <= 0.0 and "scene/" in farm3.pair_name(k) for k, d in farm3.near(q))
     )
     kind, message = _kind(_plan, arm3, farm3, hit, plants["plant_2"])
-    assert kind == "start_in_collision" and "scene/" in message and "mm apart" in message
+    assert kind == "start_in_collision" and "scene/" in message and "in contact" in message
     kind, message = _kind(_plan, arm3, farm3, np.zeros(3), hit)
     assert kind == "goal_in_collision" and "scene/" in message
     assert _kind(_plan, arm3, farm3, np.zeros(3), np.zeros(2))[0] == "bad_request"
@@ -269,3 +284,119 @@ def test_error_kinds(arm3, arm6, farm3, plants):
     for options in ({"planner": "Dijkstra"}, {"padding": -1}, {"speed": 2}, {"seed": "x"}):
         request = PlanRequest.from_dict({"goal": {"joints": [0, 0, 0]}, "options": options})
         assert _kind(options_from_request, request)[0] == "bad_request"
+
+
+def _padding_starts(pm, checker, count, seed):
+    """Configurations inside the padding of some pair (by at least 0.5 mm), in contact with
+    nothing: the kind of start an arm can power up at."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        q = rng.uniform(pm.limits.lower_rad, pm.limits.upper_rad)
+        if -0.004 < checker.clearance(q) <= 0.0:
+            near = checker.near(q)
+            if near and near[0][1] > 5e-4:
+                out.append(q)
+    return out
+
+
+def test_a_start_inside_the_padding_plans_out_without_closing_the_near_pairs(arm3, farm, farm3):
+    model, geom = reference_geometry(arm3.urdf, arm3.srdf, farm)
+    starts = _padding_starts(arm3, farm3, 4, seed=31)
+    goals = [b for _, b in _queries(arm3, farm3, 8, seed=32)]
+    for start, goal in zip(starts, goals, strict=False):
+        plan = _plan(arm3, farm3, start, goal, seed=2)
+        assert np.allclose(plan.points[0].q, start) and np.allclose(plan.points[-1].q, goal)
+        escape = plan.stats["escape"]
+        assert farm3.is_valid(np.array(escape["to"])) and escape["near"]
+        _held_to_start_distances(arm3, farm, plan)
+        names = [n["pair"] for n in escape["near"]]
+        dist = pair_distances(model, geom, dense_configurations(model, plan), names)
+        padding = np.array([0.01 if "scene/" in n else 0.005 for n in names])
+        assert np.all(dist.max(axis=0) >= padding)  # every near pair clears its padding
+
+
+def test_a_start_in_contact_is_refused_with_the_parts_and_the_rest_pose(arm3, farm3, plants):
+    rng = np.random.default_rng(0)
+    hit = next(
+        q
+        for q in (rng.uniform(-2.9, 2.9, 3) for _ in range(5000))
+        if any(d <= 0.0 for _, d in farm3.near(q))
+    )
+    kind, message = _kind(_plan, arm3, farm3, hit, plants["plant_2"])
+    assert kind == "start_in_collision" and "in contact" in message and " - " in message
+    assert "by hand" in message
+    rest = dataclasses.replace(arm3, rest_pose_rad=(0.1, -0.2, 0.3))
+    kind, message = _kind(_plan, rest, farm3, hit, plants["plant_2"])
+    assert kind == "start_in_collision" and "rest pose [5.7, -11.5, 17.2] deg" in message
+
+
+def test_the_fast_reply_encoding_accepts_and_refuses_what_the_schema_does(farm_plans):
+    for plan in farm_plans[:4]:
+        data, encoding = encode_trajectory(plan)
+        assert encoding == "application/json"
+        assert json.loads(data) == json.loads(plan.to_json())
+        assert Trajectory.from_json(data) == Trajectory.from_json(plan.to_json())
+    plan = farm_plans[0]
+    middle = len(plan.points) // 2
+    bad_points = {
+        "nan": dataclasses.replace(plan.points[middle], q=(math.nan,) * 3),
+        "short": dataclasses.replace(plan.points[middle], v=(0.0, 0.0)),
+        "late": dataclasses.replace(plan.points[middle], t=-1.0),
+        "bool": dataclasses.replace(plan.points[middle], a=(True, 0.0, 0.0)),
+    }
+    bad_plans = [
+        dataclasses.replace(plan, points=(*plan.points[:middle], p, *plan.points[middle + 1 :]))
+        for p in bad_points.values()
+    ]
+    bad_plans.append(dataclasses.replace(plan, stats={**plan.stats, "x": [1.0, math.inf]}))
+    for bad in bad_plans:
+        with pytest.raises(MessageError):
+            bad.to_json()  # the full validation refuses it ...
+        with pytest.raises(MessageError):
+            encode_trajectory(bad)  # ... and so does the fast one
+
+
+def _held_to_start_distances(pm, scene, plan) -> None:
+    """Never in contact, and each near pair never closer than at the start (within the
+    certified 0.7 mm) until it clears its padding."""
+    model, geom = reference_geometry(pm.urdf, pm.srdf, scene)
+    dense = dense_configurations(model, plan)
+    assert first_collision(model, geom, dense) is None
+    names = [n["pair"] for n in plan.stats["escape"]["near"]]
+    start_d = np.array([n["distance_m"] for n in plan.stats["escape"]["near"]])
+    dist = pair_distances(model, geom, dense, names)
+    padding = np.array([0.01 if "scene/" in n else 0.005 for n in names])
+    for k in range(len(names)):
+        cleared = np.flatnonzero(dist[:, k] >= padding[k])
+        until = cleared[0] if cleared.size else len(dense)
+        assert np.all(dist[:until, k] >= start_d[k] - 8e-4), names[k]
+
+
+def test_issue_12_arm_powered_up_inside_its_padding_moves_to_a_clear_goal():
+    # Close to the paper's Fig. 4c: at q = 0 a casing and a link are 3.3 mm apart, inside the
+    # 5 mm padding. (Goals 0.3 rad away on every joint are themselves inside the padding or
+    # in contact for this geometry; a clear goal nearby is planned to.)
+    pm = model_from_sequence("H1-H4(pivot=90)-L4(port=30)")
+    checker = CollisionChecker(pm)
+    rng = np.random.default_rng(12)
+    goal = next(g for g in (rng.uniform(-0.8, 0.8, 3) for _ in range(2000)) if checker.is_valid(g))
+    plan = _plan(pm, checker, np.zeros(3), goal)
+    assert np.allclose(plan.points[-1].q, goal)
+    if not checker.is_valid(np.zeros(3)):
+        assert plan.stats["escape"]["to"] is not None
+        _held_to_start_distances(pm, None, plan)
+
+
+def test_where_no_escape_clears_the_padding_the_near_pairs_are_held_throughout(
+    arm3, farm, farm3, monkeypatch
+):
+    import services.planner.escape as escape
+
+    monkeypatch.setattr(escape, "RADII_RAD", (1e-5,))  # no candidate can clear the padding
+    start = _padding_starts(arm3, farm3, 1, seed=41)[0]
+    held = farm3.relaxed({k: d - escape.NEAR_SLACK_M for k, d in farm3.near(start)}, 1e-3)
+    goal = next(b for _, b in _queries(arm3, farm3, 20, seed=42) if held.motion_valid(start, b))
+    plan = _plan(arm3, farm3, start, goal)
+    assert plan.stats["escape"]["to"] is None and plan.stats["escape"]["near"]
+    _held_to_start_distances(arm3, farm, plan)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.fabric import keys
-from common.fabric.messages import JointState, ModelInfo, PlanRequest, Scene, Trajectory
+from common.fabric.messages import JointState, ModelInfo, PlanRequest, Scene, Status, Trajectory
 from common.fabric.service import ReplyError, Service, put, request
 from common.model.kinematics import build_model
 from common.model.limits import arm_limits, limits_to_yaml
@@ -117,16 +117,20 @@ def test_plan_end_to_end_over_zenoh(system):
     wait_for(lambda: planner.joint_state is not None, what="the joint state")
     assert np.allclose(_plan(client, {"goal": goal["goal"]}).points[0].q, [0.1, 0, 0])
 
-    # execute: true puts the same trajectory on bus/trajectory.
+    # execute: true puts the same trajectory on bus/trajectory, and the reply carries what the
+    # bus said (here the test answers as the bus: accepted).
     received: list[Trajectory] = []
-    sub = client.declare_subscriber(
-        keys.bus_trajectory(ROBOT),
-        lambda s: received.append(Trajectory.from_json(s.payload.to_bytes())),
-    )
+
+    def on_trajectory(sample) -> None:  # a zenoh.Sample
+        received.append(Trajectory.from_json(sample.payload.to_bytes()))
+        put(client, keys.bus_status(ROBOT), Status("executing", "trajectory", first))
+
+    sub = client.declare_subscriber(keys.bus_trajectory(ROBOT), on_trajectory)
     executed = _plan(client, {**goal, "execute": True})
     wait_for(lambda: bool(received), what="the trajectory on bus/trajectory")
     assert received[0].points == executed.points and received[0].model_id == first
     assert executed.stats["executed"] is True
+    assert executed.stats["bus"]["accepted"] is True
     sub.undeclare()
 
     # The scene: put, served back, and planned around.

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
+import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -16,9 +18,10 @@ from mcap.reader import SeekingReader, make_reader
 
 from common.fabric import keys
 from common.fabric.messages import JointState, LivelinessChange, Sequence
+from services.recorder.files import is_complete, run_files
 from services.recorder.record import Recorder, RecorderOptions
 from services.recorder.recover import recover
-from services.recorder.replay import replay
+from services.recorder.replay import iter_recording, replay
 
 URDF = "<robot name='r'><link name='base_link'/></robot>"
 SEQUENCE = Sequence(sequence="H1-L1", model_id="m-1", modules=())
@@ -114,7 +117,7 @@ def test_record_replay_round_trip_message_for_message(zenoh_session, tmp_path: P
         probe = replayer.declare_publisher(keys.bus_status())
         wait_matching(probe)
         probe.undeclare()
-        stats = replay(replayer, first, rate=0)
+        stats = replay(replayer, first, rate=0, as_robot=None, commands=True)
         assert stats.messages == expected
         return expected
 
@@ -144,7 +147,7 @@ def test_replay_keeps_timing_and_filters_topics(zenoh_session, tmp_path: Path) -
     replayer = zenoh_session()
     probe = replayer.declare_publisher(keys.bus_status())
     wait_matching(probe)
-    stats = replay(replayer, path, rate=2.0, topics=["moirs/arm/bus/*"])
+    stats = replay(replayer, path, rate=2.0, topics=["moirs/arm/bus/*"], as_robot=None)
     wait_for(lambda: len(got) >= 5, what="5 replayed status messages")
     sub.undeclare()
     assert stats.messages == 5
@@ -216,3 +219,107 @@ def test_sigkill_loses_at_most_one_second_and_recovers(
     print(f"sent {len(sent_at)}, survived {len(survived)}, loss window {first_lost_s:.3f} s")
     assert survived == set(range(len(survived))), "what survived is a gap-free prefix"
     assert first_lost_s <= 1.0, f"lost messages sent {first_lost_s:.3f} s before the kill"
+
+
+# -- issue 14: a recording is never overwritten ---------------------------------------------
+
+#: docs/architecture.md: a SIGKILL loses at most the flush interval (0.5 s) plus what sat in
+#: the FIFO; the bound we promise and test is 1 s
+FLUSH_WINDOW_S = 1.0
+
+
+def test_an_existing_file_is_never_overwritten(zenoh_session, tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    path.write_bytes(b"precious")
+    outputs = []
+    for _ in range(3):
+        recorder = Recorder(zenoh_session(), RecorderOptions(output=str(path)))
+        with recorder:
+            outputs.append(recorder.output)
+    assert outputs == [tmp_path / "run.1.mcap", tmp_path / "run.2.mcap", tmp_path / "run.3.mcap"]
+    assert path.read_bytes() == b"precious"
+    assert run_files(path) == [path, *outputs]
+    assert all(is_complete(p) for p in outputs) and not is_complete(path)
+
+
+def _recorder_pids(up_pid: int) -> list[int]:
+    """Children of ``moirs up`` running ``moirs record`` (Linux /proc)."""
+    pids = []
+    for child in Path(f"/proc/{up_pid}/task/{up_pid}/children").read_text().split():
+        cmdline = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
+        if b"record" in cmdline:
+            pids.append(int(child))
+    return pids
+
+
+@pytest.mark.slow
+def test_sigkill_of_the_recorder_under_moirs_up_three_times(tmp_path: Path) -> None:
+    from moirs.harness import UpProcess
+
+    record = tmp_path / "run.mcap"
+    up = UpProcess(tmp_path, only=("sim",), record=record, capture=True)
+    token_events: list[tuple[float, bool]] = []
+    sent: list[float] = []  # sent[i]: when counter i went out
+    stop = threading.Event()
+    try:
+        up.session.liveliness().declare_subscriber(
+            keys.alive("arm", "recorder"),
+            lambda s: token_events.append((time.monotonic(), s.kind == zenoh.SampleKind.PUT)),
+            history=True,
+        )
+
+        def publish() -> None:
+            pub = up.session.declare_publisher(
+                "moirs/arm/test/counter", congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            while not stop.is_set():
+                sent.append(time.monotonic())
+                pub.put(str(len(sent) - 1).encode())
+                time.sleep(0.002)
+
+        publisher = threading.Thread(target=publish, daemon=True)
+        publisher.start()
+        lives: list[tuple[float, float]] = []  # (token up, kill) per killed recorder
+        for kill in range(3):
+            ups = 2 * kill + 1
+            wait_for(lambda: len(token_events) == ups, 30, f"recorder {kill + 1} up")  # noqa: B023
+            time.sleep(2.0)
+            (pid,) = _recorder_pids(up.process.pid)
+            kill_s = time.monotonic()
+            os.kill(pid, signal.SIGKILL)
+            lives.append((token_events[-1][0], kill_s))
+            wait_for(lambda: len(token_events) == ups + 1, 10, f"recorder {kill + 1} gone")  # noqa: B023
+        wait_for(lambda: len(token_events) == 7, 30, "the fourth recorder up")
+        time.sleep(1.0)
+        stop.set()
+        publisher.join(5)
+    finally:
+        stop.set()
+        status, output = up.stop()
+    assert status == 0, output
+
+    files = run_files(record)
+    assert files == [record] + [tmp_path / f"run.{i}.mcap" for i in (1, 2, 3)], output
+    for path in files:
+        assert str(path) in output, f"moirs up did not print {path}:\n{output}"
+    assert [is_complete(p) for p in files] == [False, False, False, True]
+    # what docker-compose shows: each restarted recorder logs the parts before it
+    record_log = (tmp_path / "record.log").read_text()
+    assert f"earlier part of this recording: {files[2]} (cut off" in record_log
+    survived: set[int] = set()
+    for index, path in enumerate(files):
+        if index < 3:
+            stats = recover(path, tmp_path / f"recovered-{index}.mcap")
+            assert stats.truncated is not None and stats.messages > 0, path
+        counters = {
+            int(m.data) for c, m in iter_recording(path) if c.topic == "moirs/arm/test/counter"
+        }
+        assert counters, f"{path} reads back empty"
+        survived |= counters
+
+    for up_s, kill_s in lives:
+        # everything sent while this recorder ran, but for the flush window before the kill
+        expected = [i for i, t in enumerate(sent) if up_s + 0.3 <= t <= kill_s - FLUSH_WINDOW_S]
+        assert len(expected) > 50, "the test sent too little to judge"
+        lost = [i for i in expected if i not in survived]
+        assert not lost, f"{len(lost)} messages lost more than {FLUSH_WINDOW_S} s before a kill"

@@ -82,7 +82,7 @@ def test_replayed_sequences_rebuild_the_recorded_models(zenoh_session, modelgen)
     # Original timing, slowed down: modelgen builds only the newest of sequences that arrive
     # while it is busy, so on a loaded CI machine the 0.3 s gaps of the recording could let
     # one be superseded. At half speed each model is built before the next sequence.
-    stats = replay(session, FIXTURE, rate=0.5, topics=[keys.discovery_sequence()])
+    stats = replay(session, FIXTURE, rate=0.5, topics=[keys.discovery_sequence()], as_robot=None)
     assert stats.messages == 3
     deadline = time.monotonic() + 20
     while time.monotonic() < deadline and len(infos) < 3:

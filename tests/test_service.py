@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,14 @@ from mcap.reader import SeekingReader
 
 from common.fabric import keys
 from common.fabric.exceptions import MessageError
-from common.fabric.messages import ErrorReply, ModelInfo, PlanRequest, Status, Trajectory
+from common.fabric.messages import (
+    ErrorReply,
+    ModelInfo,
+    PlanRequest,
+    Status,
+    Trajectory,
+    Unplug,
+)
 from common.fabric.service import ReplyError, Service, put, request
 
 INFO = ModelInfo(model_id="m1", dof=1, joint_names=("j1",))
@@ -179,3 +187,49 @@ def test_cli_errors_are_one_line_with_status_2(subprocess_env, tmp_path: Path) -
 
 def test_error_reply_shape() -> None:
     assert ErrorReply("timeout", "t").to_dict() == {"error": {"kind": "timeout", "message": "t"}}
+
+
+def test_rejection_logs_are_rate_limited_per_key_with_a_count(caplog) -> None:
+    import logging
+
+    from common.fabric.rejections import RejectionLog
+
+    log = RejectionLog(logging.getLogger("moirs.test.rejections"), interval_s=0.2)
+    with caplog.at_level(logging.WARNING, logger="moirs.test.rejections"):
+        written = [log.report("key/a", logging.WARNING, f"bad {i}") for i in range(1000)]
+        assert written.count(True) == 1  # the first line, at once
+        assert log.report("key/b", logging.WARNING, "x" * 100_000)  # another key: its own line
+        time.sleep(0.25)
+        assert log.report("key/a", logging.WARNING, "bad again")
+        log.report("key/a", logging.WARNING, "bad once more")
+        log.flush()
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines[0] == "bad 0"
+    assert len(lines[1]) < 400 and "100000 characters in all" in lines[1]
+    assert lines[2].startswith("bad again (and 999 more rejected on this key in the last 0.")
+    assert lines[3] == "key/a: 1 more rejected since the last line"
+    assert len(lines) == 4
+
+
+def test_a_service_counts_every_rejection_and_logs_a_few(zenoh_session, caplog) -> None:
+    import logging
+
+    session, client = zenoh_session(), zenoh_session()
+    got: list[Unplug] = []
+    with Service(session, "ratetest", "sim", handle_signals=False) as svc:
+        svc.subscribe(keys.sim_unplug("ratetest"), lambda m, _s: got.append(m), Unplug)
+        time.sleep(0.2)
+        with caplog.at_level(logging.WARNING, logger="moirs.sim"):
+            for i in range(500):
+                client.put(
+                    keys.sim_unplug("ratetest"),
+                    b"x" * 2000 if i % 2 else b"nope",
+                    congestion_control=zenoh.CongestionControl.BLOCK,
+                )
+            client.put(keys.sim_unplug("ratetest"), b'{"position": 2}')
+            wait_for(lambda: bool(got), what="the good one after 500 bad ones")
+    assert svc.rejected == 500
+    assert got[0].position == 2 and svc.failed == 0
+    lines = [r.getMessage() for r in caplog.records if r.name == "moirs.sim"]
+    assert 1 <= len(lines) <= 10, lines
+    assert all(len(line) < 500 for line in lines)

@@ -107,3 +107,94 @@ def test_bad_sample_count_is_rejected() -> None:
     robot = build_robot(parse_sequence("H3-L4"))
     with pytest.raises(ValueError, match="samples=0"):
         collision_matrix(robot, samples=0)
+
+
+def _construction_pairs(urdf: str) -> set[frozenset[str]]:
+    """Link pairs that meet on the hardware: joined by a URDF joint (a twist unit on the
+    output before it, a link in its port, the casings on either side of the bearing), or
+    hung on one parent (the stator and the output casing on the input casing)."""
+    parent = {
+        j.find("child").get("link"): j.find("parent").get("link")
+        for j in ET.fromstring(urdf).findall("joint")
+    }
+    pairs = {frozenset((c, p)) for c, p in parent.items()}
+    pairs |= {
+        frozenset((a, b))
+        for a, pa in parent.items()
+        for b, pb in parent.items()
+        if a != b and pa == pb
+    }
+    return {p for p in pairs if not p & {"base_link", "tool"}}
+
+
+def test_parts_that_meet_by_construction_never_overlap_unless_the_srdf_says_why() -> None:
+    """Issue 12 item 4, over seeded random valid arms (2-6 units, on-grid twists).
+
+    Every pair that meets on the hardware either keeps its primitives apart (they may touch)
+    in every pose sampled, or is disabled in the SRDF as ``Adjacent`` (mounted on each
+    other). No pair the planner checks touches in every sample, as a construction contact
+    left enabled would."""
+    from common.model.assembly import random_sequence
+
+    rng = np.random.default_rng(20261217)
+    overlapping_roles: set[tuple[str, str]] = set()
+    for _ in range(30):
+        robot = build_robot(random_sequence(rng, (2, 6)))
+        matrix = collision_matrix(robot)
+        reason = {frozenset((p.link1, p.link2)): p.reason for p in matrix.disabled}
+        construction = _construction_pairs(robot.urdf)
+        geometry = pin.GeometryModel(robot.collision_model)
+        objects, frames = geometry.geometryObjects, robot.model.frames
+        link = [frames[o.parentFrame].name for o in objects]
+        checked = {frozenset(p) for p in matrix.enabled}
+        watched = []
+        for a in range(len(objects)):
+            for b in range(a + 1, len(objects)):
+                pair = frozenset((link[a], link[b]))
+                if pair in construction or (
+                    pair in checked and objects[a].parentJoint != objects[b].parentJoint
+                ):
+                    geometry.addCollisionPair(pin.CollisionPair(a, b))
+                    watched.append(pair)
+        data = pin.GeometryData(geometry)
+        q = sample_configurations(robot.model, 100, seed=7)
+        q[0] = 0.0
+        d = np.empty((len(q), len(watched)))
+        for s, qs in enumerate(q):
+            pin.computeDistances(robot.model, robot.data, geometry, data, qs)
+            d[s] = [r.min_distance for r in data.distanceResults]
+        for k, pair in enumerate(watched):
+            if pair in construction and d[:, k].min() < -1e-6:
+                assert reason.get(pair) == "Adjacent", (robot.sequence, sorted(pair), d[:, k].min())
+                overlapping_roles.add(tuple(sorted(n.split("_", 1)[1] for n in pair)))
+            if pair in checked:
+                assert pair not in construction, sorted(pair)
+                assert d[:, k].max() > 1e-4, (robot.sequence, sorted(pair))
+    # What overlaps is the next twist unit's base plate in the end of the link it is bolted
+    # to: one rigid body, so no motion changes it, and the SRDF says so.
+    assert overlapping_roles == {("link", "twist")}
+
+
+# Fingerprints of the collision matrix (disabled pairs with reasons, enabled pairs) as the
+# per-pair implementation of commit 3cb8028 computed it. The batched filters that replaced it
+# (issue 13) must give the same matrix, pair for pair.
+MATRIX_BEFORE_BATCHING = {
+    "H1-H4(pivot=90)-H4(port=90)-L1-L4(port=90)-L2": "8c11d97a79a50a81",
+    "H3(port=90)-H3(port=90)-L3": "be50314de0f71337",
+    "H3(pivot=75,port=240)-H1(pivot=15)-L1(pivot=-45)-L2(pivot=30)-L4(pivot=15,port=90)": "e08646dda0bf713c",
+    "H4(pivot=-15,port=90)-H4(pivot=75,port=150)-L3(pivot=-15,port=90)": "9fda887711bcf4d4",
+    "H3(pivot=-30,port=270)-H4(pivot=-45,port=120)-H2(pivot=60)-L1(pivot=-15)-L2(pivot=15)-L2(pivot=30)": "d825743f61476918",
+    "H1(pivot=45)-L3(pivot=30,port=180)": "9e56a4d6edfda531",
+    "H2(pivot=90)-H3(pivot=90,port=120)-L2(pivot=-30)-L1(pivot=60)": "425f42ea9bc31c0c",
+    "H3(pivot=-45,port=150)-H3(port=240)-L2(pivot=-30)-L2(pivot=90)-L2(pivot=-15)": "737ca337b12c10bc",
+}
+
+
+@pytest.mark.parametrize("text", list(MATRIX_BEFORE_BATCHING))
+def test_batched_filters_keep_the_matrix_identical(text: str) -> None:
+    import hashlib
+
+    m = collision_matrix(build_robot(parse_sequence(text)))
+    fingerprint = "\n".join(f"{p.link1} {p.link2} {p.reason}" for p in m.disabled)
+    fingerprint += "|" + " ".join(f"{a}-{b}" for a, b in m.enabled)
+    assert hashlib.sha256(fingerprint.encode()).hexdigest()[:16] == MATRIX_BEFORE_BATCHING[text]

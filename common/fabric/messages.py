@@ -8,11 +8,16 @@ Fields a receiver does not know are kept in ``extra`` and sent on unchanged, so 
 service passes newer fields through.
 
 Lists arrive as tuples, so that a message stays immutable.
+
+Each message type has a size limit, ``MAX_BYTES``: a larger payload is refused before it is
+decoded (:meth:`Message.check_size`), so that a flood of huge payloads costs a length test
+each. The limits are documented in docs/keys-and-messages.md.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Self
@@ -72,6 +77,18 @@ def _plain(value: Any) -> Any:
     return value
 
 
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    """A record class's own fields, in order, without ``extra``: looked up once per class
+    (``dataclasses.fields`` on each of 10,000 obstacles took most of a scene's decoding)."""
+    names = _FIELDS.get(cls)
+    if names is None:
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls) if f.name != "extra")
+    return names
+
+
 def _frozen(value: Any) -> Any:
     return tuple(_frozen(v) for v in value) if isinstance(value, list) else value
 
@@ -89,20 +106,18 @@ class Record:
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = dict(self.extra)
-        for f in dataclasses.fields(self):
-            if f.name == "extra":
-                continue
-            value = getattr(self, f.name)
+        for name in _field_names(type(self)):
+            value = getattr(self, name)
             if value is not None:
-                out[f.name] = _plain(value)
+                out[name] = _plain(value)
         return out
 
     @classmethod
     def _from_valid(cls, obj: Mapping[str, Any]) -> Self:
         """Build from an already validated object."""
-        names = {f.name for f in dataclasses.fields(cls)} - {"extra"}
+        names = _field_names(cls)
         kwargs: dict[str, Any] = {}
-        for name in names & obj.keys():
+        for name in (n for n in names if n in obj):
             value = obj[name]
             nested = cls.NESTED.get(name)
             if nested is not None:
@@ -113,7 +128,7 @@ class Record:
             else:
                 value = _frozen(value)
             kwargs[name] = value
-        extra = {k: v for k, v in obj.items() if k not in names}
+        extra = {k: v for k, v in obj.items() if k not in kwargs}
         return cls(**kwargs, extra=extra)
 
 
@@ -122,6 +137,17 @@ class Message(Record):
     """A top-level message with a JSON Schema (``SCHEMA`` names the file)."""
 
     SCHEMA: ClassVar[str] = ""
+    #: payloads larger than this many bytes are refused before decoding
+    MAX_BYTES: ClassVar[int] = 64 * 1024
+
+    @classmethod
+    def check_size(cls, size: int) -> None:
+        """Raise :class:`MessageError` if a payload of ``size`` bytes is over ``MAX_BYTES``."""
+        if size > cls.MAX_BYTES:
+            raise MessageError(
+                f"{cls.title()}: payload of {size} bytes is over the limit of "
+                f"{cls.MAX_BYTES} bytes; dropped undecoded"
+            )
 
     @classmethod
     def title(cls) -> str:
@@ -137,9 +163,10 @@ class Message(Record):
     def to_json(self) -> bytes:
         """UTF-8 JSON; validated, so that a service never sends what it would reject."""
         obj = self.to_dict()
+        data = encode_json(obj, self.title())  # first: NaN and inf are "not JSON", said so
         validate(self.SCHEMA, obj)
         self.check()
-        return encode_json(obj, self.title())
+        return data
 
     @classmethod
     def from_dict(cls, obj: Any) -> Self:
@@ -150,6 +177,7 @@ class Message(Record):
 
     @classmethod
     def from_json(cls, payload: bytes | bytearray | memoryview | str) -> Self:
+        cls.check_size(len(payload))
         return cls.from_dict(decode_json(payload, cls.title()))
 
 
@@ -175,6 +203,7 @@ class Module(Record):
 @dataclass(frozen=True)
 class Sequence(Message):
     SCHEMA: ClassVar[str] = "sequence"
+    MAX_BYTES: ClassVar[int] = 256 * 1024
     NESTED: ClassVar[Mapping[str, type[Record]]] = {"modules": Module}
     sequence: str
     model_id: str
@@ -193,6 +222,7 @@ class ModelInfo(Message):
     """``limits`` and ``static_torque_margins`` per joint, ``masses`` in kg per body."""
 
     SCHEMA: ClassVar[str] = "model_info"
+    MAX_BYTES: ClassVar[int] = 1024 * 1024
     model_id: str
     dof: int
     joint_names: tuple[str, ...]
@@ -229,13 +259,14 @@ class Obstacle(Record):
 @dataclass(frozen=True)
 class Scene(Message):
     SCHEMA: ClassVar[str] = "scene"
+    MAX_BYTES: ClassVar[int] = 4 * 1024 * 1024  # 10,000 obstacles take about 1.5 MB
     NESTED: ClassVar[Mapping[str, type[Record]]] = {"obstacles": Obstacle}
     obstacles: tuple[Obstacle, ...] = ()
     frame: str | None = None
 
     def check(self) -> None:
-        names = [o.name for o in self.obstacles]
-        twice = sorted({n for n in names if names.count(n) > 1})
+        # A Counter, not list.count: 10,000 obstacles took 10.8 s with the quadratic test.
+        twice = sorted(n for n, k in Counter(o.name for o in self.obstacles).items() if k > 1)
         if twice:
             raise MessageError(f"{self.title()}: obstacle names {twice} are not unique")
 
@@ -273,6 +304,9 @@ class TrajectoryPoint(Record):
 @dataclass(frozen=True)
 class Trajectory(Message):
     SCHEMA: ClassVar[str] = "trajectory"
+    # 45,000 six-joint points take about 7.6 MB; the bus's own caps on points and duration
+    # then refuse or accept it, with a status that says why.
+    MAX_BYTES: ClassVar[int] = 16 * 1024 * 1024
     NESTED: ClassVar[Mapping[str, type[Record]]] = {"points": TrajectoryPoint}
     model_id: str
     joint_names: tuple[str, ...]
@@ -344,18 +378,21 @@ class Status(Message):
 @dataclass(frozen=True)
 class Plug(Message):
     SCHEMA: ClassVar[str] = "plug"
+    MAX_BYTES: ClassVar[int] = 1024
     unit: str
 
 
 @dataclass(frozen=True)
 class Unplug(Message):
     SCHEMA: ClassVar[str] = "unplug"
+    MAX_BYTES: ClassVar[int] = 1024
     position: int
 
 
 @dataclass(frozen=True)
 class Stop(Message):
     SCHEMA: ClassVar[str] = "stop"
+    MAX_BYTES: ClassVar[int] = 4096
     reason: str | None = None
 
 
@@ -364,6 +401,7 @@ class LivelinessChange(Message):
     """What the recorder logs, on the token's own key, when a liveliness token comes or goes."""
 
     SCHEMA: ClassVar[str] = "liveliness"
+    MAX_BYTES: ClassVar[int] = 4096
     key: str
     alive: bool
 

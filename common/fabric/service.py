@@ -16,13 +16,14 @@ and a three-line ``cli.py``::
 :class:`Service` declares the liveliness token ``moirs/{robot}/alive/{name}``, turns SIGINT
 and SIGTERM into a clean stop, and wraps every callback so that an exception or a bad payload
 is logged as a rejection (or answered with an :class:`~common.fabric.messages.ErrorReply`) and the
-service goes on. :class:`LatestValues` is the "put on change, queryable for the latest" idiom
-of discovery, modelgen and the scene.
+service goes on. A flood costs little: a payload over its message type's ``MAX_BYTES`` is dropped
+before it is decoded, and rejections are logged at most once per key per second, with the count
+of those the line stands for (:class:`RejectionLog`). :class:`LatestValues` is the "put on change,
+queryable for the latest" idiom of discovery, modelgen and the scene.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import logging
 import signal
@@ -37,14 +38,19 @@ import zenoh
 from common.fabric import keys
 from common.fabric.exceptions import MessageError, MoirsError
 from common.fabric.messages import JSON_ENCODING, ErrorReply, Message
-from common.fabric.zenoh_conf import add_zenoh_arguments, get_setting, zenoh_config_from_args
+from common.fabric.rejections import RejectionLog
+from common.fabric.session import RouterUnreachable, open_client, server_of, service_cli
 
 __all__ = [
     "LatestValues",
+    "NoAnswerError",
     "Outgoing",
+    "RejectionLog",
     "ReplyError",
+    "RouterUnreachable",
     "Service",
     "encode_payload",
+    "open_client",
     "put",
     "request",
     "service_cli",
@@ -65,6 +71,18 @@ class ReplyError(MoirsError):
         super().__init__(f"{kind}: {message}")
         self.kind = kind
         self.message = message
+
+
+class NoAnswerError(ReplyError):
+    """Nobody answered a query in time (kind ``timeout``); ``moirs`` exits with status 1."""
+
+    exit_status = 1
+
+    def __init__(self, message: str) -> None:
+        super().__init__("timeout", message)
+
+    def __str__(self) -> str:
+        return self.message
 
 
 def encode_payload(payload: Outgoing) -> tuple[bytes, str]:
@@ -91,8 +109,9 @@ def request(
 ) -> M:
     """Query ``key`` and decode the first reply as ``reply_type``.
 
-    Raises :class:`ReplyError` with the error reply's kind, or kind ``timeout`` when no
-    queryable answered; :class:`MessageError` when the reply does not match its schema.
+    Raises :class:`ReplyError` with the error reply's kind, or :class:`NoAnswerError` (kind
+    ``timeout``, naming the service that should answer) when no queryable answered;
+    :class:`MessageError` when the reply does not match its schema.
     """
     options: dict[str, Any] = {"timeout": timeout_s}
     if payload is not None:
@@ -102,9 +121,16 @@ def request(
         if reply.ok is not None:
             return reply_type.from_json(reply.ok.payload.to_bytes())
         if reply.err is not None:
-            err = ErrorReply.from_json(reply.err.payload.to_bytes())
+            try:
+                err = ErrorReply.from_json(reply.err.payload.to_bytes())
+            except MessageError:  # Zenoh's own "Timeout": the queryable did not finish in time
+                break
             raise ReplyError(err.kind, err.message)
-    raise ReplyError("timeout", f"no reply on {key} within {timeout_s} s")
+    who = server_of(key)
+    raise NoAnswerError(
+        f"no {who} answered on {key} within {timeout_s:g} s: is the {who} running? "
+        "(`moirs up` starts it)"
+    )
 
 
 def _error_for(exc: BaseException) -> ErrorReply:
@@ -121,7 +147,9 @@ class Service:
 
     Use it as a context manager inside ``with zenoh.open(conf) as session``. Entities
     declared through it are undeclared when it exits, before the session closes.
-    ``rejected`` counts payloads and callbacks that failed (tests and status use it).
+    ``rejected`` counts payloads and callbacks that failed (tests and status use it);
+    ``failed`` those of them that failed by a bug (an exception that is no
+    :class:`MoirsError`, which moirs raises on purpose, and carries no error ``kind``).
     """
 
     def __init__(
@@ -133,6 +161,8 @@ class Service:
         self.log = logging.getLogger(f"moirs.{name}")
         self.stop_event = threading.Event()
         self.rejected = 0
+        self.failed = 0
+        self.rejections = RejectionLog(self.log)
         self._handle_signals = handle_signals
         self._entities: list[Any] = []
         self._previous_handlers: dict[int, Any] = {}
@@ -159,6 +189,7 @@ class Service:
             with contextlib.suppress(zenoh.ZError):  # already gone with a closed session
                 entity.undeclare()
         self._entities.clear()
+        self.rejections.flush()
         if self._token is not None:
             self._token.undeclare()
             self._token = None
@@ -189,15 +220,22 @@ class Service:
 
     # -- guarded callbacks ------------------------------------------------------------------
     def _reject(self, what: str, exc: BaseException) -> None:
+        # Counted always, logged at most once a second per ``what`` (a declared key), so that
+        # a flood costs a counter, not a log line, each.
         with self._lock:
             self.rejected += 1
-        if isinstance(exc, MessageError):
-            self.log.warning("rejected %s: %s", what, exc)
+        if isinstance(exc, MoirsError) and not isinstance(getattr(exc, "kind", None), str):
+            # a bad payload or value, said with the value: a rejection, not a bug
+            self.rejections.report(what, logging.WARNING, f"rejected {what}: {exc}")
         elif isinstance(getattr(exc, "kind", None), str):
             # An error with a kind (unreachable, timeout, ...) is an answer, not a bug.
-            self.log.warning("%s: %s: %s", what, exc.kind, exc)  # type: ignore[attr-defined]
+            kind = exc.kind  # type: ignore[attr-defined]
+            self.rejections.report(what, logging.WARNING, f"{what}: {kind}: {exc}")
         else:
-            self.log.error("%s failed: %s: %s", what, type(exc).__name__, exc, exc_info=exc)
+            with self._lock:
+                self.failed += 1
+            text = f"{what} failed: {type(exc).__name__}: {exc}"
+            self.rejections.report(what, logging.ERROR, text, exc_info=exc)
 
     def guard(self, what: str, callback: Callable[[Any], None]) -> Callable[[Any], None]:
         """``callback`` wrapped so that any exception is logged as a rejection, not raised."""
@@ -219,7 +257,8 @@ class Service:
         """Subscribe ``callback(sample)``, or ``callback(message, sample)`` with a type.
 
         With ``message_type`` the payload is validated first, and a bad one is rejected
-        (logged, counted) without calling ``callback``.
+        (logged, counted) without calling ``callback``; one over ``message_type.MAX_BYTES``
+        is not even copied out of Zenoh.
         """
         if message_type is None:
             handler = callback
@@ -228,6 +267,7 @@ class Service:
             def handler(sample: zenoh.Sample) -> None:
                 if sample.kind != zenoh.SampleKind.PUT:
                     return
+                message_type.check_size(len(sample.payload))
                 callback(message_type.from_json(sample.payload.to_bytes()), sample)
 
         return self.track(
@@ -257,6 +297,7 @@ class Service:
                 else:
                     if query.payload is None:
                         raise MessageError(f"a query on {key} needs a {request_type.__name__}")
+                    request_type.check_size(len(query.payload))
                     result = handler(request_type.from_json(query.payload.to_bytes()), query)
                 if result is not None:
                     try:
@@ -356,43 +397,3 @@ class LatestValues:
             return
         for key, (data, encoding) in matching:
             query.reply(key, data, encoding=zenoh.Encoding(encoding))
-
-
-MainFunction = Callable[[zenoh.Config, argparse.Namespace], int | None]
-
-
-def service_cli(
-    main: MainFunction,
-    add_extra_arguments: Callable[[argparse.ArgumentParser], None] | None = None,
-) -> tuple[Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]:
-    """``(add_arguments, run)`` for a ``moirs`` command that runs ``main(conf, args)``."""
-
-    def add_arguments(parser: argparse.ArgumentParser) -> None:
-        if add_extra_arguments is not None:
-            add_extra_arguments(parser)
-        add_zenoh_arguments(parser)
-        parser.add_argument(
-            "--log-level",
-            default="info",
-            choices=["debug", "info", "warning", "error"],
-            help="log level (default: info)",
-        )
-
-    def run(args: argparse.Namespace) -> int:
-        logging.basicConfig(
-            level=args.log_level.upper(),
-            format="%(asctime)s %(name)s %(levelname)s %(message)s",
-        )
-        if args.log_level != "debug":
-            # canopen logs every SDO transfer and NMT change at INFO: noise in a service log.
-            logging.getLogger("canopen").setLevel(logging.WARNING)
-        zenoh.init_log_from_env_or("error")
-        conf = zenoh_config_from_args(args)
-        try:
-            return int(main(conf, args) or 0)
-        except zenoh.ZError as exc:
-            # Mostly "cannot connect": one line naming the endpoints, not a traceback.
-            endpoints = get_setting(conf, "connect/endpoints")
-            raise MoirsError(f"Zenoh failed (connect endpoints {endpoints}): {exc}") from None
-
-    return add_arguments, run

@@ -23,7 +23,7 @@ import json
 import os
 import socket
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,7 @@ __all__ = [
     "Router",
     "ZenohConfigError",
     "add_zenoh_arguments",
+    "apply_settings",
     "free_tcp_port",
     "get_setting",
     "make_config",
@@ -226,17 +227,33 @@ def open_session(conf: zenoh.Config, timeout_s: float = 10.0) -> zenoh.Session:
             time.sleep(0.1)
 
 
-def start_router(port: int | None = None, host: str = "127.0.0.1", attempts: int = 5) -> Router:
-    """Start an in-process Zenoh router listening on ``tcp/{host}:{port}``.
+def apply_settings(conf: zenoh.Config, settings: Mapping[str, Any]) -> zenoh.Config:
+    """Insert each ``key -> value`` (e.g. TLS and ACL settings of :mod:`.certs`) into ``conf``."""
+    for key, value in settings.items():
+        _insert(conf, key, value)
+    return conf
+
+
+def start_router(
+    port: int | None = None,
+    host: str = "127.0.0.1",
+    attempts: int = 5,
+    *,
+    scheme: str = "tcp",
+    settings: Mapping[str, Any] | None = None,
+) -> Router:
+    """Start an in-process Zenoh router listening on ``{scheme}/{host}:{port}``.
 
     With ``port=None`` a free port is picked; since another process may take it between the
-    pick and the bind, a failed bind is retried with a new port.
+    pick and the bind, a failed bind is retried with a new port. ``settings`` are applied
+    last: secure mode passes TLS certificates and the ACL here (scheme ``tls``).
     """
     last_error: Exception | None = None
     for _ in range(attempts if port is None else 1):
         chosen = free_tcp_port(host) if port is None else port
-        endpoint = f"tcp/{host}:{chosen}"
+        endpoint = f"{scheme}/{host}:{chosen}"
         conf = make_config(mode="router", listen=[endpoint], connect=[])
+        apply_settings(conf, settings or {})
         try:
             return Router(session=zenoh.open(conf), endpoint=endpoint)
         except zenoh.ZError as exc:

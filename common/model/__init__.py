@@ -9,10 +9,12 @@ Read in this order, which is the order of the paper:
 - :mod:`common.model.kinematics`: paper eqs. 3-10 as free functions over an immutable model.
 - :mod:`common.model.urdf`: one URDF link per physical part, primitives only.
 - :mod:`common.model.robot`: the URDF as a pinocchio model, data and geometry.
-- :mod:`common.model.dynamics`: rigid-body dynamics and static torque margins.
+- :mod:`common.model.dynamics`: rigid-body dynamics, built once per arm;
+  :mod:`common.model.margins`: the static torque margins.
 - :mod:`common.model.srdf`: the group, the home state and the collision matrix.
 - :mod:`common.model.limits`: the limits and controller file.
-- :mod:`common.model.dh` and :mod:`common.model.dh_sequence`: DH tables, DH <-> sequence.
+- :mod:`common.model.dh` and :mod:`common.model.dh_sequence`: DH tables, DH <-> sequence
+  (the batched search in :mod:`common.model.dh_search`).
 - :mod:`common.model.model_info`: the payload of ``model/info`` and ``moirs info --json``.
 - :mod:`common.model.model`: everything above for one sequence, in one call.
 - :mod:`common.model.scene`: obstacles around the arm (``scenes/farm_cell.json``).

@@ -21,15 +21,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from common.fabric.exceptions import AssemblyError
 from common.model.catalogue import Catalogue, default_catalogue
-from common.model.sequence import Sequence, format_number
+from common.model.sequence import Sequence, Unit, format_number
 
 __all__ = [
     "GridWarning",
     "RuleViolation",
     "check_assembly",
     "grid_warnings",
+    "random_sequence",
     "rule_violations",
 ]
 
@@ -167,3 +170,36 @@ def grid_warnings(sequence: Sequence, catalogue: Catalogue | None = None) -> lis
                 )
             )
     return out
+
+
+def random_sequence(
+    rng: np.random.Generator,
+    units: tuple[int, int] = (2, 6),
+    catalogue: Catalogue | None = None,
+) -> Sequence:
+    """A random sequence that keeps the assembly rules, with every twist on the grid.
+
+    ``units`` is the (smallest, largest) number of units; each count, each split between
+    the strongest and the weakest actuator (rules 1-3), each unit type and each grid twist
+    is equally likely. For sweeps over "any arm the rules accept"."""
+    cat = catalogue or default_catalogue()
+    grid = cat.twist_grid
+    strongest = max(cat.actuators, key=lambda k: _strength(cat, k))
+    weakest = min(cat.actuators, key=lambda k: _strength(cat, k))
+    eps_strong, eps_weak = cat.actuators[strongest].epsilon, cat.actuators[weakest].epsilon
+    lo, hi = max(units[0], 1), min(units[1], eps_strong + eps_weak)
+    if lo > hi:
+        raise ValueError(f"units={units!r}: expected 1 <= smallest <= largest <= {hi}")
+    n = int(rng.integers(lo, hi + 1))
+    # Rule 1: at least one of each when n >= 2; rule 3: at most epsilon of each.
+    first = max(1, n - eps_weak) if n >= 2 else 1
+    n_strong = int(rng.integers(first, min(eps_strong, n - 1 if n >= 2 else 1) + 1))
+    pivots = np.arange(grid.pivot_min_deg, grid.pivot_max_deg + 1e-9, grid.pivot_step_deg)
+    ports = np.arange(0.0, 360.0 - 1e-9, grid.port_step_deg)
+    types = sorted(cat.unit_types)
+    out = []
+    for kind in strongest * n_strong + weakest * (n - n_strong):
+        k = int(rng.choice(types))
+        port = float(rng.choice(ports)) if cat.unit_types[k].link is not None else 0.0
+        out.append(Unit(kind, k, float(rng.choice(pivots)), port))
+    return Sequence(tuple(out))

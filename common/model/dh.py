@@ -23,6 +23,11 @@ already follows it):
   (the offset moves to the next row); for the tool row it goes through the tool origin;
 * coincident axes: ``x_i = x_{i-1}``.
 
+The axis flip (:func:`flip_joints`): reversing joint ``k``'s axis ``z_{k-1}`` keeps its line
+and rotates frame ``k-1`` by pi about ``x_{k-1}``, so ``alpha_{k-1}`` and ``alpha_k`` gain pi,
+``d_k`` and ``theta_k`` change sign, and the joint turns the other way (``q' = -q``). The
+table describes the same lines, the same tool frame, with one axis reversed.
+
 Files (:func:`load_dh`): CSV with the header ``a,alpha,d,theta`` (any column order, no
 other columns), or YAML/JSON holding a list of rows ``{a: .., alpha: .., d: .., theta: ..}``
 (or ``{"rows": [...]}``). Errors name the row, the column and the value.
@@ -34,6 +39,7 @@ import csv
 import io
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,8 +55,10 @@ __all__ = [
     "DHRow",
     "DHTable",
     "dh_axes",
+    "dh_base_frame",
     "dh_from_axes",
     "dh_rows_from_axes",
+    "flip_joints",
     "load_dh",
     "parse_dh",
     "row_residuals",
@@ -200,12 +208,61 @@ def _dot(u: _Array, w: _Array) -> _Array:
     return np.einsum("...i,...i->...", u, w)
 
 
+def _norm(v: _Array) -> _Array:
+    return np.sqrt(_dot(v, v))
+
+
 def _unit(v: _Array) -> _Array:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / _norm(v)[..., None]
+
+
+def _cross(u: _Array, w: _Array) -> _Array:
+    """u x w over the last axis (np.cross is several times slower on small rows)."""
+    out = np.empty(np.broadcast_shapes(u.shape, w.shape))
+    out[..., 0] = u[..., 1] * w[..., 2] - u[..., 2] * w[..., 1]
+    out[..., 1] = u[..., 2] * w[..., 0] - u[..., 0] * w[..., 2]
+    out[..., 2] = u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]
+    return out
 
 
 def _signed_angle(u: _Array, w: _Array, axis: _Array) -> _Array:
-    return np.arctan2(_dot(np.cross(u, w), axis), _dot(u, w))
+    return np.arctan2(_dot(_cross(u, w), axis), _dot(u, w))
+
+
+def _frame0(p0: _Array, z: _Array, base: _Array) -> tuple[_Array, _Array]:
+    """Origin and x axis of DH frame 0 (batched): the convention above."""
+    origin = p0 + _dot(base[..., :3, 3] - p0, z)[..., None] * z
+    x = base[..., :3, 0] - _dot(base[..., :3, 0], z)[..., None] * z
+    y = base[..., :3, 1] - _dot(base[..., :3, 1], z)[..., None] * z
+    return origin, _unit(np.where((_norm(x) < 1e-6)[..., None], y, x))
+
+
+def dh_base_frame(points: ArrayLike, dirs: ArrayLike, base: ArrayLike | None = None) -> _Array:
+    """DH frame 0 (4, 4) of a chain of axes, in the frame of the axes: the frame every row of
+    :func:`dh_from_axes` is measured from. Two arms with equal tables have equal axes in it."""
+    z = _unit(np.asarray(dirs, float).reshape(-1, 3)[0])
+    b = np.eye(4) if base is None else np.asarray(base, float).reshape(4, 4)
+    origin, x = _frame0(np.asarray(points, float).reshape(-1, 3)[0], z, b)
+    frame = np.eye(4)
+    frame[:3, 0], frame[:3, 1], frame[:3, 2], frame[:3, 3] = x, np.cross(z, x), z, origin
+    return frame
+
+
+def flip_joints(table: DHTable, joints: Iterable[int]) -> DHTable:
+    """The same robot with the axes of ``joints`` (1-based) reversed (see above).
+
+    Joint 1's axis is the base z axis: reversing it turns the base upside down, so only
+    joints 2..n can be flipped."""
+    rows = list(table.rows)
+    for k in sorted(set(joints)):
+        if not 2 <= k <= len(rows):
+            raise DHError(f"joint {k}: expected a joint from 2 to {len(rows)} to flip")
+        before, row = rows[k - 2], rows[k - 1]
+        rows[k - 2] = DHRow(
+            before.a_m, _wrap(before.alpha_rad + math.pi), before.d_m, before.theta_rad
+        )
+        rows[k - 1] = DHRow(row.a_m, _wrap(row.alpha_rad + math.pi), -row.d_m, -row.theta_rad)
+    return DHTable(tuple(rows))
 
 
 def dh_rows_from_axes(points: _Array, dirs: _Array, tool: _Array, base: _Array) -> _Array:
@@ -214,18 +271,14 @@ def dh_rows_from_axes(points: _Array, dirs: _Array, tool: _Array, base: _Array) 
     zs = _unit(dirs)
     n = zs.shape[-2]
     z = zs[..., 0, :]
-    p0 = points[..., 0, :]
-    origin = p0 + _dot(base[..., :3, 3] - p0, z)[..., None] * z
-    x = base[..., :3, 0] - _dot(base[..., :3, 0], z)[..., None] * z
-    y = base[..., :3, 1] - _dot(base[..., :3, 1], z)[..., None] * z
-    x = _unit(np.where((np.linalg.norm(x, axis=-1) < 1e-6)[..., None], y, x))
+    origin, x = _frame0(points[..., 0, :], z, base)
     out = np.empty((*zs.shape[:-2], n, 4))
     for i in range(n):
         last = i == n - 1
         p = tool[..., :3, 3] if last else points[..., i + 1, :]
         w = _unit(tool[..., :3, 2] if last else zs[..., i + 1, :])
-        cross = np.cross(z, w)
-        parallel = (np.linalg.norm(cross, axis=-1) < 1e-9)[..., None]
+        cross = _cross(z, w)
+        parallel = (_norm(cross) < 1e-9)[..., None]
         r = origin - p
         b = _dot(z, w)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -236,12 +289,12 @@ def dh_rows_from_axes(points: _Array, dirs: _Array, tool: _Array, base: _Array) 
         foot = origin + t[..., None] * z
         other = p + _dot(foot - p, w)[..., None] * w
         v = other - foot
-        a = np.linalg.norm(v, axis=-1)
+        a = _norm(v)
         with np.errstate(divide="ignore", invalid="ignore"):
             x_new = np.where(
                 (a > _TOL)[..., None],
                 v / a[..., None],
-                np.where(parallel, x, cross / np.linalg.norm(cross, axis=-1, keepdims=True)),
+                np.where(parallel, x, cross / _norm(cross)[..., None]),
             )
         x_new = _unit(x_new - _dot(x_new, z)[..., None] * z)
         out[..., i, 0] = a

@@ -6,7 +6,10 @@
     model.urdf, model.srdf, model.limits_yaml, model.info
 
 This is what the modelgen service publishes. It takes about 60 ms for a 6-DoF arm
-(bench/bench_model.py); most of it is the SRDF's collision sampling.
+(bench/bench_model.py); most of it is the SRDF's collision sampling. It also decides where
+the arm can be at power-up (:mod:`common.model.clearance`): q = 0, or the rest pose where
+q = 0 self-intersects; an arm with no collision-free pose is refused
+(:class:`~common.model.clearance.SelfCollisionError`).
 """
 
 from __future__ import annotations
@@ -18,10 +21,11 @@ from typing import Any
 
 from common.model.assembly import check_assembly
 from common.model.catalogue import Catalogue, default_catalogue
+from common.model.clearance import PowerUp, power_up
 from common.model.dh import DHTable
 from common.model.dh_sequence import sequence_to_dh
-from common.model.dynamics import TorqueMargins, torque_margins
 from common.model.limits import ArmLimits, arm_limits, limits_to_yaml
+from common.model.margins import TorqueMargins, torque_margins
 from common.model.model_info import info_dict
 from common.model.robot import Robot, build_robot
 from common.model.sequence import Sequence
@@ -43,6 +47,7 @@ class CompleteModel:
     dh: DHTable
     margins: TorqueMargins
     info: Mapping[str, Any]
+    power_up: PowerUp
 
     @property
     def model_id(self) -> str:
@@ -64,24 +69,28 @@ def build_complete_model(
     By default an assembly-rule violation is an info warning, not an error: a chain that
     is physically plugged together still needs a model, and the torque margins say what
     the rule only estimates. ``check_rules=True`` raises
-    :class:`~common.fabric.exceptions.AssemblyError` instead."""
+    :class:`~common.fabric.exceptions.AssemblyError` instead. An arm that self-intersects
+    at q = 0 and has no collision-free pose raises
+    :class:`~common.model.clearance.SelfCollisionError`, naming the parts."""
     cat = catalogue or default_catalogue()
     if check_rules:
         check_assembly(sequence, cat)
     robot = build_robot(sequence, name=name, catalogue=cat)
     matrix = collision_matrix(robot, samples=samples, seed=seed)
+    pose = power_up(robot, matrix)
     limits = arm_limits(robot.kinematics)
     margins = torque_margins(robot, payload_kg, seed=seed)
     dh = sequence_to_dh(sequence, cat)
-    info = info_dict(robot, limits, margins, matrix, dh, cat)
+    info = info_dict(robot, limits, margins, matrix, dh, cat, pose)
     return CompleteModel(
         robot=robot,
         urdf=robot.urdf,
-        srdf=srdf_xml(robot, matrix),
+        srdf=srdf_xml(robot, matrix, rest_q=None if pose.rest is None else pose.rest.q_rad),
         collision_matrix=matrix,
         limits=limits,
         limits_yaml=limits_to_yaml(limits),
         dh=dh,
         margins=margins,
         info=MappingProxyType(info),
+        power_up=pose,
     )

@@ -15,9 +15,11 @@ import numpy as np
 
 from common.model.assembly import grid_warnings, rule_violations
 from common.model.catalogue import Catalogue, default_catalogue
+from common.model.clearance import PowerUp
 from common.model.dh import DHTable
-from common.model.dynamics import TorqueMargins, batch_joint_placements
+from common.model.dynamics import batch_joint_placements
 from common.model.limits import ArmLimits
+from common.model.margins import TorqueMargins
 from common.model.robot import Robot
 from common.model.sequence import format_sequence
 from common.model.srdf import CollisionMatrix, sample_configurations
@@ -62,8 +64,13 @@ def info_dict(
     matrix: CollisionMatrix,
     dh: DHTable,
     catalogue: Catalogue | None = None,
+    power_up: PowerUp | None = None,
 ) -> dict[str, Any]:
-    """Everything a planner, a controller or a person asks about the arm, JSON-ready."""
+    """Everything a planner, a controller or a person asks about the arm, JSON-ready.
+
+    ``power_up`` (q = 0's self-clearance and the rest pose) fills ``clearance``; without it
+    the field is left out (the schema does not require it) and the home-pose collisions of
+    the SRDF's sampling are the only word on self-collision."""
     cat = catalogue or default_catalogue()
     seq = robot.sequence
     masses = unit_masses_kg(robot, cat)
@@ -81,12 +88,16 @@ def info_dict(
                 f"{j.nominal_nm:g} N m ({j.kind}); it holds only below peak, not continuously"
             )
     warnings += [f"epsilon rule and torque check disagree: {d}" for d in margins.disagreements]
-    warnings += [
-        f"links {a} and {b} are in collision at the home pose (q = 0)"
-        for a, b in matrix.home_collisions
-    ]
+    if power_up is None:
+        warnings += [
+            f"links {a} and {b} are in collision at the home pose (q = 0)"
+            for a, b in matrix.home_collisions
+        ]
+    elif power_up.zero.state != "clear":
+        warnings.append(power_up.message())
     max_payload = margins.max_payload_kg
-    return {
+    extra = {} if power_up is None else {"clearance": power_up.to_dict()}
+    return extra | {
         "model_id": robot.model_id,
         "sequence": format_sequence(seq),
         "dof": seq.dof,

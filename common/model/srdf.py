@@ -20,7 +20,10 @@ Unlike MoveIt, a pair in collision at the zero pose (MoveIt's ``Default``) is *n
 disabled for that reason alone; it is reported in :attr:`CollisionMatrix.home_collisions`.
 
 Speed: pairs of links on one rigid body are tested once. Others go through a bounding-sphere
-pre-filter over all samples at once (numpy), then the narrow phase (coal signed distance),
+pre-filter over all samples at once (numpy: the sphere centres as (part, xyz, sample) rows
+from three small matrix products per body; each link against every later link in one array
+operation, so that a pair that never comes near costs nothing more), then the narrow phase
+(coal signed distance),
 and a *certificate*: a distance ``d`` measured at sample ``s`` proves that every sample
 ``s'`` with ``sum_k rho_k |q_k(s') - q_k(s)| < d - padding`` is free too, where ``rho_k``
 bounds how fast a point of the distal part moves per radian of joint ``k``. So a pair with
@@ -56,6 +59,7 @@ __all__ = [
 CONTACT_TOL_M = 1e-4
 GROUP = "arm"
 HOME = "home"
+REST = "rest"
 _Array = NDArray[np.float64]
 
 
@@ -220,7 +224,7 @@ def collision_matrix(
     rot, pos = batch_joint_placements(model, q)
     centre = np.array([o.placement.translation for o in objects]).reshape(-1, 3)
     radius = np.array([_bounding_radius(o.geometry) for o in objects])
-    world = np.einsum("ngab,gb->nga", rot[:, body_of], centre) + pos[:, body_of]
+    world_rows = _place(rot, pos, body_of, centre)
     # One sphere per link around its geometries' spheres: the first, cheapest filter.
     link_centre = np.stack([centre[gs].mean(axis=0) for gs in geoms])
     link_radius = np.array(
@@ -230,13 +234,24 @@ def collision_matrix(
         ]
     )
     link_body = body_of[[gs[0] for gs in geoms]]
-    link_world = np.einsum("nlab,lb->nla", rot[:, link_body], link_centre) + pos[:, link_body]
+    link_rows = _place(rot, pos, link_body, link_centre)
     offsets = np.array(
         [np.linalg.norm(model.jointPlacements[j].translation) for j in range(model.njoints)]
     )
     round_own, round_next = _roundness(robot)
-    ctx = _Context(_Checker(robot, q), q, world, radius, offsets, body_of, padding_m, round_next)
+    ctx = _Context(
+        _Checker(robot, q), q, world_rows, radius, offsets, body_of, padding_m, round_next
+    )
     trials = min(always_trials, samples)
+
+    # Each link against every later one at once: (later links, samples) squared distances of
+    # the link spheres' centres, one array operation per link instead of one per pair.
+    near_mask = []
+    for i in range(len(links)):
+        diff = link_rows[i + 1 :] - link_rows[i]
+        d2 = (diff * diff).sum(axis=1)
+        reach = link_radius[i + 1 :] + link_radius[i] + padding_m
+        near_mask.append(d2 < (reach * reach)[:, None])
 
     disabled: list[DisabledPair] = []
     enabled: list[tuple[str, str]] = []
@@ -244,9 +259,12 @@ def collision_matrix(
     for i, l1 in enumerate(links):
         for j in range(i + 1, len(links)):
             l2 = links[j]
-            diff = link_world[:, i] - link_world[:, j]
-            reach2 = (link_radius[i] + link_radius[j] + padding_m) ** 2
-            near = np.flatnonzero(np.einsum("na,na->n", diff, diff) < reach2)
+            mask = near_mask[i][j - i - 1]
+            if not mask.any():  # never near: no sample to look at, nothing touches
+                reason_far = "Adjacent" if frozenset((l1, l2)) in adjacent else "Never"
+                disabled.append(DisabledPair(l1, l2, reason_far))
+                continue
+            near = np.flatnonzero(mask)
             g1, g2 = (geoms[i], geoms[j]) if link_body[i] <= link_body[j] else (geoms[j], geoms[i])
             is_adjacent = frozenset((l1, l2)) in adjacent
             # One rigid body, or one joint between and a link round about that joint's axis:
@@ -287,6 +305,20 @@ def collision_matrix(
     )
 
 
+def _place(rot: _Array, pos: _Array, body: NDArray[np.int64], local: _Array) -> _Array:
+    """World positions of points ``local`` (k, 3) fixed on bodies ``body``, in all samples,
+    as rows (k, 3, samples), from the body placements ``rot`` (samples, bodies, 3, 3) and
+    ``pos``: three small matrix products per body rather than a gather per point."""
+    n = rot.shape[0]
+    out = np.empty((len(local), 3, n))
+    for b in np.unique(body):
+        idx = np.flatnonzero(body == b)
+        by_entry = rot[:, b].reshape(n, 9).T  # row 3a + c: R[:, a, c] over the samples
+        for axis in range(3):
+            out[idx, axis] = local[idx] @ by_entry[3 * axis : 3 * axis + 3] + pos[:, b, axis]
+    return out
+
+
 #: (proximal geometry, distal geometry, samples where their bounding spheres come near)
 _Events = list[tuple[int, int, NDArray[np.int64]]]
 
@@ -295,7 +327,7 @@ _Events = list[tuple[int, int, NDArray[np.int64]]]
 class _Context:
     checker: _Checker
     q: _Array
-    world: _Array
+    world_rows: _Array  # (geometry, 3, sample): bounding-sphere centres
     radius: _Array
     offsets: _Array
     body_of: NDArray[np.int64]
@@ -307,18 +339,19 @@ class _Context:
     ) -> _Events:
         if near.size == 0:
             return []
-        diff = (
-            self.world[np.ix_(near, g1)][:, :, None, :]
-            - self.world[np.ix_(near, g2)][:, None, :, :]
-        )
-        reach = self.radius[g1][:, None] + self.radius[g2][None, :] + self.padding_m
-        close = np.einsum("nabk,nabk->nab", diff, diff) < reach * reach
-        return [
-            (int(g), int(h), near[close[:, a, b]])
-            for a, g in enumerate(g1)
-            for b, h in enumerate(g2)
-            if close[:, a, b].any()
-        ]
+        # Per geometry (3, samples) rows: each pair of geometries is one row operation.
+        rows = self.world_rows
+        all_samples = near.size == rows.shape[2]
+        out = []
+        for g in g1:
+            a = rows[g] if all_samples else rows[g][:, near]
+            for h in g2:
+                diff = a - (rows[h] if all_samples else rows[h][:, near])
+                reach = self.radius[g] + self.radius[h] + self.padding_m
+                close = (diff * diff).sum(axis=0) < reach * reach
+                if close.any():
+                    out.append((int(g), int(h), near[close]))
+        return out
 
     def touching(self, events: _Events, s: int) -> bool:
         return any(
@@ -384,8 +417,16 @@ def _collides(ctx: _Context, g: int, h: int, ev: NDArray[np.int64]) -> bool:
     return False
 
 
-def srdf_xml(robot: Robot, matrix: CollisionMatrix, home_q: _Array | None = None) -> str:
-    """The SRDF text: group ``arm`` (chain base_link -> tool), state ``home``, disabled pairs."""
+def srdf_xml(
+    robot: Robot,
+    matrix: CollisionMatrix,
+    home_q: _Array | None = None,
+    rest_q: tuple[float, ...] | _Array | None = None,
+) -> str:
+    """The SRDF text: group ``arm`` (chain base_link -> tool), state ``home``, disabled pairs.
+
+    ``rest_q``, when given, is a second named state ``rest``: the collision-free pose near
+    zero of an arm whose home pose is not clear (:mod:`common.model.clearance`)."""
     q0 = np.zeros(robot.nq) if home_q is None else np.asarray(home_q, dtype=float)
     name = robot.model.name
     out = [
@@ -394,13 +435,15 @@ def srdf_xml(robot: Robot, matrix: CollisionMatrix, home_q: _Array | None = None
         f"seed {matrix.seed}, padding {matrix.padding_m} m -->",
         f"<robot name={quoteattr(name)}>",
         f'  <group name="{GROUP}"><chain base_link="base_link" tip_link="{TOOL_FRAME}"/></group>',
-        f'  <group_state name="{HOME}" group="{GROUP}">',
     ]
-    out += [
-        f'    <joint name="{joint}" value="{float(v)!r}"/>'
-        for joint, v in zip(robot.kinematics.joint_names, q0, strict=True)
-    ]
-    out.append("  </group_state>")
+    states = [(HOME, q0)] if rest_q is None else [(HOME, q0), (REST, np.asarray(rest_q, float))]
+    for state, values in states:
+        out.append(f'  <group_state name="{state}" group="{GROUP}">')
+        out += [
+            f'    <joint name="{joint}" value="{float(v)!r}"/>'
+            for joint, v in zip(robot.kinematics.joint_names, values, strict=True)
+        ]
+        out.append("  </group_state>")
     out += [
         f'  <disable_collisions link1="{p.link1}" link2="{p.link2}" reason="{p.reason}"/>'
         for p in matrix.disabled

@@ -2,7 +2,9 @@
 
 FILE is CSV with the header ``a,alpha,d,theta`` (standard DH, metres and radians), or the
 same rows as YAML or JSON. Prints the sequence, the twists and, row by row, the target
-and realized joint-axis geometry with the residuals (docs/dh-conversion.md).
+and realized joint-axis geometry with the residuals (docs/dh-conversion.md), and the joint
+map ``q_moirs = sign * q_dh + offset``: ``sign = -1`` where a joint's axis is reversed
+against the table (``alpha`` read as ``alpha +- 180 deg``, which a pivot can realize).
 ``--json`` output follows ``common/fabric/schemas/dh2seq.json``.
 """
 
@@ -56,8 +58,19 @@ def to_json(conversion: Any) -> dict[str, Any]:
                 "target": {"a": r.target[0], "alpha": r.target[1], "d": r.target[2]},
                 "realized": {"a": r.realized[0], "alpha": r.realized[1], "d": r.realized[2]},
                 "error": {"a": r.error_a_m, "alpha": r.error_alpha_rad, "d": r.error_d_m},
+                "flipped_axes": list(r.flipped_axes),
             }
             for r in conversion.rows
+        ],
+        "flipped_joints": list(conversion.flipped_joints),
+        "joint_map": [
+            {
+                "joint": j.joint,
+                "sign": j.sign,
+                "offset_rad": j.offset_rad,
+                "dh_limits_rad": [j.dh_lower_rad, j.dh_upper_rad],
+            }
+            for j in conversion.joints
         ],
         "max_error": {"a": max_a, "alpha": max_alpha, "d": max_d},
         "candidates": conversion.candidates,
@@ -83,12 +96,24 @@ def _text(doc: dict[str, Any]) -> str:
             f"  row {r['row']} ({label}): a {t['a']:.4f}->{z['a']:.4f} ({e['a']:.4f})  "
             f"alpha {t['alpha']:.4f}->{z['alpha']:.4f} ({e['alpha']:.4f})  "
             f"d {t['d']:.4f}->{z['d']:.4f} ({e['d']:.4f})   [{r['rule']}]"
+            + "".join(f" [joint {j} reversed]" for j in r["flipped_axes"])
         )
     m = doc["max_error"]
     lines.append(
         f"max joint residual: a {m['a']:.4f} m, alpha {m['alpha']:.4f} rad "
         f"({math.degrees(m['alpha']):.1f} deg), d {m['d']:.4f} m"
     )
+    lines += [
+        "",
+        "joint map (q_moirs = sign * q_dh + offset; the URDF and limits are the sequence's):",
+    ]
+    for j in doc["joint_map"]:
+        lo, hi = j["dh_limits_rad"]
+        reversed_ = "  axis reversed: q_dh = -(q_moirs - offset)" if j["sign"] < 0 else ""
+        lines.append(
+            f"  joint {j['joint']}: q_moirs = {'+' if j['sign'] > 0 else '-'}q_dh "
+            f"{j['offset_rad']:+.4f} rad, limits in q_dh [{lo:.4f}, {hi:.4f}]{reversed_}"
+        )
     lines += warning_lines(doc["warnings"])
     return "\n".join(lines) + "\n"
 

@@ -1,13 +1,16 @@
 """``moirs info SEQUENCE [--json] [--payload KG]``: kinematics and dynamics summary.
 
 Prints the dof, total mass, reach, the DH table, the static torque margins beside the
-epsilon rule, and any warnings. ``--json`` prints the model info instead, the payload of
-``moirs/{robot}/model/info`` (schema ``common/fabric/schemas/model_info_full.json``).
+epsilon rule, the self-clearance at q = 0 with the rest pose where q = 0 is not clear, and
+any warnings. An arm with no collision-free pose is refused (exit 2, naming the parts).
+``--json`` prints the model info instead, the payload of ``moirs/{robot}/model/info``
+(schema ``common/fabric/schemas/model_info_full.json``).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 from common.fabric.cli_types import number
@@ -74,8 +77,32 @@ def _text(info: dict[str, Any]) -> str:
         f"SRDF: {sum(col['disabled'].values())} pairs disabled ({col['disabled']}), "
         f"{col['enabled']} checked; {col['samples']} samples, seed {col['seed']}"
     )
+    lines += _clearance_lines(info.get("clearance"))
     lines += warning_lines(info["warnings"])
     return "\n".join(lines) + "\n"
+
+
+def _deg(q: list[float]) -> str:
+    return "[" + ", ".join(f"{math.degrees(v):.1f}" for v in q) + "] deg"
+
+
+def _clearance_lines(clearance: dict[str, Any] | None) -> list[str]:
+    if clearance is None:
+        return []
+    d = clearance["distance_m"]
+    shown = "no pair checked" if d is None else f"{d * 1e3:.1f} mm"
+    lines = [
+        f"self-clearance at q = 0: {shown} ({clearance['state']}; padding "
+        f"{clearance['padding_m'] * 1e3:g} mm)"
+    ]
+    lines += [f"  {p['message']}" for p in clearance["pairs"]]
+    rest = clearance["rest_pose_rad"]
+    if rest is not None:
+        lines.append(
+            f"rest pose: {_deg(rest)}, self-clearance {clearance['rest_distance_m'] * 1e3:.1f} mm"
+        )
+    lines.append(f"power-up pose: {_deg(clearance['power_up_rad'])}")
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 
 from common.fabric.exceptions import MoirsError
@@ -107,7 +108,7 @@ def _request(args: argparse.Namespace, scene: object | None) -> dict[str, object
 def _put_scene(session: object, robot: str, scene: object, timeout_s: float) -> None:
     from common.fabric import keys
     from common.fabric.messages import Scene
-    from common.fabric.service import ReplyError, put, request
+    from common.fabric.service import NoAnswerError, ReplyError, put, request
 
     put(session, keys.scene(robot), scene)  # type: ignore[arg-type]
     deadline = time.monotonic() + timeout_s
@@ -119,7 +120,10 @@ def _put_scene(session: object, robot: str, scene: object, timeout_s: float) -> 
         except ReplyError:
             pass
         if time.monotonic() > deadline:
-            raise MoirsError(f"the planner did not take the scene within {timeout_s} s")
+            raise NoAnswerError(
+                f"the planner did not take the scene on {keys.scene(robot)} within "
+                f"{timeout_s:g} s: is the planner running? (`moirs up` starts it)"
+            )
         time.sleep(0.05)
 
 
@@ -139,7 +143,7 @@ def _summary(reply: object) -> str:
         "  goal: " + ", ".join(f"{n}={q:+.4f} rad" for n, q in zip(names, goal, strict=True)),
     ]
     if stats.get("executed"):
-        lines.append("  sent to bus/trajectory")
+        lines.append("  sent to bus/trajectory: the actuator bus accepted it")
     return "\n".join(lines)
 
 
@@ -148,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
 
     from common.fabric import keys
     from common.fabric.messages import PlanRequest, Trajectory
-    from common.fabric.service import ReplyError, request
+    from common.fabric.service import NoAnswerError, ReplyError, open_client, request
     from common.fabric.zenoh_conf import zenoh_config_from_args
     from common.model.scene import farm_cell_scene, load_scene
 
@@ -157,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         scene = farm_cell_scene() if args.scene == "farm_cell" else load_scene(args.scene)
     plan_request = PlanRequest.from_dict(_request(args, scene))
     zenoh.init_log_from_env_or("error")
-    with zenoh.open(zenoh_config_from_args(args)) as session:
+    with open_client(zenoh_config_from_args(args)) as session:
         if scene is not None:
             _put_scene(session, args.robot, scene, args.wait)
         try:
@@ -168,10 +172,18 @@ def run(args: argparse.Namespace) -> int:
                 plan_request,
                 timeout_s=args.wait,
             )
+        except NoAnswerError:
+            raise  # its own line: no planner answered, is it running?
         except ReplyError as exc:
             raise MoirsError(f"planner: {exc}") from None
     if args.json:
         print(json.dumps(reply.to_dict()))
     else:
         print(_summary(reply))
+    bus = dict((reply.stats or {}).get("bus") or {})
+    if args.execute and not (reply.stats or {}).get("executed"):
+        # the plan is fine, the bus would not move it: say why, and fail
+        reason = bus.get("reason") or "the planner did not report the bus's answer"
+        print(f"moirs plan: the actuator bus refused the plan: {reason}", file=sys.stderr)
+        return 1
     return 0

@@ -6,7 +6,9 @@ the children in reverse start order, the recorder last so that the file holds ev
 and leaves a valid MCAP and no orphans.
 
 Each child is ``python -m moirs <command> --robot R --connect <router>``; its output goes
-to ``<log-dir>/<command>.log``.
+to ``<log-dir>/<command>.log``. With ``--secure DIR`` (docs/security.md) the router speaks
+mTLS only, with the generated ACL, and each child gets ``--config DIR/ROLE.json5``. A
+restarted recorder continues in ``NAME.1.mcap`` and so on; every file is printed at the end.
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ DEFAULT_SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 #: start order; a command that is not installed in COMMANDS is left out
 SERVICES = ("sim", "discovery", "modelgen", "planner", "actuator-bus")
+#: the certificate (role) of a child in --secure mode, where it is not the child's name
+ROLE_OF = {"record": "recorder", "view": "viewer", "foxglove": "viewer", "ros2": "operator"}
 
 
 def _die_with_parent() -> None:
@@ -59,9 +63,11 @@ class Child:
     process: subprocess.Popen[bytes] | None = None
     restarts: int = 0
     next_start_s: float = 0.0
+    started_s: float = 0.0  # monotonic time of the last start
     _log: IO[bytes] | None = field(default=None, repr=False)
 
     def start(self) -> None:
+        self.started_s = time.monotonic()
         log = self.log_path.open("ab")
         self._log = log
         self.process = subprocess.Popen(
@@ -98,6 +104,8 @@ class Supervisor:
     """Starts children in order, restarts crashed ones with back-off, stops them in reverse."""
 
     BACKOFF_S = (0.5, 1.0, 2.0, 5.0)
+    #: a child that ran this long since its last start is healthy: its back-off starts over
+    HEALTHY_S = 30.0
     STOP_TIMEOUT_S = 8.0
 
     def __init__(self, children: list[Child]) -> None:
@@ -114,6 +122,9 @@ class Supervisor:
         now = time.monotonic()
         for child in self.children:
             proc = child.process
+            running = proc is not None and proc.poll() is None
+            if running and child.restarts and now - child.started_s >= self.HEALTHY_S:
+                child.restarts = 0
             if proc is None or proc.poll() is None or self.stopping.is_set():
                 continue
             if child.next_start_s == 0.0:
@@ -158,7 +169,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--record", metavar="FILE", help="MCAP file (default: LOG_DIR/moirs-<time>.mcap)"
     )
     parser.add_argument("--no-record", action="store_true", help="do not run the recorder")
+    parser.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="mTLS only, with the generated ACL: the router and every service use the "
+        "certificates `moirs certs DIR` made (docs/security.md)",
+    )
     parser.add_argument("--view", action="store_true", help="also serve the 3-D view")
+    parser.add_argument(
+        "--ros2", action="store_true", help="also serve the ROS 2 topics (moirs ros2, domain 0)"
+    )
+    parser.add_argument(
+        "--foxglove",
+        action="store_true",
+        help="also serve Foxglove's WebSocket (moirs foxglove, 127.0.0.1:8765)",
+    )
     parser.add_argument(
         "--only",
         metavar="NAMES",
@@ -190,6 +216,10 @@ def _children(args: argparse.Namespace, endpoint: str, installed: set[str]) -> l
         children.append(Child(name, [*base, name, *common, *extra], args.log_dir / f"{name}.log"))
     if args.view and "view" in installed:
         children.append(Child("view", [*base, "view", *common], args.log_dir / "view.log"))
+    for extra_service in ("ros2", "foxglove"):  # issue 15: opt-in bridges
+        if getattr(args, extra_service) and extra_service in installed:
+            log_path = args.log_dir / f"{extra_service}.log"
+            children.append(Child(extra_service, [*base, extra_service, *common], log_path))
     if not args.no_record and "record" in installed:
         children.insert(
             0,
@@ -199,7 +229,28 @@ def _children(args: argparse.Namespace, endpoint: str, installed: set[str]) -> l
                 args.log_dir / "record.log",
             ),
         )
+    if args.secure is not None:
+        from common.fabric.certs import CertDir
+
+        for child in children:
+            role = ROLE_OF.get(child.name, child.name)
+            child.argv += ["--config", str(CertDir(args.secure).client_config(role))]
     return children
+
+
+def _print_recordings(record: Path) -> None:
+    """Every file of this run's recording; a restarted recorder wrote NAME.1.mcap and so on."""
+    from services.recorder.files import is_complete, run_files
+
+    files = run_files(record)
+    print(f"moirs up: recorded {len(files)} file(s):", flush=True)
+    for path in files:
+        state = (
+            "complete"
+            if is_complete(path)
+            else f"cut off by a crash: `moirs record --recover {path} OUT.mcap` indexes it"
+        )
+        print(f"  {path} ({state})", flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -209,15 +260,26 @@ def run(args: argparse.Namespace) -> int:
     from common.fabric.zenoh_conf import make_config
     from common.model.sequence import parse_sequence
     from moirs.cli import COMMANDS
+    from services.recorder.files import part_path
 
     parse_sequence(args.sequence)  # a bad sequence fails here, with its message, exit 2
     args.log_dir.mkdir(parents=True, exist_ok=True)
     if args.record is None:
         args.record = args.log_dir / time.strftime("moirs-%Y%m%d-%H%M%S.mcap")
     endpoint = args.listen
+    router_conf = make_config(mode="router", listen=[endpoint], connect=[])
+    if args.secure is not None:
+        from common.fabric.acl import acl_config
+        from common.fabric.certs import CertDir, router_settings, tls_endpoint
+        from common.fabric.zenoh_conf import apply_settings
+
+        endpoint = tls_endpoint(endpoint)
+        certs = CertDir(args.secure).check()
+        router_conf = make_config(mode="router", listen=[endpoint], connect=[])
+        apply_settings(router_conf, router_settings(certs, acl_config()))
     zenoh.init_log_from_env_or("error")
     try:
-        router = zenoh.open(make_config(mode="router", listen=[endpoint], connect=[]))
+        router = zenoh.open(router_conf)
     except zenoh.ZError as exc:
         print(f"moirs up: error: cannot listen on {endpoint}: {exc}", file=sys.stderr)
         return 2
@@ -249,10 +311,16 @@ def run(args: argparse.Namespace) -> int:
     with router:
         router.declare_subscriber(keys.model_info(args.robot), on_info)
         print(f"moirs up: Zenoh router on {endpoint} (robot {args.robot!r})", flush=True)
+        if args.secure is not None:
+            print(f"  secure: mTLS only, ACL on; certificates in {args.secure}", flush=True)
         print(f"  simulated arm: {args.sequence}", flush=True)
         print(f"  logs: {args.log_dir}/<service>.log", flush=True)
         if not args.no_record:
-            print(f"  recording: {args.record}", flush=True)
+            print(
+                f"  recording: {args.record} (after a recorder restart: "
+                f"{part_path(args.record, 1).name}, ...)",
+                flush=True,
+            )
         print(f"  services: {', '.join(c.name for c in supervisor.children)}", flush=True)
         if args.view:
             print(
@@ -272,5 +340,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             print("moirs up: stopping", flush=True)
             supervisor.stop()
+    if not args.no_record:
+        _print_recordings(Path(args.record))
     print("moirs up: stopped", flush=True)
     return 0

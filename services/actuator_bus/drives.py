@@ -9,9 +9,10 @@
   (target position 0x607A) per node, which the drives latch at the next SYNC;
 - TPDO1 (position, velocity) and TPDO2 (torque, statusword) fill :class:`Feedback`; once every
   node's pair of the cycle is in, ``on_feedback`` is called (it publishes the joint states);
-- watchdogs: a heartbeat silent for :data:`HEARTBEAT_TIMEOUT_FACTOR` periods or TPDOs silent
-  for a time-out, a boot-up, an EMCY, a statusword in Fault or with the following-error bit:
-  each queues a :class:`DriveFault`.
+- :meth:`DriveBus.read_chain`: what the nodes say they are (0x1018, 0x2000), at bring-up;
+- watchdogs: a lost node (:mod:`.watchdog`, silence measured between receive timestamps), a
+  boot-up, an EMCY, a statusword in Fault or with the following-error bit: each queues a
+  :class:`DriveFault`.
 """
 
 from __future__ import annotations
@@ -39,6 +40,17 @@ from common.canbus.objects import (
     COB_TPDO2,
     CONTROLWORD,
     DEFAULT_HEARTBEAT_MS,
+    DESCRIPTOR,
+    DESCRIPTOR_KIND,
+    DESCRIPTOR_LINK_TYPE,
+    DESCRIPTOR_PIVOT,
+    DESCRIPTOR_PORT,
+    DESCRIPTOR_UNIT_TYPE,
+    IDENTITY,
+    IDENTITY_PRODUCT_CODE,
+    IDENTITY_REVISION_NUMBER,
+    IDENTITY_SERIAL_NUMBER,
+    IDENTITY_VENDOR_ID,
     INTERPOLATION_TIME_PERIOD,
     MODE_CSP,
     MODES_OF_OPERATION,
@@ -47,16 +59,26 @@ from common.canbus.objects import (
     PRODUCER_HEARTBEAT_TIME,
     STATUSWORD,
     VELOCITY_UNITS_PER_RAD_S,
+    ModuleDescriptor,
+    ModuleIdentity,
 )
 from common.fabric.exceptions import CanProtocolError
-from services.actuator_bus.motion import BusModel
+from services.actuator_bus.limits import BusModel, DetectedDrive
+from services.actuator_bus.watchdog import ALL_SILENT_S, HEARTBEAT_TIMEOUT_FACTOR, LossWatch
 
-__all__ = ["HEARTBEAT_TIMEOUT_FACTOR", "DriveBus", "DriveFault", "Feedback", "interpolation_period"]
+__all__ = [
+    "ALL_SILENT_S",
+    "HEARTBEAT_TIMEOUT_FACTOR",
+    "DriveBus",
+    "DriveFault",
+    "Feedback",
+    "interpolation_period",
+]
 
 log = logging.getLogger("moirs.actuator_bus.drives")
 
-#: a heartbeat is lost after this many producer periods (> 1; 2 tolerates a loaded simulator)
-HEARTBEAT_TIMEOUT_FACTOR = 2.0
+_PROBE_TIMEOUT_S = 0.1  # is there a node after the model's last one?
+_PROBE_TRIES = 2
 _SDO_TIMEOUT_S = 0.3  # a loaded simulator answers late
 _SDO_TRIES = 6
 _SDO_RETRY_S = 0.05
@@ -118,9 +140,7 @@ class DriveBus:
         self._od = canopen.ObjectDictionary()
         self._subscribed: list[tuple[int, Callable[[int, bytearray, float], None]]] = []
         self._rated_nm = np.zeros(0)
-        self._heartbeat_ns = np.zeros(0, dtype=np.int64)
-        self._tpdo_ns = np.zeros(0, dtype=np.int64)
-        self._heartbeat_period_ns = np.zeros(0, dtype=np.int64)
+        self.watch = LossWatch()
         self._seen = np.zeros((0, 2), dtype=bool)  # per joint: TPDO1, TPDO2 of this cycle in
         #: joints whose TPDOs complete a cycle (a lost module's are not waited for)
         self.expected = np.zeros(0, dtype=bool)
@@ -151,41 +171,101 @@ class DriveBus:
             self.faults = []
             self._reported = set()
             self._rated_nm = np.ones(n)
-            self._heartbeat_ns = np.full(n, time.monotonic_ns(), dtype=np.int64)
-            self._tpdo_ns = self._heartbeat_ns.copy()
-            self._heartbeat_period_ns = np.full(n, DEFAULT_HEARTBEAT_MS * 1_000_000, dtype=np.int64)
+            self.watch.reset(n, DEFAULT_HEARTBEAT_MS * 1_000_000)
             self._seen = np.zeros((n, 2), dtype=bool)
             self.expected = np.ones(n, dtype=bool)
             self._rpdo_ids = [COB_RPDO1 + node_id for node_id in model.node_ids]
         for j, node_id in enumerate(model.node_ids):
-            if node_id not in self._nodes:
-                node = canopen.RemoteNode(node_id, self._od)
-                node.sdo.RESPONSE_TIMEOUT = _SDO_TIMEOUT_S
-                self.network.add_node(node)
-                self._nodes[node_id] = node
+            self._node(node_id)
             self._subscribe(COB_TPDO1 + node_id, self._tpdo_handler(j, 0))
             self._subscribe(COB_TPDO2 + node_id, self._tpdo_handler(j, 1))
             self._subscribe(COB_EMCY + node_id, self._emcy_handler(j))
             self._subscribe(COB_HEARTBEAT + node_id, self._heartbeat_handler(j))
 
+    # -- what is on the bus ---------------------------------------------------------------------
+    def _node(self, node_id: int) -> canopen.RemoteNode:
+        node = self._nodes.get(node_id)
+        if node is None:
+            node = canopen.RemoteNode(node_id, self._od)
+            node.sdo.RESPONSE_TIMEOUT = _SDO_TIMEOUT_S
+            self.network.add_node(node)
+            self._nodes[node_id] = node
+        return node
+
+    def read_chain(self, model: BusModel) -> tuple[list[DetectedDrive], int | None]:
+        """Identity (0x1018) and descriptor (0x2000) of nodes ``1..dof`` of ``model``, read over
+        SDO, and the node after them if it answers too (else None). Raises CanProtocolError
+        naming a node that does not answer."""
+        drives = []
+        for node_id in model.node_ids:
+            node = self._node(node_id)
+
+            def read(index: int, sub: int, fmt: str) -> int:
+                return self._read(node, index, sub, fmt)  # noqa: B023 (called in this pass)
+
+            identity = ModuleIdentity(
+                read(IDENTITY, IDENTITY_VENDOR_ID, "<I"),
+                read(IDENTITY, IDENTITY_PRODUCT_CODE, "<I"),
+                read(IDENTITY, IDENTITY_REVISION_NUMBER, "<I"),
+                read(IDENTITY, IDENTITY_SERIAL_NUMBER, "<I"),
+            )
+            descriptor = ModuleDescriptor(
+                chr(read(DESCRIPTOR, DESCRIPTOR_KIND, "<B")),
+                read(DESCRIPTOR, DESCRIPTOR_UNIT_TYPE, "<B"),
+                read(DESCRIPTOR, DESCRIPTOR_PIVOT, "<i"),
+                read(DESCRIPTOR, DESCRIPTOR_PORT, "<i"),
+                read(DESCRIPTOR, DESCRIPTOR_LINK_TYPE, "<B"),
+            )
+            drives.append(DetectedDrive(node_id, identity, descriptor))
+        extra = max(model.node_ids, default=0) + 1
+        return drives, (extra if extra <= 127 and self._answers(extra) else None)
+
+    def _read(self, node: canopen.RemoteNode, index: int, sub: int, fmt: str) -> int:
+        where = f"node {node.id}: read 0x{index:04X}:{sub}"
+        data = self._sdo_on(node, where, lambda n: n.sdo.upload(index, sub))
+        assert isinstance(data, bytes | bytearray)
+        return int(struct.unpack_from(fmt, data)[0])
+
+    def _answers(self, node_id: int) -> bool:
+        node = self._node(node_id)
+        saved = node.sdo.RESPONSE_TIMEOUT
+        node.sdo.RESPONSE_TIMEOUT = _PROBE_TIMEOUT_S
+        try:
+            for _ in range(_PROBE_TRIES):
+                while not node.sdo.responses.empty():
+                    node.sdo.responses.get_nowait()
+                try:
+                    node.sdo.upload(IDENTITY, IDENTITY_VENDOR_ID)
+                    return True
+                except SdoAbortedError:
+                    return True  # it answered, if only to refuse
+                except SdoCommunicationError:
+                    continue
+            return False
+        finally:
+            node.sdo.RESPONSE_TIMEOUT = saved
+
     # -- bring-up -----------------------------------------------------------------------------
     def _sdo(self, joint: int, what: str, action: Callable[[canopen.RemoteNode], object]) -> object:
         assert self.model is not None
         node = self._nodes[self.model.node_ids[joint]]
+        return self._sdo_on(node, f"{self.model.module_label(joint)}: {what}", action)
+
+    def _sdo_on(
+        self, node: canopen.RemoteNode, what: str, action: Callable[[canopen.RemoteNode], object]
+    ) -> object:
         for attempt in range(_SDO_TRIES):
             while not node.sdo.responses.empty():  # a late reply to a timed-out request
                 node.sdo.responses.get_nowait()
             try:
                 return action(node)
             except SdoAbortedError as exc:
-                raise CanProtocolError(f"{self.model.module_label(joint)}: {what}: {exc}") from None
+                raise CanProtocolError(f"{what}: {exc}") from None
             except SdoCommunicationError as exc:
                 # Discovery is an SDO client on the same default channel: a reply meant for it
                 # (or a lost frame) is retried, as CiA 301 leaves arbitration to the clients.
                 if attempt + 1 == _SDO_TRIES:
-                    raise CanProtocolError(
-                        f"{self.model.module_label(joint)}: {what}: {exc}"
-                    ) from None
+                    raise CanProtocolError(f"{what}: {exc}") from None
                 time.sleep(_SDO_RETRY_S)
         raise AssertionError("unreachable")
 
@@ -209,7 +289,7 @@ class DriveBus:
             heartbeat_ms = self._upload(j, PRODUCER_HEARTBEAT_TIME, "<H") or DEFAULT_HEARTBEAT_MS
             with self._lock:
                 self._rated_nm[j] = rated / 1000.0 if rated else 1.0
-                self._heartbeat_period_ns[j] = heartbeat_ms * 1_000_000
+                self.watch.heartbeat_period_ns[j] = heartbeat_ms * 1_000_000
             self._nodes[model.node_ids[j]].nmt.state = "OPERATIONAL"
             self._enable(j)
         log.info(
@@ -246,6 +326,7 @@ class DriveBus:
     # -- the cycle ----------------------------------------------------------------------------
     def send_sync(self) -> None:
         self.network.send_message(COB_SYNC, b"")
+        self.watch.on_sync()
 
     def send_targets(self, targets_rad: np.ndarray, enabled: np.ndarray | None = None) -> None:
         """RPDO1 (0x607A) per enabled joint: the drives latch them at the next SYNC."""
@@ -270,7 +351,7 @@ class DriveBus:
                 self._check_statusword(j, sw)
             else:
                 return
-            self._tpdo_ns[j] = time.monotonic_ns()
+            self.watch.on_tpdo(j, timestamp, which == 0)
             seen = self._seen
             seen[j, which] = True
             expected = self.expected
@@ -314,8 +395,8 @@ class DriveBus:
 
     def _heartbeat_handler(self, j: int) -> Callable[[int, bytearray, float], None]:
         def on_heartbeat(can_id: int, data: bytearray, timestamp: float) -> None:
-            if j < len(self._heartbeat_ns):
-                self._heartbeat_ns[j] = time.monotonic_ns()
+            if j < len(self.expected):
+                self.watch.on_heartbeat(j, timestamp)
             if len(data) == 1 and data[0] == 0 and self.model is not None:
                 self._fault(j, "rebooted (boot-up message)", lost=True)
 
@@ -327,38 +408,12 @@ class DriveBus:
 
     def rearm(self) -> None:
         """Start the watchdogs afresh (call once the drives are up and streaming)."""
-        now = time.monotonic_ns()
-        self._heartbeat_ns[:] = now
-        self._tpdo_ns[:] = now
+        self.watch.restart()
 
     def check_watchdogs(self, now_ns: int, tpdo_timeout_ns: int, cycle_ns: int) -> None:
-        """Queue a lost-module fault for every node silent beyond its timeouts: no TPDO for
-        ``tpdo_timeout_ns``, or a heartbeat over :data:`HEARTBEAT_TIMEOUT_FACTOR` periods late
-        while its TPDOs are missing too.
-
-        Unplugging a module takes those behind it off the bus in the same instant, so when one
-        node is lost, every node whose TPDOs have been missing for half the time-out goes with
-        it: the faults then name the first module that is gone, whichever watchdog fired.
-        """
-        silent_hb = now_ns - self._heartbeat_ns
-        silent_pdo = now_ns - self._tpdo_ns
-        limit = (self._heartbeat_period_ns * HEARTBEAT_TIMEOUT_FACTOR).astype(np.int64)
-        pdo_quiet = silent_pdo > max(2.5 * cycle_ns, tpdo_timeout_ns / 2)
-        # A late heartbeat from a node whose TPDOs still arrive every cycle is a starved
-        # heartbeat timer (seen in a loaded simulator), not a lost module.
-        lost = ((silent_hb > limit) & pdo_quiet | (silent_pdo > tpdo_timeout_ns)) & self.expected
-        if lost.any():
-            # The modules unplugged with it have been as quiet (under load a live one may miss
-            # a few cycles, hence half the TPDO time-out rather than a couple of cycles).
-            lost |= pdo_quiet & self.expected
-        for j in np.flatnonzero(lost):
-            self._fault(
-                int(j),
-                f"lost: no TPDO for {silent_pdo[j] / 1e6:.0f} ms, no heartbeat "
-                f"for {silent_hb[j] / 1e6:.0f} ms (period "
-                f"{self._heartbeat_period_ns[j] / 1e6:.0f} ms): unplugged?",
-                lost=True,
-            )
+        """Queue a lost-module fault for every node :class:`LossWatch` finds gone."""
+        for j, reason in self.watch.lost(now_ns, self.expected, tpdo_timeout_ns, cycle_ns):
+            self._fault(j, f"{reason}: unplugged?", lost=True)
 
     def take_faults(self) -> list[DriveFault]:
         with self._lock:

@@ -18,23 +18,23 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
 
-from common.fabric.exceptions import MoirsError
-from common.fabric.messages import JointState, Status, Trajectory
-from services.actuator_bus.drives import DriveBus, DriveFault, Feedback
-from services.actuator_bus.motion import (
+from common.fabric.messages import Status, Trajectory
+from services.actuator_bus.bringup import bring_up_worker
+from services.actuator_bus.check import (
     DEFAULT_START_TOLERANCE_RAD,
-    BusModel,
-    Hold,
-    Motion,
-    StopMotion,
-    TrajectoryMotion,
     TrajectoryRefused,
     check_trajectory,
 )
+from services.actuator_bus.drives import DriveBus, DriveFault, Feedback
+from services.actuator_bus.limits import BusModel, ChainMismatch, DetectedDrive, verified_model
+from services.actuator_bus.motion import Hold, Motion, PathMotion, StopMotion
+from services.actuator_bus.restart import RestartMarker
 from services.actuator_bus.streamer import CycleLoop
 
 __all__ = ["ActuatorBus", "BusOptions"]
@@ -50,6 +50,11 @@ class BusOptions:
     following_error_timeout_ms: int = 50
     #: a new model is brought up once no newer one came for this long (s)
     settle_s: float = 0.3
+    #: where the bus notes that it is executing, so that a restarted bus can say it aborted
+    state_file: Path | None = None
+    #: this many failed cycles, without as many good ones in a row between: the bus cannot
+    #: recover and asks to exit
+    fatal_cycles: int = 50
 
     @property
     def period_s(self) -> float:
@@ -66,8 +71,10 @@ class ActuatorBus:
         publish_status: Callable[[Status], None],
         publish_joint_state: Callable[[bytes], None],
         options: BusOptions | None = None,
+        on_fatal: Callable[[str], None] | None = None,
     ) -> None:
         self.options = options or BusOptions()
+        self._on_fatal = on_fatal
         self._publish_status = publish_status
         self._publish_joint_state = publish_joint_state
         self._lock = threading.RLock()
@@ -86,11 +93,25 @@ class ActuatorBus:
         self._names: tuple[str, ...] = ()
         self._lost_joints: set[int] = set()
         self._fault_reasons: list[str] = []
+        self._detected: list[DetectedDrive] = []  # what the current model's nodes said
+        self._failed_cycles = self._good_cycles = 0
+        self._refusal: dict[str, Any] | None = None  # put once with the next status
+        self._force = False  # publish the next status even if it repeats the last one
+        self._marker = RestartMarker(self.options.state_file)
         self._models: queue.Queue[BusModel | None] = queue.Queue()
-        self._worker = threading.Thread(target=self._work, daemon=True, name="bus-bringup")
+        self._worker = threading.Thread(
+            target=bring_up_worker, args=(self,), daemon=True, name="bus-bringup"
+        )
         self.loop = CycleLoop(self.options.period_s, self._on_cycle)
         # TPDOs silent for 10 cycles, and at least 150 ms (a loaded simulator stalls ~0.1 s): gone
         self._tpdo_timeout_ns = round(max(10 * self.options.period_s, 0.15) * 1e9)
+        aborted = self._marker.take()
+        if aborted:  # the first word of a bus that was restarted while it executed
+            self._set(
+                "fault",
+                f"aborted: restarted during a trajectory ({aborted}); the drives "
+                "held where they were; waiting for the model",
+            )
         self._publish()
 
     def start(self) -> ActuatorBus:
@@ -101,7 +122,8 @@ class ActuatorBus:
     def close(self) -> None:
         self._models.put(None)
         self.loop.stop()
-        self._worker.join(timeout=5.0)
+        if self._worker.is_alive():
+            self._worker.join(timeout=5.0)
         self.drives.close()
 
     # -- status -------------------------------------------------------------------------------
@@ -110,68 +132,88 @@ class ActuatorBus:
 
     def _publish(self) -> None:
         with self._lock:
-            status = Status(self.state, self.reason, self.model.model_id if self.model else "")
-            if status == self._published:
+            extra = {"refusal": self._refusal} if self._refusal is not None else {}
+            model_id = self.model.model_id if self.model else ""
+            status = Status(self.state, self.reason, model_id, extra=extra)
+            if status == self._published and not self._force:
                 return
-            self._published = status
+            self._published, self._refusal, self._force = status, None, False
+            if self.state != "executing":
+                self._marker.clear()
         log.info("status %s: %s", status.state, status.reason)
         self._publish_status(status)
 
     # -- inputs (Zenoh callbacks) -------------------------------------------------------------
     def on_model(self, model: BusModel) -> None:
-        """A model arrived: bring its drives up (after stopping), unless it is the current one."""
+        """A model arrived: bring its drives up (after stopping), unless it is the current one;
+        then only its claimed limits may narrow the hardware's."""
         with self._lock:
-            same = self.model is not None and model.model_id == self.model.model_id
-            if same and self._ready and self.state != "fault":
-                self.model = model  # e.g. model/info after discovery/sequence: newer limits
+            current = self.model
+            same = current is not None and model.model_id == current.model_id
+            if same and self._ready and self.state != "fault" and current is not None:
+                try:
+                    self.model = verified_model(model, self._detected, None)
+                except ChainMismatch as exc:
+                    log.warning("ignored model %s: %s", model.model_id, exc)
                 return
         self._models.put(model)
 
     def execute(self, trajectory: Trajectory) -> None:
-        """Start ``trajectory``, or raise TrajectoryRefused (also put on ``bus/status``)."""
+        """Check ``trajectory`` and start it, or raise TrajectoryRefused (also put on
+        ``bus/status``). The check runs in the caller's thread without the lock, so that the
+        timing loop never waits for it."""
         try:
             with self._lock:
-                if self.model is None or not self._ready:
+                model = self.model
+                if model is None or not self._ready:
                     raise TrajectoryRefused("refused: no model is ready on the bus yet")
                 if self.state == "fault":
                     raise TrajectoryRefused(f"refused: in fault ({self.reason})")
                 if self.state != "idle":
                     raise TrajectoryRefused(f"refused: busy ({self.state}); stop first")
-                check_trajectory(
-                    self.model,
-                    trajectory,
-                    self.drives.feedback.position,
-                    self.options.start_tolerance_rad,
-                )
-                motion = TrajectoryMotion(trajectory)
+                measured = self.drives.feedback.position.copy()
+            path = check_trajectory(
+                model,
+                trajectory,
+                measured,
+                self.options.period_s,
+                self.options.start_tolerance_rad,
+            )
+            with self._lock:
+                if self.model is not model or not self._ready or self.state != "idle":
+                    raise TrajectoryRefused(
+                        f"refused: the bus changed while the trajectory was checked "
+                        f"({self.state}: {self.reason})"
+                    )
+                motion = PathMotion(path)
+                what = f"trajectory of {len(trajectory.points)} points, {motion.duration_s:.2f} s"
+                self._marker.mark(f"{what}, model {model.model_id}")
                 self._start(motion)
-                self._set(
-                    "executing",
-                    f"trajectory of {len(trajectory.points)} points, {motion.duration_s:.2f} s",
-                )
+                self._set("executing", what)
+                self._force = True
         except TrajectoryRefused as exc:
             with self._lock:
                 reason = str(exc) if str(exc).startswith("refused") else f"refused: {exc}"
                 self.reason = reason
+                self._refusal = exc.detail or None
+                self._force = True  # every refusal is an answer, even one like the last
             self._publish()
             raise
         self._publish()
 
     def stop(self, reason: str = "") -> None:
-        """A smooth stop; in fault with every module still there, it also re-enables them."""
+        """Bring the arm to rest; in fault, also bring the drives up again: a fault that no
+        longer holds clears (a lost module that is really gone fails that, and says so)."""
         with self._lock:
             why = f"stop requested{': ' + reason if reason else ''}"
             if self.state == "executing":
                 self._stop_motion("stopping", why)
-            elif self.state == "fault" and self.model is not None and self._motion_at_rest():
-                if self._lost_joints:
-                    self.reason = (
-                        f"{self.reason}; a stop cannot clear it: "
-                        f"{self.model.module_label(min(self._lost_joints))} is gone, "
-                        f"waiting for a new model"
-                    )
-                else:
-                    self._models.put(self.model)  # acknowledge: fault reset, enable again
+            elif self.state == "fault" and self.model is not None:
+                if not self._motion_at_rest():
+                    # a fault's stop is under way: the bring-up below waits for it
+                    self._set("fault", f"{self.reason}; {why}: clearing once at rest")
+                self._models.put(self.model)
+            self._force = True
         self._publish()
 
     # -- motions ------------------------------------------------------------------------------
@@ -197,6 +239,58 @@ class ActuatorBus:
 
     # -- the cycle (timing thread) ------------------------------------------------------------
     def _on_cycle(self, deadline_k: int) -> None:
+        try:
+            self._cycle()
+            # Failures count until as many good cycles in a row: a cycle that fails every
+            # other time (the hold's targets) is still failing.
+            self._good_cycles += 1
+            if self._good_cycles >= self.options.fatal_cycles:
+                self._failed_cycles = 0
+        except Exception as exc:  # the bus must never wedge: fault, hold, say so
+            self._good_cycles = 0
+            self._cycle_failed(exc)
+
+    def _cycle_failed(self, exc: Exception) -> None:
+        self._failed_cycles += 1
+        if self._failed_cycles == 1:
+            log.exception("the cycle failed; holding")
+        fatal = self._failed_cycles >= self.options.fatal_cycles
+        with self._lock:
+            self._pending = None  # no targets: a CSP drive holds its last one
+            self._recover_motion()
+            if self.state != "fault" or fatal:
+                what = "cannot recover, exiting" if fatal else "holding"
+                self._set("fault", f"internal error in the cycle: {exc!r}; {what}")
+                self._force = True
+        try:
+            self._publish()
+        except Exception:
+            log.exception("cannot publish the status")
+        if fatal and self._on_fatal is not None:
+            self._on_fatal(self.reason)
+
+    def _recover_motion(self) -> None:
+        """After a failed cycle: a ruckig stop from the last good setpoint the first time (a
+        smooth stop), else hold it (or the measured position, if the setpoint is not finite).
+        """
+        sp = self._setpoint
+        moving = sp is not None and not isinstance(self._motion, Hold)
+        if self._failed_cycles == 1 and moving and sp is not None and self.model is not None:
+            try:
+                if not all(np.isfinite(x).all() for x in sp):
+                    raise ValueError(f"the last setpoint is not finite: {sp}")
+                self._start(StopMotion(*sp, self.model.limits))
+                return
+            except Exception:
+                log.exception("no stop from the last setpoint; holding")
+        q = None if sp is None else sp[0]
+        if q is None or not np.isfinite(q).all():
+            q = self.drives.feedback.position.copy()
+        if np.isfinite(q).all():
+            self._start(Hold(q))
+            self._setpoint = (q, np.zeros_like(q), np.zeros_like(q))
+
+    def _cycle(self) -> None:
         # At the deadline, before anything else: the targets computed last cycle, then the
         # SYNC at which the drives latch them (CiA 402 CSP). Both go out before the burst of
         # TPDOs that the SYNC triggers competes for the GIL, so the SYNC's jitter is the loop's.
@@ -230,9 +324,10 @@ class ActuatorBus:
                     self._finish(motion)
             enabled = self._enabled
         self._pending = None if targets is None else (targets, enabled)
-        if self._published is None or (self.state, self.reason) != (
-            self._published.state,
-            self._published.reason,
+        if (
+            self._force
+            or self._published is None
+            or (self.state, self.reason) != (self._published.state, self._published.reason)
         ):
             self._publish()
 
@@ -279,76 +374,3 @@ class ActuatorBus:
                 separators=(",", ":"),
             ).encode()
         )
-
-    # -- bring-up (worker thread) -------------------------------------------------------------
-    def _work(self) -> None:
-        while True:
-            model = self._models.get()
-            # While discovery enumerates, the chain grows module by module: wait until it has
-            # settled, and bring up only the newest model (this also keeps our SDO traffic
-            # off the channels discovery is still reading).
-            while model is not None:
-                try:
-                    newer = self._models.get(timeout=self.options.settle_s)
-                except queue.Empty:
-                    break
-                model = newer if newer is not None else None
-            if model is None:
-                return
-            try:
-                self._bring_up(model)
-            except MoirsError as exc:
-                with self._lock:
-                    self._ready = False
-                    self._motion = self._pending = None
-                    self._set("fault", f"bringing up model {model.model_id} failed: {exc}")
-                self._publish()
-            except Exception as exc:
-                log.exception("bring-up of %s failed", model.model_id)
-                with self._lock:
-                    self._set("fault", f"bringing up model {model.model_id} failed: {exc!r}")
-                self._publish()
-
-    def _bring_up(self, model: BusModel) -> None:
-        with self._lock:
-            if self.state == "executing":
-                self._stop_motion("stopping", f"new model {model.model_id} ({model.sequence})")
-        self._publish()
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:  # let the stop finish on the old drives
-            with self._lock:
-                if self.state != "stopping" and (self.state != "fault" or self._motion_at_rest()):
-                    break
-            time.sleep(self.options.period_s)
-        with self._lock:
-            self._ready = False
-            self._motion = self._pending = None  # no RPDOs while the drives come up
-            self.model = model
-            self._names = model.joint_names
-            self._enabled = np.ones(model.dof, dtype=bool)
-            self._lost_joints, self._fault_reasons = set(), []
-            self.drives.attach(model)
-            self._set(self.state, f"bringing up the drives of {model.sequence}")
-        self._publish()
-        o = self.options
-        self.drives.bring_up(o.period_s, o.following_error_rad, o.following_error_timeout_ms)
-        cycles = self.drives.feedback.cycles
-        wait_until = time.monotonic() + 1.0
-        while self.drives.feedback.cycles <= cycles + 1:  # a fresh measured position
-            if time.monotonic() > wait_until:
-                raise MoirsError(f"no TPDO feedback from the drives of {model.model_id}")
-            time.sleep(o.period_s / 2)
-        fb = self.drives.feedback
-        JointState(
-            fb.stamp_ns, model.joint_names, tuple(fb.position), tuple(fb.velocity), tuple(fb.effort)
-        ).to_json()  # the shape check the hot path skips
-        with self._lock:
-            self.drives.take_faults()  # what happened before Operation enabled is history
-            self.drives.rearm()
-            self._start(Hold(fb.position.copy()))
-            self._setpoint = None
-            self._ready = True
-            self._set(
-                "idle", f"ready: {model.dof} drives of {model.sequence} in CSP at {o.cycle_hz:g} Hz"
-            )
-        self._publish()

@@ -9,7 +9,9 @@ queries on it with the latest).
 from __future__ import annotations
 
 import argparse
+import queue
 import threading
+from pathlib import Path
 
 import can
 import zenoh
@@ -19,14 +21,20 @@ from common.fabric import keys
 from common.fabric.cli_types import number
 from common.fabric.exceptions import MessageError, MoirsError
 from common.fabric.messages import JSON_ENCODING, ModelInfo, Sequence, Status, Stop, Trajectory
-from common.fabric.service import ReplyError, Service, request
+from common.fabric.service import ReplyError, Service, put, request
+from services.actuator_bus.check import DEFAULT_START_TOLERANCE_RAD, TrajectoryRefused
 from services.actuator_bus.drives import interpolation_period
 from services.actuator_bus.executor import ActuatorBus, BusOptions
-from services.actuator_bus.motion import DEFAULT_START_TOLERANCE_RAD, TrajectoryRefused, bus_model
+from services.actuator_bus.limits import bus_model
+from services.actuator_bus.restart import default_state_file
 
-__all__ = ["BusService", "add_arguments", "main"]
+__all__ = ["EXIT_UNRECOVERABLE", "BusService", "add_arguments", "main"]
 
 SERVICE_NAME = "actuator_bus"
+#: exit status when the bus cannot recover (the supervisor restarts it)
+EXIT_UNRECOVERABLE = 70
+#: the timing loop ran no cycle for this long (s): the bus is wedged, exit
+_STALL_S = 2.0
 
 
 class BusService:
@@ -58,7 +66,15 @@ class BusService:
         self._info: ModelInfo | None = None
         self._sequences: dict[str, str] = {}  # model id -> sequence, from discovery
         self._lock = threading.Lock()
-        self.bus = ActuatorBus(can_bus, self._put_status, self._joint_states.put, options)
+        #: why the bus asked to exit, once it did
+        self.fatal: str | None = None
+        # Trajectories are checked on their own thread, in order: neither the Zenoh callbacks
+        # (bus/stop must get through) nor the timing loop wait for a long check.
+        self._trajectories: queue.Queue[Trajectory | None] = queue.Queue()
+        self._checker = threading.Thread(target=self._check_loop, daemon=True, name="bus-check")
+        self.bus = ActuatorBus(
+            can_bus, self._put_status, self._joint_states.put, options, on_fatal=self._on_fatal
+        )
         service.subscribe(keys.model_info(robot), self._on_info, ModelInfo)
         service.subscribe(keys.discovery_sequence(robot), self._on_sequence, Sequence)
         service.subscribe(keys.bus_trajectory(robot), self._on_trajectory, Trajectory)
@@ -66,14 +82,35 @@ class BusService:
 
     def start(self) -> BusService:
         self.bus.start()
+        self._checker.start()
         threading.Thread(target=self._fetch_latest, daemon=True, name="bus-fetch").start()
         return self
 
     def close(self) -> None:
+        self._trajectories.put(None)
         self.bus.close()
+        self._checker.join(timeout=2.0)
+
+    def _on_fatal(self, reason: str) -> None:
+        if self.fatal is None:
+            self.fatal = reason
+            self.service.log.critical("the actuator bus cannot recover: %s; exiting", reason)
+            self.service.stop()
+
+    def _check_loop(self) -> None:
+        while (trajectory := self._trajectories.get()) is not None:
+            try:
+                self.bus.execute(trajectory)
+            except TrajectoryRefused as exc:
+                self.service.log.warning("%s", exc)
+            except Exception:  # a bug in the check: refuse, never die
+                self.service.log.exception("checking a trajectory failed")
 
     def _put_status(self, status: Status) -> None:
-        self._status.publish({self._status_key: status})
+        # The bus decides what to put (every refusal is an answer, even one like the last);
+        # LatestValues puts only changes, so a repeat goes out directly.
+        if not self._status.publish({self._status_key: status}):
+            put(self.service.session, self._status_key, status)
 
     def _fetch_latest(self) -> None:
         """A late start: ask discovery and modelgen for what they already published."""
@@ -111,10 +148,7 @@ class BusService:
         self.bus.on_model(bus_model(message.model_id, sequence, message))
 
     def _on_trajectory(self, message: Trajectory, sample: zenoh.Sample) -> None:
-        try:
-            self.bus.execute(message)
-        except TrajectoryRefused as exc:
-            self.service.log.warning("%s", exc)
+        self._trajectories.put(message)
 
     def _on_stop(self, message: Stop, sample: zenoh.Sample) -> None:
         self.bus.stop(message.reason or "")
@@ -152,6 +186,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"measured position (default: {DEFAULT_START_TOLERANCE_RAD})",
     )
     group.add_argument(
+        "--state-file",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="marker written while executing, so that a restarted bus reports the abort "
+        "(default: $XDG_RUNTIME_DIR or the temp dir, moirs-ROBOT-HASH-actuator-bus.executing, "
+        "HASH of the Zenoh endpoints)",
+    )
+    group.add_argument(
         "--following-error-rad",
         type=number("following-error window", "rad", minimum=0, exclusive_minimum=True),
         default=defaults.following_error_rad,
@@ -165,13 +208,21 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
         cycle_hz=args.cycle_hz,
         start_tolerance_rad=args.start_tolerance_rad,
         following_error_rad=args.following_error_rad,
+        state_file=args.state_file
+        or default_state_file(args.robot, repr((args.connect, args.listen, args.config))),
     )
     with zenoh.open(conf) as session, Service(session, args.robot, SERVICE_NAME) as svc:
         can_bus = open_can_bus(args, session)
         bus_service = BusService(svc, can_bus=can_bus, options=options).start()
+        stats = bus_service.bus.loop.stats
         try:
-            svc.wait()
+            cycles = stats.cycles
+            while not svc.wait(_STALL_S):
+                if stats.cycles == cycles:  # the timing loop is stuck: nothing else can help
+                    bus_service._on_fatal(f"no cycle ran for {_STALL_S:g} s")
+                    break
+                cycles = stats.cycles
         finally:
             bus_service.close()
             can_bus.shutdown()
-    return 0
+    return EXIT_UNRECOVERABLE if bus_service.fatal else 0

@@ -85,6 +85,11 @@ class ChainScanner:
         self._od = build_object_dictionary()
         self._nodes: dict[int, canopen.RemoteNode] = {}
         self._heard: dict[int, int] = {}  # node id -> monotonic ns of its last heartbeat
+        # node id -> receive timestamp (s, the CAN interface's clock) of its last heartbeat,
+        # and the newest of any node: silence between frames, which CPU starvation keeps
+        self._heard_ts: dict[int, float] = {}
+        self._newest_ts = 0.0
+        self._newest_ns = 0
         self._since: dict[int, int] = {}  # node id -> monotonic ns it was detected or pinged
         self._heard_lock = threading.Lock()
         self._addressed_scan = True  # until an SDO probe fails, expect already-addressed ids
@@ -104,7 +109,9 @@ class ChainScanner:
             return
         node_id = can_id - COB_HEARTBEAT
         with self._heard_lock:
-            self._heard[node_id] = time.monotonic_ns()
+            self._heard[node_id] = self._newest_ns = time.monotonic_ns()
+            self._heard_ts[node_id] = timestamp
+            self._newest_ts = max(self._newest_ts, timestamp)
         if data[0] == 0 and any(m.node_id == node_id for m in self.modules):
             log.info("node %d sent a boot-up: it restarted and kept its id", node_id)
 
@@ -260,14 +267,26 @@ class ChainScanner:
         self._since[last] = time.monotonic_ns()
         return True
 
+    def _quiet(self, module: DetectedModule, now_ns: int) -> bool:
+        """Has ``module``'s heartbeat gone quiet? Measured against the newest heartbeat of the
+        others (receive timestamps), so a starved process reading its frames late sees no
+        silence; when every module is quiet (module 1 gone), by our own clock."""
+        period_ns = self.SILENCE_FACTOR * module.heartbeat_ms * 1_000_000
+        node_id = module.node_id
+        with self._heard_lock:
+            last = max(self._heard.get(node_id, 0), self._since.get(node_id, 0))
+            if now_ns - last <= period_ns:
+                return False
+            if now_ns - max(self._newest_ns, self._since.get(node_id, 0)) > period_ns:
+                return True  # nobody's heartbeat came: the whole chain may be gone
+            last_ts = self._heard_ts.get(node_id)
+            return last_ts is None or (self._newest_ts - last_ts) * 1e9 > period_ns
+
     def lost_position(self) -> int | None:
         """The first position whose module went quiet and does not answer a ping, if any."""
         now = time.monotonic_ns()
         for module in self.modules:
-            period_ns = module.heartbeat_ms * 1_000_000
-            with self._heard_lock:
-                last = max(self._heard.get(module.node_id, 0), self._since.get(module.node_id, 0))
-            if now - last <= self.SILENCE_FACTOR * period_ns:
+            if not self._quiet(module, now):
                 continue
             if self._read(module.node_id, IDENTITY, IDENTITY_VENDOR_ID, self.PING_TRIES) is None:
                 return module.position

@@ -4,6 +4,10 @@ Sequences arrive on a Zenoh callback thread; the model is built on one worker th
 that a burst of plug events costs one build of the newest sequence, not one per event
 ("latest wins"). A new model replaces the old one in a single :meth:`LatestValues.publish`,
 so a query on ``model/*`` never mixes two models, and every payload names its model id.
+
+A sequence that gets no model (an arm refused at assembly because it has no collision-free
+pose, or any other build error) withdraws the current one: ``model/*`` is deleted, so that
+nothing stays stale, and a query on it gets a ``no_model`` error that says why.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import zenoh
 
 from common.fabric import keys
 from common.fabric.exceptions import MoirsError
-from common.fabric.messages import JSON_ENCODING, Sequence
+from common.fabric.messages import JSON_ENCODING, ErrorReply, Sequence
 from common.fabric.service import LatestValues, Service, request
 from common.fabric.validation import encode_json, validate
 from common.model.sequence import Sequence as ParsedSequence
@@ -69,6 +73,16 @@ def _checked_info(info: dict[str, object]) -> bytes:
     return bytes(encode_json(info, "moirs.ModelInfo"))
 
 
+class ModelValues(LatestValues):
+    """The model keys; when withdrawn, queries learn why there is no model."""
+
+    def withdraw(self, message: str) -> list[str]:
+        """Delete every model key; queries then get ``no_model`` with ``message``."""
+        with self._lock:
+            self._empty = ErrorReply("no_model", message)
+        return self.clear()
+
+
 class ModelCache:
     """Least-recently-used cache of published models, by model id."""
 
@@ -101,11 +115,13 @@ class Modelgen:
             "info": keys.model_info(robot),
             "limits": keys.model_limits(robot),
         }
-        self.latest: LatestValues = svc.latest(
-            keys.model_all(robot), empty_message="no model yet: no sequence received"
+        self.latest = ModelValues(
+            svc, keys.model_all(robot), empty_message="no model yet: no sequence received"
         )
         self.cache = ModelCache()
         self.current: PublishedModel | None = None
+        #: why the last sequence got no model (None: it got one)
+        self.refusal: str | None = None
         self._pending: str | None = None
         self._wake = threading.Condition()
         self._worker = threading.Thread(target=self._run, name="modelgen-build", daemon=True)
@@ -133,20 +149,36 @@ class Modelgen:
             if text is not None:
                 self.svc.guard(f"sequence {text!r}", self._build_and_publish)(text)
 
+    def _withdraw(self, message: str) -> list[str]:
+        self.current, self.refusal = None, message
+        return self.latest.withdraw(message)
+
     def _build_and_publish(self, text: str) -> None:
         if not text.strip():
-            self.current = None
-            if self.latest.clear():
+            if self._withdraw("no model: the chain is empty"):
                 self.svc.log.warning("chain is empty: model withdrawn until a module is plugged")
             return
-        seq = parse_sequence(text)
-        model = self.cache.get(model_id(seq))
-        if model is None:
-            model = build_published(seq, self.svc.robot)
-            self.cache.put(model)
-            self.svc.log.info(
-                "built %s (%s) in %.1f ms", model.sequence, model.model_id, model.build_time_s * 1e3
-            )
+        try:
+            seq = parse_sequence(text)
+            model = self.cache.get(model_id(seq))
+            if model is None:
+                model = build_published(seq, self.svc.robot)
+                self.cache.put(model)
+                self.svc.log.info(
+                    "built %s (%s) in %.1f ms",
+                    model.sequence,
+                    model.model_id,
+                    model.build_time_s * 1e3,
+                )
+        except Exception as exc:
+            # Never keep the old arm's model for a chain that is no longer that arm.
+            why = str(exc) if isinstance(exc, MoirsError) else f"{type(exc).__name__}: {exc}"
+            self._withdraw(f"no model for {text!r}: {why}")
+            self.svc.log.error("no model for %r (model withdrawn): %s", text, why)
+            if not isinstance(exc, MoirsError):
+                raise  # a bug: the guard logs the traceback
+            return
+        self.refusal = None
         if self.current is not None and self.current.model_id == model.model_id:
             return
         self.current = model

@@ -28,6 +28,8 @@ motion costs a few states. States are evaluated in vectorized batches (numpy FK 
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -38,8 +40,8 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from common.fabric.messages import Scene
-from common.model.dynamics import batch_joint_placements
 from common.model.scene import obstacle_geometry
+from services.planner.bounds import joint_arrays, margin_bounds
 from services.planner.model import PlanningModel
 from services.planner.spheres import bounding_spheres
 
@@ -164,18 +166,6 @@ class CollisionChecker:
         self._obstacle_order = [
             o for group in (self._boxes, self._cylinders, self._balls) for o, *_ in group
         ]
-        # Per shape kind: the rotations side by side, so that one GEMM takes every sphere
-        # centre into every obstacle's frame (local = c @ R - t @ R), and the size terms.
-        self._shape_arrays = [
-            (
-                kind,
-                np.concatenate([r for _, r, _, _ in g], axis=1),
-                np.array([t @ r for _, r, t, _ in g]),
-                np.array([s for _, _, _, s in g]),
-            )
-            for kind, g in enumerate((self._boxes, self._cylinders, self._balls))
-            if g
-        ]
         # (geometry, obstacle) -> collision pair index, as a matrix.
         n_obs = int(self.geom.ngeoms) - self._n_robot
         order = {o: k for k, o in enumerate(self._obstacle_order)}
@@ -194,6 +184,28 @@ class CollisionChecker:
             ]
         )
         self._margin_name = [self._pair_names[int(i)] for i in self._margin_pair]
+        # The same, as the compiled bounds' arrays (services.planner.bounds).
+        ja = joint_arrays(self.model)
+        self._joints = (ja.parents, ja.idx_q, ja.rotation, ja.translation, ja.axis, ja.kind)
+        self._geometries = (
+            self._gj.astype(np.int64),
+            self._gc,
+            self._gr,
+            self._self_pairs.astype(np.int64),
+        )
+        starts = np.append(self._sphere_start, len(self._sr)).astype(np.int64)
+        self._spheres = (self._sj.astype(np.int64), self._sc.reshape(-1, 3), self._sr, starts)
+        kinds = [0] * len(self._boxes) + [1] * len(self._cylinders) + [2] * len(self._balls)
+        groups = self._boxes + self._cylinders + self._balls
+        sizes = np.zeros((len(groups), 3))
+        for i, (_, _, _, size) in enumerate(groups):
+            sizes[i, : size.size] = size
+        self._obstacles = (
+            np.array(kinds, dtype=np.int64),
+            np.array([r for _, r, _, _ in groups]).reshape(-1, 3, 3),
+            np.array([t for _, _, t, _ in groups]).reshape(-1, 3),
+            sizes,
+        )
 
     def _reach(self) -> _Array:
         """``reach_m[i]``: bound on the distance from joint i+1's origin to what it moves."""
@@ -236,43 +248,19 @@ class CollisionChecker:
         return out
 
     # -- states ---------------------------------------------------------------------------
-    def _bounds(self, rot: _Array, pos: _Array) -> _Array:
-        """Lower bounds (N, pairs) of every checked pair's margin (distance minus padding),
-        from the joint placements ``rot`` (N, njoints, 3, 3) and ``pos`` (N, njoints, 3)."""
-        gc = np.einsum("ngab,gb->nga", rot[:, self._gj], self._gc) + pos[:, self._gj]
-        gap = gc[:, self._self_pairs[:, 0]] - gc[:, self._self_pairs[:, 1]]
-        self_lb = np.sqrt(np.einsum("npi,npi->np", gap, gap)) - self._self_radii
-        self_lb -= self.options.self_padding_m
-        if not self._obstacle_order:
-            return self_lb
-        centres = np.einsum("nsab,sb->nsa", rot[:, self._sj], self._sc) + pos[:, self._sj]
-        centres = centres.reshape(-1, 3)
-        parts = []
-        for kind, o_rot, o_offset, size in self._shape_arrays:
-            # Sphere centres in each obstacle's frame: (N * spheres, obstacles, 3).
-            local = (centres @ o_rot).reshape(len(centres), -1, 3) - o_offset
-            if kind == 0:
-                outside = np.maximum(np.abs(local) - size, 0.0)
-                dist = np.sqrt(np.einsum("moi,moi->mo", outside, outside))
-            elif kind == 1:
-                radial = np.sqrt(np.einsum("moi,moi->mo", local[..., :2], local[..., :2]))
-                radial = np.maximum(radial - size[:, 0], 0.0)
-                axial = np.maximum(np.abs(local[..., 2]) - size[:, 1], 0.0)
-                dist = np.sqrt(radial * radial + axial * axial)
-            else:
-                dist = np.sqrt(np.einsum("moi,moi->mo", local, local)) - size[:, 0]
-            parts.append(dist)
-        per_sphere = np.concatenate(parts, axis=1).reshape(len(rot), len(self._sr), -1)
-        per_sphere -= self._sr[None, :, None]
-        obstacle_lb = np.minimum.reduceat(per_sphere, self._sphere_start, axis=1)
-        obstacle_lb -= self.options.padding_m
-        return np.concatenate([self_lb, obstacle_lb.reshape(len(rot), -1)], axis=1)
+    def _bounds(self, q: _Array) -> _Array:
+        """Lower bounds (N, pairs) of every checked pair's margin (distance minus padding) at
+        the states ``q`` (N, nq): compiled (:mod:`services.planner.bounds`)."""
+        out = np.empty((len(q), self._margin_pair.size))
+        margin_bounds(
+            np.ascontiguousarray(q, dtype=float), self._joints, self._geometries,
+            self._spheres, self._obstacles, self._margin_padding, out,
+        )  # fmt: skip
+        return out
 
     def _lower_bounds(self, q: _Array) -> _Array:
-        """Margin lower bounds at one state (pinocchio's FK: cheaper than the batch for one)."""
-        pin.forwardKinematics(self.model, self.data, q)
-        oMi = np.array([m.homogeneous for m in self.data.oMi])
-        return self._bounds(oMi[None, :, :3, :3], oMi[None, :, :3, 3])[0]
+        """Margin lower bounds at one state."""
+        return self._bounds(np.asarray(q, dtype=float).reshape(1, -1))[0]
 
     def _exact_margin(self, k: int) -> float:
         d = pin.computeDistance(self.geom, self.gdata, int(self._margin_pair[k])).min_distance
@@ -306,8 +294,7 @@ class CollisionChecker:
         Exact below ``REFINE_BELOW_M`` (so exact in sign), a bound above it.
         """
         q = np.asarray(qs, dtype=float).reshape(-1, self.model.nq)
-        rot, pos = batch_joint_placements(self.model, q)
-        bounds = self._bounds(rot, pos)
+        bounds = self._bounds(q)
         out = bounds.min(axis=1) if bounds.shape[1] else np.full(len(q), math.inf)
         for i in np.flatnonzero(out < REFINE_BELOW_M):
             out[i] = self._refine(q[i], bounds[i], REFINE_BELOW_M)
@@ -318,20 +305,45 @@ class CollisionChecker:
         qa = np.asarray(q, dtype=float)
         return self.pm.limits.within(qa) and self.clearance(qa, exact_below_m=0.0) > 0.0
 
-    def contacts(self, q: ArrayLike) -> list[str]:
-        """Pairs closer than their padding at ``q``, for error messages (exact, slow)."""
-        pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+    def near(self, q: ArrayLike) -> list[tuple[int, float]]:
+        """``(pair, exact distance m)`` of the pairs closer than their padding at ``q``, nearest
+        first (coal for the pairs whose lower bound is not positive: for starts and errors)."""
+        qa = np.asarray(q, dtype=float)
+        candidates = np.flatnonzero(self._lower_bounds(qa) <= 0.0)
+        pin.forwardKinematics(self.model, self.data, qa)
         pin.updateGeometryPlacements(self.model, self.data, self.geom, self.gdata)
         out = []
-        for k in range(len(self._margin_pair)):
+        for k in candidates.tolist():
             margin = self._exact_margin(k)
             if margin <= 0.0:
-                pad = self._margin_padding[k]
-                out.append(
-                    f"{self._margin_name[k]} ({(margin + pad) * 1000:.1f} mm apart, padding "
-                    f"{pad * 1000:.0f} mm)"
-                )
-        return out
+                out.append((k, margin + float(self._margin_padding[k])))
+        return sorted(out, key=lambda item: item[1])
+
+    def pair_name(self, pair: int) -> str:
+        """``j3_casing_out_0 - scene/tray``: the two geometries of a pair (by index)."""
+        return self._margin_name[pair]
+
+    def describe(self, pair: int, distance_m: float) -> str:
+        """``j3_casing_out_0 - scene/tray (4.1 mm apart, padding 10 mm)``."""
+        what = "apart" if distance_m > 0 else "deep, in contact"
+        return (
+            f"{self._margin_name[pair]} ({abs(distance_m) * 1000:.1f} mm {what}, padding "
+            f"{self._margin_padding[pair] * 1000:.0f} mm)"
+        )
+
+    def contacts(self, q: ArrayLike) -> list[str]:
+        """Pairs closer than their padding at ``q``, for error messages (exact, slow)."""
+        return [self.describe(k, d) for k, d in self.near(q)]
+
+    def relaxed(self, paddings: dict[int, float], resolution_m: float) -> CollisionChecker:
+        """This checker with the paddings of some pairs (by index) replaced, and a finer motion
+        resolution: for a motion out of the padding. Shares this checker's data (one thread)."""
+        other = copy.copy(self)
+        other._margin_padding = self._margin_padding.copy()
+        for k, padding in paddings.items():
+            other._margin_padding[k] = padding
+        other.options = dataclasses.replace(self.options, resolution_m=resolution_m)
+        return other
 
     # -- motions --------------------------------------------------------------------------
     def polyline_valid(self, vertices: ArrayLike) -> bool:
@@ -355,6 +367,8 @@ class CollisionChecker:
             return bool(self.clearances(points[:1])[0] > 0.0)
 
         def states(x: _Array) -> _Array:
+            if len(points) == 2:  # one segment (every motion check): a plain lerp
+                return points[0] + (x / length)[:, None] * (points[1] - points[0])
             return np.stack(
                 [np.interp(x, travelled, points[:, j]) for j in range(points.shape[1])], axis=1
             )

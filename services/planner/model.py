@@ -76,6 +76,9 @@ class PlanningModel:
     limits: JointLimits
     joint_names: tuple[str, ...]
     tool_frame_id: int
+    #: a collision-free configuration near zero (``model/info`` ``clearance.rest_pose_rad``),
+    #: named as the way out of a start in contact; None when the model has none
+    rest_pose_rad: tuple[float, ...] | None = None
 
     @property
     def nq(self) -> int:

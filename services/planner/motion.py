@@ -18,7 +18,8 @@ from numpy.typing import NDArray
 from common.fabric.exceptions import PlanningError
 from common.fabric.messages import PlanRequest, Trajectory, TrajectoryPoint
 from services.planner.collision import CollisionChecker, CollisionOptions
-from services.planner.ik import PoseGoal, solve_ik
+from services.planner.escape import leave_padding
+from services.planner.ik import PoseGoal, solve_goal
 from services.planner.model import PlanningModel
 from services.planner.planning import PLANNERS, plan_path
 from services.planner.timing import time_path
@@ -161,16 +162,17 @@ def plan_motion(
 ) -> Trajectory:
     """Plan and time a motion; the reply ``Trajectory`` carries ``pm.model_id`` and stats."""
     start = _joints(q_start, pm, "start")
+    escape = None
     if not checker.is_valid(start):
-        raise PlanningError(
-            "start_in_collision",
-            f"start {np.round(start, 4).tolist()} is in collision: "
-            + "; ".join(checker.contacts(start)[:3]),
-        )
+        # Inside the padding: move out of it first (or, where nothing near clears it, hold
+        # the near pairs to their start distances throughout); a start in contact is refused.
+        rest = None if pm.rest_pose_rad is None else np.array(pm.rest_pose_rad)
+        toward = start if isinstance(goal, PoseGoal) else _joints(goal, pm, "goal joints")
+        checker, escape = leave_padding(checker, start, toward, seed=options.seed, rest_pose=rest)
     t0 = time.perf_counter()
     if isinstance(goal, PoseGoal):
         first_guess = start if ik_seed is None else _joints(ik_seed, pm, "seed")
-        q_goal = solve_ik(pm, goal, first_guess, seed=options.seed, checker=checker)
+        q_goal = solve_goal(pm, goal, first_guess, seed=options.seed, checker=checker)
     else:
         q_goal = _joints(goal, pm, "goal joints")
         if not checker.is_valid(q_goal):
@@ -180,22 +182,27 @@ def plan_motion(
                 + "; ".join(checker.contacts(q_goal)[:3]),
             )
     ik_time = time.perf_counter() - t0
+    escaped = escape is not None and escape.q is not None
     path = plan_path(
         checker,
-        start,
+        escape.q if escape is not None and escape.q is not None else start,
         q_goal,
         planner=options.planner,
         timeout_s=options.timeout_s,
         seed=options.seed,
         roadmap=options.roadmap,
     )
+    waypoints = path.waypoints
+    if escaped:
+        waypoints = np.vstack([start, waypoints])
     timed = time_path(
         pm,
-        path.waypoints,
+        waypoints,
         checker=checker,
         payload_kg=options.payload_kg,
         dt_s=options.dt_s,
         torque_limit_ratio=options.torque_limit_ratio,
+        rest_at=(1,) if escaped else (),
     )
     points = tuple(
         TrajectoryPoint(t=float(t), q=tuple(q.tolist()), v=tuple(v.tolist()), a=tuple(a.tolist()))
@@ -207,15 +214,20 @@ def plan_motion(
         "ik_time_s": ik_time,
         "planning_time_s": path.planning_time_s,
         "timing_time_s": timed.stats["timing_time_s"],
-        "waypoints": len(path.waypoints),
+        "waypoints": len(waypoints),
         "stops": timed.stops,
-        "path_length_rad": float(np.sum(np.linalg.norm(np.diff(path.waypoints, axis=0), axis=1))),
+        "path_length_rad": float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1))),
         "duration_s": timed.duration_s,
         "time_scale": timed.time_scale,
         "max_torque_ratio": timed.max_torque_ratio,
         "payload_kg": options.payload_kg,
         "padding_m": options.collision.padding_m,
         "goal_joints": q_goal.tolist(),
-        "path": path.waypoints.tolist(),
+        "path": waypoints.tolist(),
     }
+    if escape is not None:
+        stats["escape"] = {
+            "to": None if escape.q is None else escape.q.tolist(),
+            "near": [{"pair": name, "distance_m": d} for name, d in escape.pairs],
+        }
     return Trajectory(model_id=pm.model_id, joint_names=pm.joint_names, points=points, stats=stats)

@@ -83,7 +83,11 @@ def _solve_ompl(
         bounds.setHigh(i, float(limits.upper_rad[i]))
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
-    si.setStateValidityChecker(lambda s: checker.is_valid(np.array([s[i] for i in range(n)])))
+    # OMPL samples and interpolates inside the bounds (the joint limits): the clearance is
+    # the whole check.
+    si.setStateValidityChecker(
+        lambda s: checker.clearance(np.array([s[i] for i in range(n)]), exact_below_m=0.0) > 0.0
+    )
     validator = _MotionValidator(si, checker, n)
     si.setMotionValidator(validator)
     si.setup()

@@ -18,7 +18,6 @@ falls back to OMPL.
 
 from __future__ import annotations
 
-import heapq
 import itertools
 import math
 import weakref
@@ -26,6 +25,8 @@ from collections import OrderedDict
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from services.planner.collision import CollisionChecker
 
@@ -77,6 +78,12 @@ class Roadmap:
             for j in np.argsort(dist[i])[1 : NEIGHBOURS + 1]:
                 self._neighbours[i].add(int(j))
                 self._neighbours[int(j)].add(i)
+        # Edge lengths as a dense matrix (0: no edge), for scipy's Dijkstra; a blocked edge is
+        # zeroed when found.
+        self._weights = np.zeros((k, k))
+        for i in range(k):
+            for j in self._neighbours[i]:
+                self._weights[i, j] = dist[i, j]
         self._edges: dict[tuple[int, int], bool] = {}
         # Verdicts on the edges from recent starts and goals to hubs, by configuration.
         self._ends: OrderedDict[bytes, dict[int, bool]] = OrderedDict()
@@ -96,72 +103,53 @@ class Roadmap:
             return None
         start, goal = k, k + 1
         nodes = np.vstack([self.hubs, q_start, q_goal])
-        neighbours = [set(n) for n in self._neighbours] + [set(), set()]
-        for end in (start, goal):
-            near = np.argsort(np.linalg.norm(self.hubs - nodes[end], axis=1))[:END_NEIGHBOURS]
-            for j in near:
-                neighbours[end].add(int(j))
-                neighbours[int(j)].add(end)
         ends = {start: self._end_edges(q_start), goal: self._end_edges(q_goal)}
-
-        def verdict(a: int, b: int) -> bool | None:
-            hub, end = min(a, b), max(a, b)
-            return self._edges.get((hub, end)) if end < k else ends[end].get(hub)
-
+        weights = np.zeros((k + 2, k + 2))
+        weights[:k, :k] = self._weights
+        for end in (start, goal):
+            gaps = np.linalg.norm(self.hubs - nodes[end], axis=1)
+            for j in np.argsort(gaps)[:END_NEIGHBOURS]:
+                if ends[end].get(int(j)) is not False:
+                    weights[int(j), end] = max(float(gaps[j]), 1e-12)
         longest = DETOUR * float(np.linalg.norm(q_goal - q_start))
-        dist = np.linalg.norm(nodes[:, None] - nodes[None], axis=2)
         while True:
-            route = _shortest(dist, neighbours, start, goal, verdict, longest)
+            route = _shortest(weights, start, goal, longest)
             if route is None:
                 return None
             for a, b in itertools.pairwise(route):
-                if verdict(a, b) is not None:
-                    continue
                 hub, end = min(a, b), max(a, b)
-                # One direction per edge, so a verdict never depends on which way it was asked.
-                free = checker.motion_valid(nodes[hub], nodes[end])
-                if end < k:
-                    self._edges[(hub, end)] = free
-                else:
-                    ends[end][hub] = free
-                if not free:
+                known = self._edges.get((hub, end)) if end < k else ends[end].get(hub)
+                if known is None:
+                    # One direction per edge, so a verdict never depends on which way it was
+                    # asked.
+                    known = checker.motion_valid(nodes[hub], nodes[end])
+                    if end < k:
+                        self._edges[(hub, end)] = known
+                        if not known:
+                            self._weights[hub, end] = self._weights[end, hub] = 0.0
+                    else:
+                        ends[end][hub] = known
+                if not known:
+                    weights[hub, end] = weights[end, hub] = 0.0
                     break
             else:
                 return nodes[route]
 
 
-def _shortest(
-    dist: _Array,
-    neighbours: list[set[int]],
-    start: int,
-    goal: int,
-    verdict: object,
-    longest: float,
-) -> list[int] | None:
-    """Dijkstra over edges not known to be blocked, up to length ``longest``."""
-    assert callable(verdict)
-    best = {start: 0.0}
-    previous: dict[int, int] = {}
-    queue = [(0.0, start)]
-    done: set[int] = set()
-    while queue:
-        d, i = heapq.heappop(queue)
-        if i in done:
-            continue
-        if i == goal:
-            route = [goal]
-            while route[-1] != start:
-                route.append(previous[route[-1]])
-            return route[::-1]
-        done.add(i)
-        for j in sorted(neighbours[i]):
-            if j in done or verdict(i, j) is False:
-                continue
-            nd = d + float(dist[i, j])
-            if nd <= longest and nd < best.get(j, math.inf):
-                best[j], previous[j] = nd, i
-                heapq.heappush(queue, (nd, j))
-    return None
+def _shortest(weights: _Array, start: int, goal: int, longest: float) -> list[int] | None:
+    """Dijkstra (scipy) over the edges not known to be blocked, up to length ``longest``.
+
+    On a CSR matrix: with the dense one scipy takes 3 ms per call, with CSR 0.15 ms (plus
+    0.2 ms to convert)."""
+    dist, previous = dijkstra(
+        csr_matrix(weights), directed=False, indices=start, return_predecessors=True, limit=longest
+    )
+    if not math.isfinite(dist[goal]):
+        return None
+    route = [goal]
+    while route[-1] != start:
+        route.append(int(previous[route[-1]]))
+    return route[::-1]
 
 
 _ROADMAPS: weakref.WeakKeyDictionary[CollisionChecker, Roadmap] = weakref.WeakKeyDictionary()

@@ -4,7 +4,8 @@ Keys (``moirs/{robot}/...``):
 
 - ``planner/plan`` (queryable): a :class:`PlanRequest` in, a :class:`Trajectory` or an
   :class:`ErrorReply` out; with ``execute: true`` the trajectory also goes on
-  ``bus/trajectory``.
+  ``bus/trajectory``, and the reply's ``stats`` carry the bus's answer: ``executed`` and
+  ``bus`` (``accepted``, ``state``, ``reason``, ``refusal``).
 - ``scene``: clients put a :class:`Scene`; the planner answers queries with the latest.
 - ``model/*``: followed. At start and after every change the planner queries ``model/*``
   (one snapshot of URDF, SRDF, limits and info, as modelgen serves them) on a worker thread
@@ -18,18 +19,23 @@ Keys (``moirs/{robot}/...``):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import threading
 from collections import OrderedDict
 
+import numpy as np
 import zenoh
 
 from common.fabric import keys
 from common.fabric.exceptions import MessageError, PlanningError
 from common.fabric.messages import JointState, ModelInfo, PlanRequest, Scene, Trajectory
-from common.fabric.service import Service, put
+from common.fabric.service import Service
+from common.model.ik import PoseGoal, solve_ik
+from services.actuator_bus.client import execute_on_bus
 from services.planner.collision import CollisionChecker, CollisionOptions
 from services.planner.model import PlanningModel, load_model
 from services.planner.motion import goal_from_request, options_from_request, plan_motion
+from services.planner.reply import encode_trajectory
 
 __all__ = ["Planner", "add_arguments", "main"]
 
@@ -102,6 +108,8 @@ class Planner:
         srdf = payloads["srdf"].decode() if "srdf" in payloads else None
         limits = payloads["limits"].decode() if "limits" in payloads else None
         pm = load_model(payloads["urdf"].decode(), info.model_id, srdf, limits)
+        pm = dataclasses.replace(pm, rest_pose_rad=_rest_pose(info, pm.nq))
+        _warm_up(pm)
         if pm.joint_names != tuple(info.joint_names):
             raise MessageError(
                 f"model {info.model_id}: URDF joints {pm.joint_names} differ from model/info's "
@@ -131,10 +139,13 @@ class Planner:
 
     # -- scene and state ------------------------------------------------------------------
     def on_scene(self, scene: Scene, _sample: zenoh.Sample) -> None:
+        # Validated whole before it replaces the current scene; a plan names the version it
+        # used in stats.scene_version (issue 14).
         with self._state_lock:
             self.scene = scene
             self.scene_version += 1
-        self.svc.log.info("scene: %d obstacles", len(scene.obstacles))
+            version = self.scene_version
+        self.svc.log.info("scene version %d: %d obstacles", version, len(scene.obstacles))
 
     def on_joint_state(self, state: JointState, _sample: zenoh.Sample) -> None:
         self.joint_state = state
@@ -157,7 +168,10 @@ class Planner:
             )
         return [by_name[n] for n in pm.joint_names]
 
-    def _checker(self, pm: PlanningModel, options: CollisionOptions) -> CollisionChecker:
+    def _checker(
+        self, pm: PlanningModel, options: CollisionOptions
+    ) -> tuple[CollisionChecker, int]:
+        """The collision checker of the current scene, and that scene's version."""
         with self._state_lock:
             scene, version = self.scene, self.scene_version
         key = (pm.model_id, id(pm), version, options)
@@ -168,10 +182,10 @@ class Planner:
             while len(self._checkers) > _CHECKERS:
                 self._checkers.popitem(last=False)
         self._checkers.move_to_end(key)
-        return checker
+        return checker, version
 
     # -- planning -------------------------------------------------------------------------
-    def on_plan(self, request: PlanRequest, _query: zenoh.Query) -> Trajectory:
+    def on_plan(self, request: PlanRequest, _query: zenoh.Query) -> tuple[bytes, str]:
         wanted = request.extra.get("model_id")
         if wanted is not None and not isinstance(wanted, str):
             raise PlanningError("bad_request", f"model_id must be a string, got {wanted!r}")
@@ -179,19 +193,29 @@ class Planner:
             pm = self.current_model(wanted)
             options = options_from_request(request)
             goal = goal_from_request(request, pm)
-            checker = self._checker(pm, options.collision)
+            checker, scene_version = self._checker(pm, options.collision)
             trajectory = plan_motion(
                 pm, checker, self._start(request, pm), goal, options, ik_seed=request.seed
             )
+        trajectory = dataclasses.replace(
+            trajectory, stats={**(trajectory.stats or {}), "scene_version": scene_version}
+        )
         # The model may have changed while we planned: never hand out a stale trajectory.
         self.current_model(trajectory.model_id)
         if request.execute:
-            put(self.svc.session, keys.bus_trajectory(self.svc.robot), trajectory)
+            # The reply says what the bus said: accepted, or refused and why (issue 11).
+            answer = execute_on_bus(self.svc.session, self.svc.robot, trajectory)
+            if not answer.accepted:
+                self.svc.log.warning("the actuator bus refused the plan: %s", answer.reason)
             trajectory = Trajectory(
                 model_id=trajectory.model_id,
                 joint_names=trajectory.joint_names,
                 points=trajectory.points,
-                stats={**(trajectory.stats or {}), "executed": True},
+                stats={
+                    **(trajectory.stats or {}),
+                    "executed": answer.accepted,
+                    "bus": answer.to_dict(),
+                },
             )
         stats = trajectory.stats or {}
         self.svc.log.info(
@@ -201,7 +225,25 @@ class Planner:
             stats.get("waypoints", 0),
             1e3 * (stats.get("planning_time_s", 0.0) + stats.get("timing_time_s", 0.0)),
         )
-        return trajectory
+        return encode_trajectory(trajectory)  # the full jsonschema walk costs 5-15 ms
+
+
+def _warm_up(pm: PlanningModel) -> None:
+    """Load the compiled loops (IK, collision bounds) now, not in the first request: numba
+    reads them from its disk cache in 0.5-2 s, or compiles them once if there is none."""
+    checker = CollisionChecker(pm)
+    q = np.clip(np.zeros(pm.nq), pm.limits.lower_rad, pm.limits.upper_rad)
+    checker.clearances(q[None])
+    solve_ik(pm.model, PoseGoal(np.zeros(3)), q_seed=q, max_attempts=1)
+
+
+def _rest_pose(info: ModelInfo, nq: int) -> tuple[float, ...] | None:
+    """``clearance.rest_pose_rad`` of model/info, when modelgen gives one (issue 12)."""
+    clearance = info.extra.get("clearance")
+    rest = clearance.get("rest_pose_rad") if isinstance(clearance, dict) else None
+    if isinstance(rest, list) and len(rest) == nq:
+        return tuple(float(v) for v in rest)
+    return None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

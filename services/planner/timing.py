@@ -159,9 +159,13 @@ def _runs(indices: list[int]) -> list[list[int]]:
 
 
 def _blend(
-    waypoints: _Array, limits: JointLimits, checker: CollisionChecker | None
+    waypoints: _Array,
+    limits: JointLimits,
+    checker: CollisionChecker | None,
+    rest_at: tuple[int, ...] = (),
 ) -> tuple[list[Trajectory], int]:
-    """Chained segments with blend velocities, every moving segment checked; and #stops."""
+    """Chained segments with blend velocities, every moving segment checked; and #stops.
+    The waypoints ``rest_at`` are stops whatever their neighbours."""
     zero = np.zeros_like(waypoints)
     segments = _segments(waypoints, zero, limits)
     if len(waypoints) < 3:
@@ -170,6 +174,7 @@ def _blend(
     for _ in range(3):
         durations = np.array([s.duration for s in segments])
         v = blend_velocities(waypoints, limits, durations)
+        v[list(rest_at)] = 0.0
         segments = _segments(waypoints, v, limits)
     moving = np.any(v != 0.0, axis=1)
     checked = [False] * len(segments)
@@ -263,12 +268,17 @@ def time_path(
     payload_kg: float = 0.0,
     dt_s: float = 0.01,
     torque_limit_ratio: float = 1.0,
+    rest_at: tuple[int, ...] = (),
 ) -> TimedTrajectory:
-    """Time a collision-free polyline; see the module docstring for the method."""
+    """Time a collision-free polyline; see the module docstring for the method.
+
+    The arm stops at the waypoints ``rest_at``, so that the segments on either side are the
+    checked straight lines (the escape out of the padding is checked by other rules).
+    """
     t0 = time.perf_counter()
     limits = pm.limits
     points = np.asarray(waypoints, dtype=float)
-    segments, stops = _blend(points, limits, checker)
+    segments, stops = _blend(points, limits, checker, rest_at)
     t_s, q, v, a = _sample(segments, 1.0, dt_s)
     q[0], q[-1] = points[0], points[-1]
     model = payload_model(pm, payload_kg)

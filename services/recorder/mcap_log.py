@@ -52,6 +52,8 @@ class McapLog(Closing):
 
     ``chunk_size`` bounds a chunk in bytes; :meth:`flush` ends the current chunk early, which
     the recorder does on a timer so that a killed process loses at most that interval.
+    A file named by path is created, never overwritten: an existing one raises
+    ``FileExistsError`` (issue 14: a restarted recorder once truncated a 53-minute recording).
     """
 
     def __init__(
@@ -61,7 +63,7 @@ class McapLog(Closing):
         chunk_size: int = 1024 * 1024,
         compression: CompressionType = CompressionType.NONE,
     ) -> None:
-        self._stream: IO[bytes] | None = open(output, "wb") if isinstance(output, str) else None  # noqa: SIM115
+        self._stream: IO[bytes] | None = open(output, "xb") if isinstance(output, str) else None  # noqa: SIM115
         self._writer = Writer(
             self._stream or output, chunk_size=chunk_size, compression=compression
         )

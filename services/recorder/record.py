@@ -6,7 +6,8 @@ Zenoh side (back pressure, no loss) rather than dropping.
 
 Crash safety: the writer ends its chunk every ``flush_interval_s`` (default 0.5 s), so a
 SIGKILL loses at most that much plus what sat in the FIFO; ``moirs record --recover`` turns
-the truncated file into a valid indexed one.
+the truncated file into a valid indexed one. A file is never overwritten: a recorder
+restarted on the same ``-o NAME.mcap`` writes ``NAME.1.mcap`` and so on (:mod:`.files`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ import zenoh
 from common.fabric import keys
 from common.fabric.cli_types import number
 from common.fabric.service import Service
+from services.recorder.files import claim, is_complete, run_files
+from services.recorder.foxglove import FoxgloveRecording
 from services.recorder.mcap_log import KIND_DELETE, KIND_PUT, McapLog
 
 __all__ = ["Recorder", "RecorderOptions", "add_arguments", "default_output", "main"]
@@ -45,6 +48,9 @@ class RecorderOptions:
     flush_interval_s: float = 0.5
     chunk_size: int = 1024 * 1024
     fifo_capacity: int = 1 << 16
+    #: also write Foxglove transforms and scenes (services/recorder/foxglove.py; issue 15);
+    #: ``moirs record`` turns it on unless ``--no-foxglove``
+    foxglove: bool = False
 
 
 def default_output(robot: str) -> str:
@@ -61,7 +67,10 @@ class Recorder:
     def __init__(self, session: zenoh.Session, options: RecorderOptions) -> None:
         self._session = session
         self.options = options
-        self._log = McapLog(options.output, chunk_size=options.chunk_size)
+        # never overwrite: a restart after a crash continues in NAME.1.mcap, NAME.2.mcap ...
+        self.output, self._log = claim(
+            options.output, lambda name: McapLog(name, chunk_size=options.chunk_size)
+        )
         # key -> channel id, or -1 for an excluded key; per (key, encoding, kind) in McapLog
         self._excluded: dict[str, bool] = {}
         self._stop = threading.Event()
@@ -69,6 +78,8 @@ class Recorder:
         self._samples: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
         self._tokens: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
         self.error: BaseException | None = None
+        # issue 15: Foxglove channels derived from the recorded samples
+        self.foxglove = FoxgloveRecording(session) if options.foxglove else None
 
     @property
     def message_count(self) -> int:
@@ -116,7 +127,10 @@ class Recorder:
         channel_id = self._log.register_channel(key, str(sample.encoding), kind)
         stamp = sample.timestamp
         publish_time_ns = stamp.get_time_as_ntp64().as_nanos() if stamp else log_time_ns
-        self._log.write(channel_id, sample.payload.to_bytes(), log_time_ns, publish_time_ns)
+        data = sample.payload.to_bytes()
+        self._log.write(channel_id, data, log_time_ns, publish_time_ns)
+        if self.foxglove is not None and kind == KIND_PUT:  # issue 15
+            self.foxglove.on_sample(self._log, key, data, log_time_ns)
 
     def _drain(self, limit: int) -> int:
         assert self._samples is not None and self._tokens is not None
@@ -154,7 +168,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "-o",
         "--output",
         metavar="FILE",
-        help="MCAP file to write (default: moirs-ROBOT-YYYYmmdd-HHMMSS.mcap)",
+        help="MCAP file to write (default: moirs-ROBOT-YYYYmmdd-HHMMSS.mcap); never "
+        "overwritten: if NAME.mcap exists, NAME.1.mcap (then .2 ...) is written instead",
     )
     parser.add_argument(
         "--all-robots", action="store_true", help="record moirs/** rather than moirs/ROBOT/**"
@@ -173,6 +188,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="end the MCAP chunk at least this often, bounding what a crash loses (default: 0.5 s)",
     )
     parser.add_argument(
+        "--no-foxglove",
+        action="store_true",
+        help="do not add Foxglove transforms and scenes of the arm (added by default)",
+    )
+    parser.add_argument(
         "--recover",
         nargs=2,
         metavar=("IN", "OUT"),
@@ -186,7 +206,16 @@ def options_from_args(args: argparse.Namespace) -> RecorderOptions:
         key_expr=keys.all_robots() if args.all_robots else keys.robot_all(args.robot),
         exclude=() if args.include_can else RecorderOptions.exclude,
         flush_interval_s=args.flush_interval,
+        foxglove=not args.no_foxglove,
     )
+
+
+def _log_earlier_parts(name: str, current: object) -> None:
+    """After a restart, every part so far, so that ``docker compose logs`` lists the run."""
+    earlier = [p for p in run_files(name) if p != current]
+    for path in earlier:
+        state = "complete" if is_complete(path) else "cut off: `moirs record --recover` it"
+        log.info("earlier part of this recording: %s (%s)", path, state)
 
 
 def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
@@ -196,8 +225,9 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
         Recorder(session, options) as recorder,
         Service(session, args.robot, SERVICE_NAME) as service,
     ):
-        log.info("recording %s to %s", options.key_expr, options.output)
+        log.info("recording %s to %s", options.key_expr, recorder.output)
+        _log_earlier_parts(options.output, recorder.output)
         while not service.wait(1.0):
             if recorder.error is not None:
                 break
-    log.info("wrote %d messages to %s", recorder.message_count, options.output)
+    log.info("wrote %d messages to %s", recorder.message_count, recorder.output)
