@@ -1,7 +1,7 @@
 """Dynamics benchmark (issue 13 item 2): the public API against the raw pinocchio call.
 
 For each arm, times ``gravity_torque``, ``rnea`` and ``mass_matrix`` through a built
-:class:`~common.model.dynamics.ArmDynamics` (and ``gravity_torque`` through a ``Robot``,
+:class:`~common.model.algorithm.dynamics.ArmDynamics` (and ``gravity_torque`` through a ``Robot``,
 which looks the cached one up), with and without a payload, beside the bare pinocchio
 algorithm on a preallocated ``pin.Data``. Goal: public gravity torque <= 4 us for 6 DoF and
 within 2x of ``pin.computeGeneralizedGravity``. Each figure is the best of ``--repeat``
@@ -24,7 +24,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import pinocchio as pin
 
-from common.model.dynamics import arm_dynamics, dynamic_model, gravity_torque, mass_matrix, rnea
+from common.model.algorithm.dynamics import (
+    arm_dynamics,
+    dynamic_model,
+    gravity_torque,
+    mass_matrix,
+    rnea,
+)
 from common.model.robot import Robot, build_robot
 from common.model.sequence import parse_sequence
 

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import pinocchio as pin
 
-from common.model.ik import PoseGoal, solve_ik
+from common.model.algorithm.ik import PoseGoal, solve_ik
 from services.planner.collision import CollisionChecker
 from services.planner.model import model_from_sequence
 

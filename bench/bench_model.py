@@ -28,11 +28,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
+from common.model.algorithm.clearance import SelfCollisionError, power_up
+from common.model.algorithm.margins import torque_margins
 from common.model.assembly import random_sequence
-from common.model.clearance import SelfCollisionError, power_up
 from common.model.dh_sequence import dh_to_sequence, sequence_to_dh
 from common.model.limits import arm_limits, limits_to_yaml
-from common.model.margins import torque_margins
 from common.model.model import build_complete_model
 from common.model.model_info import reach_m
 from common.model.robot import build_robot

@@ -25,8 +25,8 @@ from numpy.typing import NDArray
 
 from common.fabric.exceptions import PlanningError
 from common.fabric.messages import Scene
+from common.model.algorithm.ik import PoseGoal
 from common.model.catalogue import Catalogue, default_catalogue
-from common.model.ik import PoseGoal
 from common.model.limits import ACCELERATION_TIME_S, JERK_TIME_S
 from common.model.sequence import Sequence, format_sequence, model_id, parse_sequence
 from common.model.urdf import sequence_to_urdf
@@ -145,10 +145,10 @@ def candidate_seed(sequence: Sequence | str, seed: int) -> int:
 def solve_target(
     pm: PlanningModel, checker: CollisionChecker, target: Target, q_start: _Array, seed: int
 ) -> _Array:
-    """The one call of a full, collision-aware IK (:func:`common.model.ik.solve_ik`, the
+    """The one call of a full, collision-aware IK (:func:`common.model.algorithm.ik.solve_ik`, the
     planner's solver, with the planner's collision check); raises PlanningError
     ``goal_in_collision`` or ``unreachable`` as the planner would."""
-    from common.model.ik import solve_ik
+    from common.model.algorithm.ik import solve_ik
 
     goal = PoseGoal(target.position_m, target.rotation)
     lo, hi = pm.limits.lower_rad, pm.limits.upper_rad
@@ -176,7 +176,7 @@ def _screen(
     model: pin.Model, target: Target, q_start: _Array, seed: int
 ) -> tuple[_Array | None, float]:
     """Kinematics only (no scene): a solution, or None and the closest approach (m)."""
-    from common.model.ik import solve_ik
+    from common.model.algorithm.ik import solve_ik
 
     goal = PoseGoal(target.position_m, target.rotation)
     result = solve_ik(model, goal, q_seed=q_start, seed=seed, max_attempts=SCREEN_ATTEMPTS)

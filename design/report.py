@@ -2,7 +2,7 @@
 
 Each ranked arm: its cost terms, the targets it reaches collision-free with their joint
 solutions, its tour (legs, s) and its worst static torque margin at the payload over all
-poses (:func:`common.model.margins.torque_margins`, computed for the ranked arms only). An
+poses (:func:`common.model.algorithm.margins.torque_margins`, computed for the ranked arms only). An
 infeasible task reports the best arm found and, for each target it misses, why and by how
 much.
 """
@@ -22,7 +22,7 @@ __all__ = ["report_dict", "report_text"]
 
 
 def _margin(sequence: str, task: Task) -> dict[str, Any]:
-    from common.model.margins import torque_margins
+    from common.model.algorithm.margins import torque_margins
 
     robot = build_robot(
         parse_sequence(sequence, task.catalogue), catalogue=task.catalogue, geometry=False

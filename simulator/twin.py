@@ -17,7 +17,7 @@ at most the actuator's peak torque: an arm too heavy for its modules sags even a
 
 **Power-up pose.** The arm powers up where such an arm can physically be: q = 0 if that is
 clear of itself (by the padding), else the rest pose of
-:func:`common.model.clearance.power_up` (the pose that modelgen reports in ``model/info``).
+:func:`common.model.algorithm.clearance.power_up` (the pose modelgen reports in ``model/info``).
 ``start_q`` overrides it (``moirs sim --start``). A module plugged later comes up at its own
 zero beside the joints that stay; if that pose is not clear, the nearest clear pose to it is
 taken instead.
@@ -34,8 +34,8 @@ import canopen
 import numpy as np
 
 from common.fabric.closing import Closing
+from common.model.algorithm.clearance import SelfCollisionError, power_up
 from common.model.catalogue import Catalogue, default_catalogue
-from common.model.clearance import SelfCollisionError, power_up
 from common.model.robot import build_robot
 from common.model.sequence import Sequence, format_sequence
 from common.model.srdf import collision_matrix

@@ -19,8 +19,8 @@ import re
 import numpy as np
 import pytest
 
+from common.model.algorithm.clearance import SelfCollisionError
 from common.model.assembly import random_sequence
-from common.model.clearance import SelfCollisionError
 from common.model.model import CompleteModel, build_complete_model
 from common.model.sequence import Sequence, format_sequence, parse_sequence
 from services.planner.collision import CollisionChecker

@@ -1,7 +1,7 @@
 """Assembly-time self-clearance and the rest pose (issue 12, items 1 and 2).
 
 The five arms of issue 12, each of which could not move from q = 0, are regression cases.
-Every rest pose is re-checked here independently of :mod:`common.model.clearance`: all
+Every rest pose is re-checked here independently of :mod:`common.model.algorithm.clearance`: all
 geometry pairs of pinocchio's collision model on different bodies, minus what the SRDF
 disables (read back through pinocchio), with coal's distances.
 """
@@ -18,7 +18,7 @@ import pinocchio as pin
 import pytest
 
 from common.fabric.validation import validate
-from common.model.clearance import (
+from common.model.algorithm.clearance import (
     REST_MARGIN_M,
     SelfChecker,
     SelfCollisionError,
@@ -57,7 +57,7 @@ CLEAR_ARM = "H1-L3(pivot=90,port=45)-L1"
 
 
 def independent_min_distance(robot, srdf: str, q: np.ndarray) -> float:  # type: ignore[no-untyped-def]
-    """Smallest distance over the planner's pairs, without common.model.clearance."""
+    """Smallest distance over the planner's pairs, without common.model.algorithm.clearance."""
     geometry = collision_model_from_srdf(robot, srdf)
     objects = geometry.geometryObjects
     keep = [

@@ -15,9 +15,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from common.model import dynamics
-from common.model.catalogue import default_catalogue
-from common.model.dynamics import (
+from common.model.algorithm import dynamics
+from common.model.algorithm.dynamics import (
     PAYLOAD_MODELS_KEPT,
     ArmDynamics,
     arm_dynamics,
@@ -28,7 +27,8 @@ from common.model.dynamics import (
     mass_matrix,
     rnea,
 )
-from common.model.margins import _batch_gravity, torque_margins
+from common.model.algorithm.margins import _batch_gravity, torque_margins
+from common.model.catalogue import default_catalogue
 from common.model.robot import Robot, build_robot
 from common.model.sequence import parse_sequence
 

@@ -1,4 +1,4 @@
-"""IK (common.model.ik): success on random reachable goals, refusal, determinism, limits,
+"""IK (common.model.algorithm.ik): success on random reachable goals, refusal, determinism, limits,
 collision checks, other joint kinds. Every solution is checked by pinocchio's own FK."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from common.model.ik import IKResult, PoseGoal, ik_chain, solve_ik
+from common.model.algorithm.ik import IKResult, PoseGoal, ik_chain, solve_ik
 from services.planner.collision import CollisionChecker
 from services.planner.model import PlanningModel, model_from_sequence
 

@@ -9,8 +9,8 @@ Read in this order, which is the order of the paper:
 - :mod:`common.model.kinematics`: paper eqs. 3-10 as free functions over an immutable model.
 - :mod:`common.model.urdf`: one URDF link per physical part, primitives only.
 - :mod:`common.model.robot`: the URDF as a pinocchio model, data and geometry.
-- :mod:`common.model.dynamics`: rigid-body dynamics, built once per arm;
-  :mod:`common.model.margins`: the static torque margins.
+- :mod:`common.model.algorithm`: what is computed on a built arm: dynamics, torque margins,
+  inverse kinematics, self-clearance and the rest pose.
 - :mod:`common.model.srdf`: the group, the home state and the collision matrix.
 - :mod:`common.model.limits`: the limits and controller file.
 - :mod:`common.model.dh` and :mod:`common.model.dh_sequence`: DH tables, DH <-> sequence

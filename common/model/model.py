@@ -7,9 +7,9 @@
 
 This is what the modelgen service publishes. It takes about 60 ms for a 6-DoF arm
 (bench/bench_model.py); most of it is the SRDF's collision sampling. It also decides where
-the arm can be at power-up (:mod:`common.model.clearance`): q = 0, or the rest pose where
+the arm can be at power-up (:mod:`common.model.algorithm.clearance`): q = 0, or the rest pose where
 q = 0 self-intersects; an arm with no collision-free pose is refused
-(:class:`~common.model.clearance.SelfCollisionError`).
+(:class:`~common.model.algorithm.clearance.SelfCollisionError`).
 """
 
 from __future__ import annotations
@@ -19,13 +19,13 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
+from common.model.algorithm.clearance import PowerUp, power_up
+from common.model.algorithm.margins import TorqueMargins, torque_margins
 from common.model.assembly import check_assembly
 from common.model.catalogue import Catalogue, default_catalogue
-from common.model.clearance import PowerUp, power_up
 from common.model.dh import DHTable
 from common.model.dh_sequence import sequence_to_dh
 from common.model.limits import ArmLimits, arm_limits, limits_to_yaml
-from common.model.margins import TorqueMargins, torque_margins
 from common.model.model_info import info_dict
 from common.model.robot import Robot, build_robot
 from common.model.sequence import Sequence
@@ -71,7 +71,7 @@ def build_complete_model(
     the rule only estimates. ``check_rules=True`` raises
     :class:`~common.fabric.exceptions.AssemblyError` instead. An arm that self-intersects
     at q = 0 and has no collision-free pose raises
-    :class:`~common.model.clearance.SelfCollisionError`, naming the parts."""
+    :class:`~common.model.algorithm.clearance.SelfCollisionError`, naming the parts."""
     cat = catalogue or default_catalogue()
     if check_rules:
         check_assembly(sequence, cat)

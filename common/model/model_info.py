@@ -13,13 +13,13 @@ from typing import Any
 
 import numpy as np
 
+from common.model.algorithm.clearance import PowerUp
+from common.model.algorithm.dynamics import batch_joint_placements
+from common.model.algorithm.margins import TorqueMargins
 from common.model.assembly import grid_warnings, rule_violations
 from common.model.catalogue import Catalogue, default_catalogue
-from common.model.clearance import PowerUp
 from common.model.dh import DHTable
-from common.model.dynamics import batch_joint_placements
 from common.model.limits import ArmLimits
-from common.model.margins import TorqueMargins
 from common.model.robot import Robot
 from common.model.sequence import format_sequence
 from common.model.srdf import CollisionMatrix, sample_configurations

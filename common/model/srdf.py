@@ -42,7 +42,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from common.model.dynamics import batch_joint_placements
+from common.model.algorithm.dynamics import batch_joint_placements
 from common.model.robot import TOOL_FRAME, Robot
 
 __all__ = [
@@ -426,7 +426,7 @@ def srdf_xml(
     """The SRDF text: group ``arm`` (chain base_link -> tool), state ``home``, disabled pairs.
 
     ``rest_q``, when given, is a second named state ``rest``: the collision-free pose near
-    zero of an arm whose home pose is not clear (:mod:`common.model.clearance`)."""
+    zero of an arm whose home pose is not clear (:mod:`common.model.algorithm.clearance`)."""
     q0 = np.zeros(robot.nq) if home_q is None else np.asarray(home_q, dtype=float)
     name = robot.model.name
     out = [

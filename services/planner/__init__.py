@@ -4,7 +4,7 @@
 - :mod:`.spheres`, :mod:`.bounds` and :mod:`.collision`: sphere bounds (a compiled loop),
   then coal distances near contact; clearance of states and conservative-advancement
   motion checks;
-- :mod:`.ik`: :mod:`common.model.ik` (compiled damped Gauss-Newton, seeded restarts) with
+- :mod:`.ik`: :mod:`common.model.algorithm.ik` (compiled damped Gauss-Newton, seeded restarts) with
   the planner's collision check and errors;
 - :mod:`.escape`: the certified way out of a start inside the padding;
 - :mod:`.roadmap`: a lazy, seeded roadmap tried before OMPL, which learns the cell;

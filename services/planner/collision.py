@@ -23,7 +23,7 @@ motion by that bound; between two checked states with margins ``c0, c1 > 0`` and
 halved, down to ``step_m`` (``resolution_m``, capped by the paddings). Hence along the whole
 motion the true distance stays above ``padding - step_m / 2``, and far from obstacles a
 motion costs a few states. States are evaluated in vectorized batches (numpy FK of
-:func:`common.model.dynamics.batch_joint_placements`), one batch per bisection level.
+:func:`common.model.algorithm.dynamics.batch_joint_placements`), one batch per bisection level.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The planner's IK: :func:`common.model.ik.solve_ik` with the planner's checks and errors.
+"""The planner's IK: :func:`common.model.algorithm.ik.solve_ik`, with the planner's errors.
 
 The first attempt starts from the start configuration (or the request's ``seed``), so the
 solution is usually the nearest one; restarts come from ``options.seed``, so the same
@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from common.fabric.exceptions import PlanningError
-from common.model.ik import IKResult, PoseGoal, solve_ik
+from common.model.algorithm.ik import IKResult, PoseGoal, solve_ik
 from services.planner.collision import CollisionChecker
 from services.planner.model import TOOL_FRAME, PlanningModel
 

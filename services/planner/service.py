@@ -30,7 +30,7 @@ from common.fabric import keys
 from common.fabric.exceptions import MessageError, PlanningError
 from common.fabric.messages import JointState, ModelInfo, PlanRequest, Scene, Trajectory
 from common.fabric.service import Service
-from common.model.ik import PoseGoal, solve_ik
+from common.model.algorithm.ik import PoseGoal, solve_ik
 from services.actuator_bus.client import execute_on_bus
 from services.planner.collision import CollisionChecker, CollisionOptions
 from services.planner.model import PlanningModel, load_model

@@ -1,4 +1,4 @@
-"""The compiled inner loop of :mod:`common.model.ik` (numba, cached on disk).
+"""The compiled inner loop of :mod:`common.model.algorithm.ik` (numba, cached on disk).
 
 One function, :func:`attempts`, runs damped Gauss-Newton descents from seed configurations
 in turn over a serial chain given as flat arrays (``IKChain.arrays``): FK, the

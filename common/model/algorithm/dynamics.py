@@ -13,12 +13,12 @@ hundred nanoseconds (bench/bench_dynamics.py). A payload in kg is a point mass a
 each payload value gets its own model, built once and kept (the last
 :data:`PAYLOAD_MODELS_KEPT` values), so no call copies a model after the first.
 :func:`mass_matrix` (CRBA), :func:`rnea` (inverse dynamics), :func:`gravity_torque`,
-:func:`center_of_mass` (and :func:`common.model.margins.torque_margins`) also accept a
+:func:`center_of_mass` (and :func:`common.model.algorithm.margins.torque_margins`) also accept a
 :class:`~common.model.robot.Robot`: its :class:`ArmDynamics` is then built on first use and
 cached for the robot's lifetime, one per thread (a ``pin.Data`` must not be shared between
 threads). The robot's model is never changed.
 
-The static torque margins built on these are in :mod:`common.model.margins`.
+The static torque margins built on these are in :mod:`common.model.algorithm.margins`.
 """
 
 from __future__ import annotations

@@ -27,8 +27,8 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from common.model.algorithm.dynamics import ArmDynamics, batch_joint_placements, dynamics_of
 from common.model.dh import _cross  # the package's one fast row-wise cross product
-from common.model.dynamics import ArmDynamics, batch_joint_placements, dynamics_of
 from common.model.robot import Robot
 
 __all__ = ["JointMargin", "TorqueMargins", "torque_margins"]

@@ -38,13 +38,13 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from common.model.ik_loop import attempts
+from common.model.algorithm.ik_loop import attempts
 
 __all__ = ["IKChain", "IKResult", "PoseGoal", "ik_chain", "solve_ik"]
 
 _Array = NDArray[np.float64]
 
-#: joint kinds of the compiled chain (:mod:`common.model.ik_loop`)
+#: joint kinds of the compiled chain (:mod:`common.model.algorithm.ik_loop`)
 _REVOLUTE, _PRISMATIC = 0, 1
 _AXES = {"X": (1.0, 0.0, 0.0), "Y": (0.0, 1.0, 0.0), "Z": (0.0, 0.0, 1.0)}
 
