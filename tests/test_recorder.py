@@ -323,3 +323,20 @@ def test_sigkill_of_the_recorder_under_moirs_up_three_times(tmp_path: Path) -> N
         assert len(expected) > 50, "the test sent too little to judge"
         lost = [i for i in expected if i not in survived]
         assert not lost, f"{len(lost)} messages lost more than {FLUSH_WINDOW_S} s before a kill"
+
+
+def test_a_recorder_started_late_still_holds_the_current_state(
+    zenoh_session, tmp_path: Path
+) -> None:
+    """State is put on change only: a recorder (re)started after the put asks for it."""
+    from common.fabric.service import LatestValues, Service
+
+    with Service(zenoh_session(), "arm", "modelgen", handle_signals=False) as svc:
+        model = LatestValues(svc, keys.model_all())
+        model.publish({keys.model_urdf(): (URDF, "application/xml")})
+        time.sleep(0.2)  # the put is long gone when the recorder starts
+        path = tmp_path / "late.mcap"
+        with Recorder(zenoh_session(), RecorderOptions(output=str(path))) as recorder:
+            wait_for(lambda: recorder.message_count >= 1, what="the model in the recording")
+        topics = read_channels(path)
+    assert topics[keys.model_urdf()] == [("put", "application/xml", URDF.encode())]

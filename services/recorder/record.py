@@ -36,6 +36,9 @@ log = logging.getLogger("moirs.recorder")
 SERVICE_NAME = "recorder"
 _BATCH = 4096
 _IDLE_SLEEP_S = 0.002
+#: queryables of state that is put on change only, asked once when a recording starts
+_STATE_QUERIES = ("discovery/sequence", "model/*", "scene", "bus/status")
+_STATE_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -93,8 +96,31 @@ class Recorder:
         self._tokens = self._session.liveliness().declare_subscriber(
             self.options.key_expr, zenoh.handlers.FifoChannel(1024), history=True
         )
+        self._record_current_state()
         self._thread.start()
         return self
+
+    def _record_current_state(self) -> None:
+        """Write the latest value of every state queryable once, before the first sample.
+
+        State is put on change only, so a recorder that starts after it was put (a restart
+        into ``NAME.1.mcap``, or a slow start under ``moirs up``) would otherwise hold joint
+        states with no model or sequence to read them by. Runs before the writer thread.
+        """
+        if not self.options.key_expr.endswith("/**"):
+            return  # a custom selection: no state keys to derive from it
+        root = self.options.key_expr.removesuffix("/**")
+        if root == keys.ROOT:
+            root = f"{keys.ROOT}/*"
+        for suffix in _STATE_QUERIES:
+            try:
+                replies = list(self._session.get(f"{root}/{suffix}", timeout=_STATE_TIMEOUT_S))
+            except zenoh.ZError as exc:
+                log.warning("could not ask for %s/%s: %s", root, suffix, exc)
+                continue
+            for reply in replies:
+                if reply.ok is not None:
+                    self._write_sample(reply.ok)
 
     def stop(self) -> None:
         self._stop.set()
