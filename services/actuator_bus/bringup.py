@@ -44,6 +44,9 @@ def bring_up_worker(bus: ActuatorBus) -> None:
             model = newer if newer is not None else None
         if model is None:
             return
+        with bus._lock:
+            if bus._refresh_if_current(model):  # it came up while this one waited
+                continue
         try:
             _bring_up(bus, model)
         except MoirsError as exc:

@@ -148,15 +148,25 @@ class ActuatorBus:
         """A model arrived: bring its drives up (after stopping), unless it is the current one;
         then only its claimed limits may narrow the hardware's."""
         with self._lock:
-            current = self.model
-            same = current is not None and model.model_id == current.model_id
-            if same and self._ready and self.state != "fault" and current is not None:
-                try:
-                    self.model = verified_model(model, self._detected, None)
-                except ChainMismatch as exc:
-                    log.warning("ignored model %s: %s", model.model_id, exc)
+            if self._refresh_if_current(model):
                 return
         self._models.put(model)
+
+    def _refresh_if_current(self, model: BusModel) -> bool:
+        """With the lock held: if ``model`` is the one already up, take only its claimed
+        limits (they may narrow the hardware's, never widen them) and say so. Discovery's
+        sequence and modelgen's info name the same model one after the other; the second
+        must not bring the drives up again, nor stop a trajectory on them."""
+        current = self.model
+        if current is None or not self._ready or self.state == "fault":
+            return False
+        if model.model_id != current.model_id:
+            return False
+        try:
+            self.model = verified_model(model, self._detected, None)
+        except ChainMismatch as exc:
+            log.warning("ignored model %s: %s", model.model_id, exc)
+        return True
 
     def execute(self, trajectory: Trajectory) -> None:
         """Check ``trajectory`` and start it, or raise TrajectoryRefused (also put on
