@@ -90,7 +90,11 @@ def _field_names(cls: type) -> tuple[str, ...]:
 
 
 def _frozen(value: Any) -> Any:
-    return tuple(_frozen(v) for v in value) if isinstance(value, list) else value
+    if not isinstance(value, list):
+        return value
+    if list in map(type, value):  # C-level scan: most arrays are flat lists of numbers
+        return tuple(_frozen(v) for v in value)
+    return tuple(value)
 
 
 @dataclass(frozen=True)
@@ -300,6 +304,17 @@ class TrajectoryPoint(Record):
     v: tuple[float, ...]
     a: tuple[float, ...]
 
+    @classmethod
+    def _from_valid(cls, obj: Mapping[str, Any]) -> Self:
+        # A plan reply has hundreds of points and a client decodes every one: the schema has
+        # made q, v and a flat arrays of numbers, so the generic walk is not needed for them.
+        if obj.keys() == _POINT_KEYS:
+            return cls(obj["t"], tuple(obj["q"]), tuple(obj["v"]), tuple(obj["a"]))
+        return super()._from_valid(obj)
+
+
+_POINT_KEYS = frozenset(("t", "q", "v", "a"))
+
 
 @dataclass(frozen=True)
 class Trajectory(Message):
@@ -317,7 +332,8 @@ class Trajectory(Message):
         n = len(self.joint_names)
         previous_t = -1.0
         for i, p in enumerate(self.points):
-            _same_length(f"{self.title()}: point {i}", "joint name", n, q=p.q, v=p.v, a=p.a)
+            if not len(p.q) == len(p.v) == len(p.a) == n:  # the message is built only then
+                _same_length(f"{self.title()}: point {i}", "joint name", n, q=p.q, v=p.v, a=p.a)
             if p.t < previous_t:
                 raise MessageError(
                     f"{self.title()}: point {i} has t={p.t} s, before the previous "
