@@ -183,6 +183,29 @@ def test_the_client_reports_a_refusal_with_its_reason(rig: Rig) -> None:
     assert again.reason == answer.reason
 
 
+def test_the_same_model_named_again_brings_nothing_up_and_stops_nothing(rig: Rig) -> None:
+    """Discovery's sequence and modelgen's info name one model one after the other; the
+    second, queued while the first came up, must not bring the drives up again nor stop a
+    trajectory on them (seen as a refusal 0.7 s after "ready", and as "new model" stops)."""
+    bus = rig.service.bus
+    model = rig.status().model_id
+    q0 = _q(rig)
+    trajectory, path = ruckig_trajectory(
+        model, q0, [q0[0] + 0.3, *q0[1:]], v_max=H_VELOCITY / 2, dt=0.01
+    )
+    assert execute_on_bus(rig.client, ROBOT, trajectory).accepted
+    t0 = time.monotonic()
+    bus._models.put(bus_model(model, SEQUENCE, None))  # as if queued during the bring-up
+    rig.put(keys.discovery_sequence(ROBOT), Sequence(SEQUENCE, model, ()))
+    _, done = rig.wait_status(lambda s: "done" in s.reason, path.duration + 5.0, t0)
+    assert done.state == "idle"
+    time.sleep(BusOptions().settle_s + 0.3)  # past the worker's settle time
+    with rig.lock:
+        reasons = [s.reason for t, s in rig.statuses if t >= t0]
+    assert not [r for r in reasons if "bringing up" in r or "new model" in r], reasons
+    assert rig.status().state == "idle" and rig.service.bus.model.model_id == model
+
+
 def test_45000_points_without_a_false_loss(rig: Rig) -> None:
     model = rig.status().model_id
     q0 = _q(rig)
@@ -300,26 +323,3 @@ def test_a_cycle_that_keeps_failing_asks_to_exit(rig: Rig) -> None:
         assert status.state == "fault"
     finally:
         drives.send_targets = real  # type: ignore[method-assign]
-
-
-def test_the_same_model_named_again_brings_nothing_up_and_stops_nothing(rig: Rig) -> None:
-    """Discovery's sequence and modelgen's info name one model one after the other; the
-    second, queued while the first came up, must not bring the drives up again nor stop a
-    trajectory on them (seen as a refusal 0.7 s after "ready", and as "new model" stops)."""
-    bus = rig.service.bus
-    model = rig.status().model_id
-    q0 = _q(rig)
-    trajectory, path = ruckig_trajectory(
-        model, q0, [q0[0] + 0.3, *q0[1:]], v_max=H_VELOCITY / 2, dt=0.01
-    )
-    assert execute_on_bus(rig.client, ROBOT, trajectory).accepted
-    t0 = time.monotonic()
-    bus._models.put(bus_model(model, SEQUENCE, None))  # as if queued during the bring-up
-    rig.put(keys.discovery_sequence(ROBOT), Sequence(SEQUENCE, model, ()))
-    _, done = rig.wait_status(lambda s: "done" in s.reason, path.duration + 5.0, t0)
-    assert done.state == "idle"
-    time.sleep(BusOptions().settle_s + 0.3)  # past the worker's settle time
-    with rig.lock:
-        reasons = [s.reason for t, s in rig.statuses if t >= t0]
-    assert not [r for r in reasons if "bringing up" in r or "new model" in r], reasons
-    assert rig.status().state == "idle" and rig.service.bus.model.model_id == model

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import queue
+import sys
 import threading
 from pathlib import Path
 
@@ -203,7 +204,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+#: the GIL switch interval of the bus process, s. Python's 5 ms lets a trajectory check on
+#: another thread hold the timing loop past its 10 ms cycle: on an idle core, 20 checks of
+#: 45,000 points missed 3-12 of 66-78 cycles at 5 ms and none at 0.5 ms (bench_bus_safety.py)
+SWITCH_INTERVAL_S = 0.0005
+
+
 def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     options = BusOptions(
         cycle_hz=args.cycle_hz,
         start_tolerance_rad=args.start_tolerance_rad,
