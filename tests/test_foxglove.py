@@ -284,6 +284,6 @@ def test_a_recorder_started_after_the_model_asks_for_it(zenoh_session: Any, tmp_
     with path.open("rb") as f:
         for _schema, channel, _message in make_reader(f).iter_messages():
             topics[channel.topic] += 1
-    assert keys.model_urdf() not in topics  # never on the wire while recording
+    assert topics[keys.model_urdf()] == 1  # put before the recording, asked for at its start
     assert topics["moirs/arm/foxglove/arm"] == 1
     assert topics["moirs/arm/foxglove/transforms"] == 1 + 5  # fixed joints, then each state

@@ -21,6 +21,7 @@ import canopen
 from canopen.objectdictionary import ODRecord, ODVariable, datatypes
 
 from common.fabric.exceptions import CanProtocolError
+from common.model.sequence import Unit
 
 __all__ = [
     "COB_EMCY",
@@ -238,6 +239,11 @@ class ModuleDescriptor:
     @property
     def port_deg(self) -> float:
         return self.port_cdeg / 100
+
+    @property
+    def unit(self) -> Unit:
+        """The unit of the sequence notation that this descriptor describes."""
+        return Unit(self.kind, self.unit_type, self.pivot_deg, self.port_deg)
 
 
 @dataclass(frozen=True, slots=True)

@@ -70,8 +70,7 @@ class DetectedDrive:
 
     @property
     def unit(self) -> Unit:
-        d = self.descriptor
-        return Unit(d.kind, d.unit_type, d.pivot_deg, d.port_deg)
+        return self.descriptor.unit
 
 
 @dataclass(frozen=True, slots=True)

@@ -61,8 +61,7 @@ class DetectedModule:
 
     @property
     def unit(self) -> Unit:
-        d = self.descriptor
-        return Unit(d.kind, d.unit_type, d.pivot_deg, d.port_deg)
+        return self.descriptor.unit
 
 
 class ChainScanner:

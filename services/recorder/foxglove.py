@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import logging
 
-import zenoh
-
 from common.fabric import keys
 from services.foxglove.messages import FoxgloveMessage, FoxgloveTranslator, schema_bytes
 from services.recorder.mcap_log import McapLog
@@ -34,8 +32,7 @@ KIND_DERIVED = "derived"
 class FoxgloveRecording:
     """Adds Foxglove channels to an :class:`McapLog` as its samples are written."""
 
-    def __init__(self, session: zenoh.Session | None = None) -> None:
-        self._session = session
+    def __init__(self) -> None:
         self._translators: dict[str, FoxgloveTranslator] = {}
         self._log: McapLog | None = None
         self._schemas: dict[str, int] = {}
@@ -45,33 +42,17 @@ class FoxgloveRecording:
         self.errors = 0
         self.written = 0
 
-    def _translator(self, key: str) -> tuple[FoxgloveTranslator | None, list[tuple[str, bytes]]]:
-        """The robot's translator (None for a key that is not a robot's), and for a robot seen
-        for the first time the model and scene it already has (asked for on ``session``)."""
+    def _translator(self, key: str) -> FoxgloveTranslator | None:
+        """The robot's translator; None for a key that is not a robot's. (The model and scene
+        a robot had before the recording began reach it too: the recorder asks for the
+        current state first and writes it through :meth:`on_sample`.)"""
         parts = keys.split(key)
         if parts is None:
-            return None, []
+            return None
         translator = self._translators.get(parts[0])
-        if translator is not None:
-            return translator, []
-        translator = self._translators[parts[0]] = FoxgloveTranslator(parts[0])
-        return translator, self._latest(parts[0])
-
-    def _latest(self, robot: str) -> list[tuple[str, bytes]]:
-        # A recorder that starts (or restarts into a new file) after the model was put would
-        # otherwise have joint states but no arm to move: ask modelgen and the planner.
-        if self._session is None:
-            return []
-        found = []
-        for key in (keys.model_urdf(robot), keys.scene(robot)):
-            try:
-                for reply in self._session.get(key, timeout=1.0):
-                    if reply.ok is not None:
-                        found.append((key, bytes(reply.ok.payload.to_bytes())))
-                        break
-            except zenoh.ZError as exc:
-                log.warning("could not ask for %s: %s", key, exc)
-        return found
+        if translator is None:
+            translator = self._translators[parts[0]] = FoxgloveTranslator(parts[0])
+        return translator
 
     def _channel(self, mcap: McapLog, message: FoxgloveMessage) -> int:
         if mcap is not self._log:  # a new file (rotation): register everything again
@@ -101,21 +82,17 @@ class FoxgloveRecording:
 
     def on_sample(self, mcap: McapLog, key: str, payload: bytes, log_time_ns: int) -> None:
         """Write the Foxglove messages of one recorded sample (a put) on ``key``."""
-        translator, earlier = self._translator(key)
-        if translator is None:
+        translator = self._translator(key)
+        if translator is None or not translator.wants(key):
             return
-        samples = [*earlier, (key, payload)] if translator.wants(key) else earlier
         messages: list[FoxgloveMessage] = []
-        for sample_key, data in samples:
-            try:
-                messages += translator.translate(sample_key, data, log_time_ns)
-            except Exception as exc:  # a bad sample must not stop the recording
-                self.errors += 1
-                if sample_key not in self._failed:
-                    self._failed.add(sample_key)
-                    log.warning(
-                        "no Foxglove messages for %s: %s: %s", sample_key, type(exc).__name__, exc
-                    )
+        try:
+            messages = translator.translate(key, payload, log_time_ns)
+        except Exception as exc:  # a bad sample must not stop the recording
+            self.errors += 1
+            if key not in self._failed:
+                self._failed.add(key)
+                log.warning("no Foxglove messages for %s: %s: %s", key, type(exc).__name__, exc)
         for message in messages:
             channel_id = self._channel(mcap, message)
             # Straight to the writer: McapLog.message_count stays the count of recorded samples.

@@ -82,7 +82,7 @@ class Recorder:
         self._tokens: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
         self.error: BaseException | None = None
         # issue 15: Foxglove channels derived from the recorded samples
-        self.foxglove = FoxgloveRecording(session) if options.foxglove else None
+        self.foxglove = FoxgloveRecording() if options.foxglove else None
 
     @property
     def message_count(self) -> int:
