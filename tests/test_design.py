@@ -13,6 +13,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from common.fabric.exceptions import MessageError
 from common.fabric.messages import Scene
 from common.model.assembly import rule_violations
 from common.model.catalogue import default_catalogue
@@ -351,6 +352,7 @@ def test_cli_reports_an_infeasible_shelf_and_refuses_bad_arguments(
         (["--inventory", "H:1", "--pivots", "50"], "custom-twists"),
         (["--inventory", "H:1", "--top", "0"], "--top"),
         (["--inventory", "H:1", "--payload", "-1"], "payload"),
+        (["--inventory", "H:1", "--base", "1,2"], "--base"),
     ):
         status, err = _main(["design", "--scene", "farm_cell", *bad], capsys)
         assert status == 2, (bad, err)
@@ -411,3 +413,58 @@ def test_over_torque_and_pose_targets() -> None:
     assert np.linalg.norm(pin.log3(reached.rotation.T @ tool.rotation)) < 2e-3
     short = evaluate(arm, Task(open_space, (pose,)))
     assert short.targets[0].reason == "out of reach" and "6 joints" in short.targets[0].detail
+
+
+def test_a_scene_in_a_cell_frame_comes_into_the_base_frame() -> None:
+    """Seeded base poses: every obstacle and target, taken back out of the base frame, is
+    where the cell put it; an upright base keeps the obstacles' tilt."""
+    from design.task import base_pose, scene_in_base
+
+    rng = np.random.default_rng(16)
+    for _ in range(20):
+        world = {
+            "frame": "cell",
+            "obstacles": [
+                {"name": "box", "shape": "box", "size": [0.1, 0.2, 0.3],
+                 "pose": {"position": rng.uniform(-1, 1, 3).tolist(),
+                          "orientation": (lambda q: (q / np.linalg.norm(q)).tolist())(rng.normal(size=4))}},
+            ],
+            "targets": [{"name": "t", "position": rng.uniform(-1, 1, 3).tolist(),
+                         "orientation": [0.0, 0.0, 0.0, 1.0]}],
+        }  # fmt: skip
+        values = [*rng.uniform(-2, 2, 3).tolist(), float(rng.uniform(-180, 180))]
+        base = base_pose(values)
+        moved = scene_in_base(Scene.from_dict(world), base)
+        moved = Scene.from_dict(json.loads(moved.to_json()))  # still a valid scene message
+        for before, after in zip(Scene.from_dict(world).obstacles, moved.obstacles, strict=True):
+            x, y, z, w = before.pose.orientation
+            want = pin.SE3(
+                pin.Quaternion(w, x, y, z).normalized().matrix(), np.array(before.pose.position)
+            )
+            x, y, z, w = after.pose.orientation
+            got = base.act(
+                pin.SE3(pin.Quaternion(w, x, y, z).matrix(), np.array(after.pose.position))
+            )
+            assert np.allclose(got.homogeneous, want.homogeneous, atol=1e-9)
+        target = moved.extra["targets"][0]
+        assert np.allclose(base.act(np.array(target["position"])), world["targets"][0]["position"])
+        assert np.isclose(np.linalg.norm(target["orientation"]), 1.0)
+    with pytest.raises(MessageError, match="--base"):
+        base_pose([0.0, float("nan"), 0.0])
+
+
+def test_a_moved_base_designs_the_same_arm(small_task: Task, small_result) -> None:
+    """The cell moved around the arm, and the base moved with it: the same ranking."""
+    from design.task import base_pose, scene_in_base, task_targets
+
+    base = base_pose([0.7, -0.4, 0.25, 35.0])
+    world = json.loads(small_task.scene.to_json())
+    for t in world["targets"]:
+        t["position"] = base.act(np.array(t["position"])).tolist()
+    scene = scene_in_base(Scene.from_dict(world), base)
+    task = Task(scene, task_targets(scene))
+    options = SearchOptions(
+        top=3, workers=2, choices=twist_choices(pivots_deg=PIVOTS, ports_deg=PORTS)
+    )
+    moved = search(task, parse_inventory(SMALL), options)
+    assert [r.key[-1] for r in moved.ranked] == [r.key[-1] for r in small_result.ranked]

@@ -19,6 +19,13 @@ from common.fabric.cli_types import number
 __all__ = ["add_arguments", "run"]
 
 
+def _numbers(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated numbers") from None
+
+
 def _angles(text: str) -> list[float]:
     try:
         return [float(v) for v in text.replace(",", " ").split()]
@@ -48,6 +55,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--targets",
         metavar="NAMES",
         help="comma-separated target names, in tour order (default: all the scene's)",
+    )
+    parser.add_argument(
+        "--base",
+        type=_numbers,
+        metavar="X,Y,Z[,YAW]",
+        help="the arm's base in the scene's frame: metres, and a yaw about z in degrees "
+        "(default: the scene is in the base frame)",
     )
     parser.add_argument(
         "--payload",
@@ -154,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
     from design.inventory import parse_inventory, twist_choices
     from design.report import report_dict, report_text
     from design.search import SearchOptions, parse_objective, search
-    from design.task import task_targets
+    from design.task import base_pose, scene_in_base, task_targets
     from moirs.commands._common import write_report
 
     if args.top < 1 or (args.workers is not None and args.workers < 1) or args.budget < 1:
@@ -163,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
             f"{args.budget}"
         )
     scene = farm_cell_scene() if args.scene == "farm_cell" else load_scene(args.scene)
+    if args.base is not None:  # plan in the base frame, as moirs does everywhere
+        scene = scene_in_base(scene, base_pose(args.base))
     names = [n.strip() for n in args.targets.split(",")] if args.targets else None
     task = Task(scene, task_targets(scene, names), payload_kg=args.payload, seed=args.seed)
     inventory = parse_inventory(args.inventory, task.catalogue)
@@ -186,6 +202,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         close()
     doc = report_dict(result, task, str(inventory), args.scene)
+    if args.base is not None:  # what `moirs plan --scene` needs for this arm
+        doc["base"] = args.base
+        doc["scene_in_base"] = scene.to_dict()
     if result.feasible and args.render is not None:
         _render(args.render, doc["ranked"][0], scene)
     if result.feasible and args.plug:
