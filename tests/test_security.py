@@ -236,3 +236,56 @@ def test_moirs_up_secure_needs_a_certificate_directory(tmp_path: Path) -> None:
     out = run_moirs("up", "--secure", str(tmp_path / "none"), "--log-dir", str(tmp_path))
     assert out.returncode == 2
     assert "lacks ca.pem" in out.stderr and "moirs certs" in out.stderr, out.stderr
+
+
+ROS2_STATES = "0/joint_states/sensor_msgs::msg::dds_::JointState_/RIHS01_test"
+ROS2_DESCRIPTION = "0/robot_description/std_msgs::msg::dds_::String_/RIHS01_test"
+ROS2_TRAJECTORY = "0/moirs/joint_trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_t"
+
+
+def test_ros2_domain_0_is_read_by_everyone_and_written_by_the_operator(  # type: ignore[no-untyped-def]
+    client, secure_router: Router, certs: CertDir
+) -> None:
+    """``moirs up --secure --ros2``: the bridge (operator) publishes, any ROS 2 node reads
+    and shows up in the graph; only the operator may publish a trajectory."""
+    operator, viewer = client("operator"), client("viewer")
+    seen_by_viewer, seen_by_operator = Inbox(viewer, "0/**"), Inbox(operator, "0/**")
+    probe = operator.declare_publisher(ROS2_STATES)
+    wait_for(lambda: probe.matching_status.matching, what="the viewer's ROS 2 subscriber")
+    probe.put(b"operator-state")
+    viewer.put(ROS2_TRAJECTORY, b"viewer-trajectory")
+    viewer.put(ROS2_STATES, b"viewer-state")
+    operator.put(ROS2_TRAJECTORY, b"operator-trajectory")
+    wait_for(lambda: b"operator-state" in seen_by_viewer.payloads(), what="the bridge's state")
+    wait_for(lambda: b"operator-trajectory" in seen_by_operator.payloads(), what="a trajectory")
+    time.sleep(0.3)
+    assert not {b"viewer-trajectory", b"viewer-state"} & seen_by_operator.payloads()
+
+    # transient local (/robot_description): a late joiner gets the operator's cached sample
+    # (an advanced publisher, as the bridge's: its session stamps samples)
+    conf = apply_settings(secure_router.client_config(), client_settings(certs, "operator"))
+    conf.insert_json5("timestamping/enabled", "true")
+    with zenoh.open(conf) as stamped:
+        cached = zenoh.ext.declare_advanced_publisher(
+            stamped, ROS2_DESCRIPTION, cache=zenoh.ext.CacheConfig(1), publisher_detection=True
+        )
+        cached.put(b"<robot/>")
+        late: list[bytes] = []
+        zenoh.ext.declare_advanced_subscriber(
+            viewer,
+            ROS2_DESCRIPTION,
+            lambda s: late.append(bytes(s.payload.to_bytes())),
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+        )
+        wait_for(lambda: late == [b"<robot/>"], what="the late joiner's history")
+
+    # the ROS 2 graph: a viewer's node is listed; nothing in moirs/** opened by these rows
+    node = "@ros2_lv/0/1234/0/0/NN/%/%/rviz"
+    token = viewer.liveliness().declare_token(node)
+    wait_for(
+        lambda: (
+            node in {str(r.ok.key_expr) for r in operator.liveliness().get("@ros2_lv/0/**") if r.ok}
+        ),
+        what="the viewer's node in the graph",
+    )
+    token.undeclare()

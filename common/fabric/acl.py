@@ -13,6 +13,12 @@ the state keys, declare its own liveliness token, and put ``bus/stop``: an emerg
 must never need the right certificate. The viewer and the recorder may do nothing else.
 The operator may also write anything of the robot ``replay`` (where ``moirs replay``
 publishes by default).
+
+ROS 2 (``moirs ros2``, rmw_zenoh's key space, :data:`ROS2_DOMAIN` only): everybody may
+subscribe to and query its data keys and announce itself in the ROS 2 graph, as a ROS 2 node
+does; only the operator (the bridge runs as operator) may publish or serve there. What a ROS 2
+client sends on ``/moirs/joint_trajectory`` still reaches the arm only through the bridge, as a
+``bus/trajectory`` put that the actuator bus checks.
 """
 
 from __future__ import annotations
@@ -27,6 +33,9 @@ from common.fabric.certs import ROLES
 __all__ = [
     "KEY_TABLE",
     "REPLAY_ROBOT",
+    "ROS2_DATA",
+    "ROS2_DOMAIN",
+    "ROS2_GRAPH",
     "KeyRights",
     "acl_config",
     "acl_table_markdown",
@@ -93,6 +102,14 @@ KEY_TABLE: tuple[KeyRights, ...] = (
 
 #: the robot ``moirs replay`` publishes under by default; the operator may write all of it
 REPLAY_ROBOT = "replay"
+#: the ROS 2 domain whose rmw_zenoh keys the ACL opens (rmw_zenoh's and ``moirs ros2``'s default)
+ROS2_DOMAIN = 0
+#: rmw_zenoh's data keys ``<domain>/<topic>/<type>/<hash>``, and below them the caches and
+#: detection tokens of advanced publishers (transient local): ``@adv`` is a verbatim chunk,
+#: which no wildcard matches, so it is named
+ROS2_DATA = (f"{ROS2_DOMAIN}/**", f"{ROS2_DOMAIN}/**/@adv/**")
+#: rmw_zenoh's graph: one liveliness token per node and per endpoint
+ROS2_GRAPH = f"@ros2_lv/{ROS2_DOMAIN}/**"
 _RECEIVE = (
     "put",
     "delete",
@@ -122,6 +139,10 @@ def rights_of(role: str) -> dict[str, list[str]]:
         replay_all = keys.robot_all(REPLAY_ROBOT)
         for right in ("write", "token"):
             out[right].append(replay_all)
+        out["write"] += ROS2_DATA
+        out["serve"] += ROS2_DATA
+    out["query"] += ROS2_DATA
+    out["token"] += [*ROS2_DATA, ROS2_GRAPH]
     return out
 
 
@@ -135,7 +156,7 @@ _MESSAGES = {
 
 def acl_config() -> dict[str, Any]:
     """Zenoh's ``access_control`` section for a router in front of every moirs role."""
-    everything = [keys.all_robots()]
+    everything = [keys.all_robots(), *ROS2_DATA, ROS2_GRAPH]
     rules: list[dict[str, Any]] = [
         # what every identity may ask for, and what the router may hand to it
         {
