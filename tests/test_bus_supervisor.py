@@ -26,14 +26,22 @@ def test_back_off_grows_on_crashes_and_resets_after_a_healthy_period(tmp_path: P
     child = Child("bus", [sys.executable, "-c", code], tmp_path / "bus.log")
     supervisor = Supervisor([child])
     supervisor.BACKOFF_S = (0.05, 0.1, 0.2, 0.4)  # type: ignore[misc]
-    supervisor.HEALTHY_S = 0.5  # type: ignore[misc]
+    supervisor.HEALTHY_S = 1.5  # type: ignore[misc]
     supervisor.start()
     try:
         _poll_until(supervisor, lambda: child.restarts >= 2)
-        flag.unlink()  # it runs now
-        _poll_until(supervisor, lambda: child.process is not None and child.process.poll() is None)
+        flag.unlink()  # it runs now; a child started just before may still be on its way out
+        _poll_until(
+            supervisor,
+            lambda: (
+                child.process is not None
+                and child.process.poll() is None
+                and time.monotonic() - child.started_s >= 0.5  # a crashing one is gone by then
+            ),
+        )
+        supervisor.poll()
         assert child.restarts >= 2  # not yet healthy: the back-off is still high
-        time.sleep(0.6)
+        time.sleep(supervisor.HEALTHY_S)
         supervisor.poll()
         assert child.restarts == 0  # healthy for HEALTHY_S: the back-off starts over
         flag.write_text("")
