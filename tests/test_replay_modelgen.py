@@ -78,6 +78,14 @@ def test_replayed_sequences_rebuild_the_recorded_models(zenoh_session, modelgen)
         time.sleep(0.1)
     else:
         pytest.fail("modelgen did not come up")
+    # Its token can be seen before its subscription has reached the router: wait for that too,
+    # or the first replayed sequence may go to nobody.
+    probe = session.declare_publisher(keys.discovery_sequence())
+    deadline = time.monotonic() + 30
+    while not probe.matching_status.matching:
+        assert time.monotonic() < deadline, "modelgen never subscribed to the sequence"
+        time.sleep(0.05)
+    probe.undeclare()
 
     # Original timing, slowed down: modelgen builds only the newest of sequences that arrive
     # while it is busy, so on a loaded CI machine the 0.3 s gaps of the recording could let
