@@ -84,33 +84,36 @@ def test_page_serves_the_viser_client(page: str) -> None:
 def _screenshot(url: str, out: Path, user_data: Path) -> subprocess.CompletedProcess[str]:
     chromium = shutil.which("chromium")
     assert chromium, "Debian's chromium is not installed: apt-get install -y chromium"
-    return subprocess.run(
-        [
-            chromium,
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--disable-extensions",
-            "--mute-audio",
-            # No GPU here: WebGL on SwiftShader, which Chromium only allows when asked.
-            "--use-gl=angle",
-            "--use-angle=swiftshader",
-            "--enable-unsafe-swiftshader",
-            f"--user-data-dir={user_data}",
-            f"--screenshot={out}",
-            "--window-size=1000,700",
-            "--virtual-time-budget=15000",
-            url,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=90,
-    )
+    try:
+        return subprocess.run(
+            [
+                chromium,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--disable-extensions",
+                "--mute-audio",
+                # No GPU here: WebGL on SwiftShader, which Chromium only allows when asked.
+                "--use-gl=angle",
+                "--use-angle=swiftshader",
+                "--enable-unsafe-swiftshader",
+                f"--user-data-dir={user_data}",
+                f"--screenshot={out}",
+                "--window-size=1000,700",
+                "--virtual-time-budget=15000",
+                url,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    except subprocess.TimeoutExpired as exc:  # a hung browser is one failed attempt, not the test
+        return subprocess.CompletedProcess(exc.cmd, -9, "", f"chromium hung for {exc.timeout} s")
 
 
 def _arm_pixels(shot: Path) -> tuple[np.ndarray, dict[str, int]]:
@@ -135,6 +138,9 @@ def test_headless_chromium_draws_the_arm(page: str, tmp_path: Path) -> None:
     for attempt in range(3):
         shot = tmp_path / f"page{attempt}.png"
         result = _screenshot(page, shot, tmp_path / f"chromium{attempt}")
+        if not shot.exists() and attempt < 2:
+            attempts.append((0, {"no screenshot": result.returncode}))
+            continue
         assert shot.exists(), f"no screenshot; chromium said:\n{result.stderr[-3000:]}"
         pixels, counts = _arm_pixels(shot)
         assert pixels.shape == (700, 1000, 3)
