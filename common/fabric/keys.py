@@ -30,6 +30,8 @@ __all__ = [
     "prefix",
     "robot_all",
     "scene",
+    "service_status",
+    "service_status_all",
     "sim_plug",
     "sim_unplug",
     "split",
@@ -142,6 +144,16 @@ def sim_plug(robot: str = DEFAULT_ROBOT) -> str:
 
 def sim_unplug(robot: str = DEFAULT_ROBOT) -> str:
     return _key(robot, "sim/unplug")
+
+
+def service_status(robot: str, service: str) -> str:
+    """``moirs/{robot}/status/{service}``: one service's state on the current model."""
+    return _key(robot, f"status/{validate_chunk(service, 'service name')}")
+
+
+def service_status_all(robot: str = DEFAULT_ROBOT) -> str:
+    """``moirs/{robot}/status/*``: every service's state on the current model."""
+    return _key(robot, "status/*")
 
 
 def can(robot: str = DEFAULT_ROBOT) -> str:

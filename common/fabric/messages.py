@@ -30,7 +30,9 @@ __all__ = [
     "ERROR_KINDS",
     "JSON_ENCODING",
     "MESSAGE_TYPES",
+    "SERVICE_STATES",
     "STATES",
+    "Ack",
     "ErrorReply",
     "Goal",
     "JointState",
@@ -45,6 +47,7 @@ __all__ = [
     "Record",
     "Scene",
     "Sequence",
+    "ServiceStatus",
     "Status",
     "Stop",
     "Trajectory",
@@ -65,6 +68,8 @@ ERROR_KINDS = (
     "internal",
 )
 STATES = ("idle", "executing", "stopping", "fault")
+#: a service's state on the current model (``moirs/{robot}/status/{service}``)
+SERVICE_STATES = ("waiting", "loading", "ready", "fault")
 
 
 def _plain(value: Any) -> Any:
@@ -422,6 +427,44 @@ class LivelinessChange(Message):
     alive: bool
 
 
+@dataclass(frozen=True)
+class ServiceStatus(Message):
+    """One service's state on the current model, put on ``moirs/{robot}/status/{service}``.
+
+    ``since_ns`` is wall-clock time (ns since the Unix epoch) when ``state`` began;
+    ``model_id`` is None while ``waiting`` for a model.
+    """
+
+    SCHEMA: ClassVar[str] = "service_status"
+    STATES: ClassVar[tuple[str, ...]] = SERVICE_STATES
+    service: str
+    state: str
+    model_id: str | None
+    since_ns: int
+    reason: str = ""
+    details: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = super().to_dict()
+        out["model_id"] = self.model_id  # null is meaningful here: no model yet
+        return out
+
+
+@dataclass(frozen=True)
+class Ack(Message):
+    """The owner's answer to a command sent as a query: ``accepted`` or ``refused``."""
+
+    SCHEMA: ClassVar[str] = "ack"
+    RESULTS: ClassVar[tuple[str, ...]] = ("accepted", "refused")
+    result: str
+    reason: str = ""
+    details: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == "accepted"
+
+
 #: key suffix (after ``moirs/{robot}/``) -> the message type put on it
 MESSAGE_TYPES: Mapping[str, type[Message]] = {
     "discovery/sequence": Sequence,
@@ -444,4 +487,6 @@ def message_type_for_key(key: str) -> type[Message] | None:
     suffix = parts[1]
     if suffix.startswith("alive/") or suffix.startswith("modules/"):
         return LivelinessChange
+    if suffix.startswith("status/"):
+        return ServiceStatus
     return MESSAGE_TYPES.get(suffix)

@@ -37,11 +37,12 @@ import zenoh
 
 from common.fabric import keys
 from common.fabric.exceptions import MessageError, MoirsError
-from common.fabric.messages import JSON_ENCODING, ErrorReply, Message
+from common.fabric.messages import JSON_ENCODING, Ack, ErrorReply, Message
 from common.fabric.rejections import RejectionLog
 from common.fabric.session import RouterUnreachable, open_client, server_of, service_cli
 
 __all__ = [
+    "COMMAND_SUFFIXES",
     "LatestValues",
     "NoAnswerError",
     "Outgoing",
@@ -49,6 +50,7 @@ __all__ = [
     "ReplyError",
     "RouterUnreachable",
     "Service",
+    "command",
     "encode_payload",
     "open_client",
     "put",
@@ -93,10 +95,37 @@ def encode_payload(payload: Outgoing) -> tuple[bytes, str]:
     return (data.encode() if isinstance(data, str) else bytes(data)), encoding
 
 
+#: key suffixes (after ``moirs/{robot}/``) of the command keys: a put of one of them blocks
+#: rather than being dropped when a link is congested, and each also answers a query
+COMMAND_SUFFIXES = frozenset({"bus/trajectory", "bus/stop", "sim/plug", "sim/unplug", "scene"})
+
+
+def _is_command(key: str) -> bool:
+    parts = keys.split(key)
+    return parts is not None and parts[1] in COMMAND_SUFFIXES
+
+
 def put(session: zenoh.Session, key: str, payload: Outgoing, **options: Any) -> None:
-    """Put ``payload`` on ``key`` with its encoding (``options`` go to ``Session.put``)."""
+    """Put ``payload`` on ``key`` with its encoding (``options`` go to ``Session.put``).
+
+    Command keys are put with blocking congestion control: Zenoh's default drops a sample
+    for a congested link, which would turn a trajectory or a stop into a best-effort one.
+    """
     data, encoding = encode_payload(payload)
+    if _is_command(key):
+        options.setdefault("congestion_control", zenoh.CongestionControl.BLOCK)
     session.put(key, data, encoding=zenoh.Encoding(encoding), **options)
+
+
+def command(session: zenoh.Session, key: str, message: Message, *, timeout_s: float = 2.0) -> Ack:
+    """Send a command as a query and return its owner's :class:`Ack`.
+
+    The put form of a command says nothing back; the query form tells accepted from refused,
+    and no reply at all means nobody is listening (:class:`NoAnswerError`). A refused command
+    is returned, not raised: look at ``ack.accepted``. A bad payload raises
+    :class:`ReplyError` of kind ``bad_request``.
+    """
+    return request(session, key, Ack, message, timeout_s=timeout_s)
 
 
 def request(
@@ -314,6 +343,38 @@ class Service:
                 key, self.guard(f"query on {key}", on_query), complete=complete
             )
         )
+
+    def command(
+        self,
+        key: str,
+        handler: Callable[[Any], Ack],
+        message_type: type[Message],
+    ) -> None:
+        """Serve a command key in both forms with one ``handler(message) -> Ack``.
+
+        A put runs the handler and logs a refusal; a query runs it and replies with the
+        :class:`Ack`. A :class:`MoirsError` raised by the handler is a refusal naming it; a
+        bad payload is an ``ErrorReply`` of kind ``bad_request`` to a query, a logged
+        rejection for a put.
+        """
+
+        def run(message: Message) -> Ack:
+            try:
+                return handler(message)
+            except MessageError:
+                raise
+            except MoirsError as exc:
+                return Ack("refused", str(exc))
+
+        def on_put(message: Message, _sample: zenoh.Sample) -> None:
+            ack = run(message)
+            if not ack.accepted:
+                self.rejections.report(
+                    f"command on {key}", logging.WARNING, f"refused {key}: {ack.reason}"
+                )
+
+        self.subscribe(key, on_put, message_type)
+        self.serve(key, lambda message, _query: run(message), message_type)
 
     def latest(
         self,
