@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup system-deps test lint up bench clean
+.PHONY: setup system-deps test lint up bench clean test312
 
 # System packages the tests need and pip cannot install: Debian's chromium, for the viewer's
 # headless browser test. Installed with apt-get when we are root and it is missing; otherwise
@@ -17,6 +17,8 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
+	@echo "compiling the planner's numba loops once for this machine (cached; 30-60 s the first time)"
+	$(BIN)/python -m services.planner.warm
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -45,5 +47,23 @@ up: $(STAMP)
 bench: $(STAMP)
 	for f in bench/bench_*.py; do $(BIN)/python $$f || exit 1; done
 
+# Python 3.12 (ROS 2 Jazzy's): the fast tests, which start no process, in their own venv.
+# pyenv's 3.12 when `python3.12` is not on the PATH (pyenv shims refuse versions not selected).
+PYTHON312 ?= $(or $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'print(1)' >/dev/null 2>&1 && echo python3.12),$(lastword $(wildcard $(HOME)/.pyenv/versions/3.12*/bin/python3.12)),python3.12)
+VENV312 ?= .venv312
+FAST_TESTS_312 ?= tests/test_sequence.py tests/test_catalogue.py tests/test_assembly.py \
+	tests/test_urdf.py tests/test_limits.py tests/test_kinematics.py tests/test_messages.py \
+	tests/test_ros2_convert.py tests/test_cli_types.py
+
+$(VENV312)/.installed: pyproject.toml
+	test -x $(VENV312)/bin/python || $(PYTHON312) -m venv $(VENV312)
+	$(VENV312)/bin/pip install -q --upgrade pip
+	$(VENV312)/bin/pip install -q -e '.[dev]'
+	touch $@
+
+test312: $(VENV312)/.installed
+	$(VENV312)/bin/python --version
+	$(VENV312)/bin/pytest -q -m "not slow" -p no:cacheprovider $(FAST_TESTS_312)
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(VENV312) build *.egg-info

@@ -7,9 +7,12 @@
    streamed velocity, acceleration and jerk go over the limits (sets ``check.SLACK``);
 4. false module losses: the in-process rig (simulated chain, discovery, bus at 100 Hz on one
    GIL: harsher than separate processes) moving back and forth for ``--minutes`` with a busy
-   loop on every core; counts ``lost`` faults and chain cuts.
+   loop on every core; counts ``lost`` faults and chain cuts;
+5. issue 20's repros on the rig (``--issue20``, :mod:`bench_bus_issue20`): the stop under a
+   flood of maximum-size trajectories, the ratchet, a trajectory put just before a stop, a
+   longer model mid-motion, another master's RPDO and SYNC.
 
-Run: ``python bench/bench_bus_safety.py [--minutes 10] [--skip-load]``.
+Run: ``python bench/bench_bus_safety.py [--minutes 10] [--skip-load] [--issue20 [--only]]``.
 """
 
 from __future__ import annotations
@@ -234,13 +237,22 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--skip-load", action="store_true", help="skip the false-loss run")
+    parser.add_argument("--issue20", action="store_true", help="run issue 20's repros too")
+    parser.add_argument("--only", action="store_true", help="with --issue20: only those")
+    parser.add_argument("--floods", type=int, default=5, help="stops under a flood, --issue20")
     args = parser.parse_args()
     print(time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load", os.getloadavg())
-    bench_check()
-    bench_loop_during_check()
-    bench_planned_slack()
-    if not args.skip_load:
-        bench_false_losses(args.minutes)
+    if not args.only:
+        bench_check()
+        bench_loop_during_check()
+        bench_planned_slack()
+        if not args.skip_load:
+            bench_false_losses(args.minutes)
+    if args.issue20:
+        sys.path.insert(0, str(REPO / "bench"))
+        from bench_bus_issue20 import run_issue20
+
+        run_issue20(args.floods)
     print("load", os.getloadavg())
     return 0
 

@@ -4,10 +4,18 @@ Prints wall times (median and worst of RUNS) for a hot start (discovery already 
 the chain powers up) and a cold start (discovery starts next to a powered, unaddressed chain),
 on the in-process ``virtual`` bus, and the frames used per module with the time they need on a
 real 1 Mbit/s bus (worst-case bit stuffing).
+
+Then (issue 21 item 3) ``--power-ups N`` (default 200) random valid arms of 2-6 modules under
+load (``--spinners``, default 4 spinning processes): discovery as a process, the arm in a
+simulator process with the twin's dynamics, on the ``zenoh`` CAN interface
+(``tests/discovery_rig.py``). Prints the wrong sequences published (goal 0), the arms never
+completed, and the time from power-up to the first sequence and from it to the full arm
+(goal within 2 s). ``--power-ups 0`` skips it.
 """
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import sys
 import threading
@@ -69,7 +77,46 @@ def run_once(index: int, hot: bool) -> tuple[float, list[tuple[float, int]]]:
     return elapsed, frames
 
 
+def power_ups(count: int, spinners: int, seed: int, port: int) -> None:
+    from tests.discovery_rig import PowerUpRig, Spinners, random_arms, summarize
+
+    print(f"{count} power-ups of random arms (2-6 modules), seed {seed}, {spinners} spinners")
+    start = time.monotonic()
+    with Spinners(spinners), PowerUpRig(port=port) as rig:
+        results = []
+        for index, arm in enumerate(random_arms(seed, count)):
+            result = rig.power_up(arm)
+            results.append(result)
+            if result.wrong or result.full_s is None:
+                print(
+                    f"  power-up {index}: {result.arm}: wrong {result.wrong}, "
+                    f"full {'never' if result.full_s is None else 'yes'}",
+                    flush=True,
+                )
+    summary = summarize(results)
+    firsts = sorted(r.first_s for r in results if r.first_s is not None)
+    afters = sorted(r.full_after_first_s for r in results if r.full_after_first_s is not None)
+    print(f"  wrong sequences published: {len(summary['wrong'])}")  # type: ignore[arg-type]
+    print(f"  never full: {len(summary['never_full'])}")  # type: ignore[arg-type]
+    print(f"  full > 2 s after the first sequence: {len(summary['full_over_2s_after_first'])}")  # type: ignore[arg-type]
+    print(f"  first sequence partial: {summary['partial_first']}")
+    if firsts:
+        print(
+            f"  power-up to first sequence: median {statistics.median(firsts):.3f} s, "
+            f"p95 {firsts[int(0.95 * (len(firsts) - 1))]:.3f} s, max {firsts[-1]:.3f} s"
+        )
+    if afters:
+        print(f"  first sequence to full arm: max {afters[-1]:.3f} s")
+    print(f"  wall {time.monotonic() - start:.0f} s")
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--power-ups", type=int, default=200)
+    parser.add_argument("--spinners", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=21)
+    parser.add_argument("--port", type=int, default=22010, help="the router's port")
+    args = parser.parse_args()
     modules = parse_sequence(SEQUENCE).dof
     print(f"discovery of {SEQUENCE} ({modules} modules), {RUNS} runs, virtual bus")
     for hot in (True, False):
@@ -86,6 +133,8 @@ def main() -> None:
             f"{bits / BITRATE * 1e3:.2f} ms on a 1 Mbit/s bus "
             f"({bits / BITRATE * 1e3 / modules:.2f} ms per module)"
         )
+    if args.power_ups:
+        power_ups(args.power_ups, args.spinners, args.seed, args.port)
 
 
 if __name__ == "__main__":

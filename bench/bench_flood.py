@@ -79,7 +79,8 @@ class Heartbeats:
     def __init__(self, session: zenoh.Session) -> None:
         self.last: dict[int, float] = {}
         self.gaps: list[float] = []
-        self.sub = session.declare_subscriber(keys.can(), self._on_frame)
+        # heartbeats travel on the NMT function key (docs/can-protocol.md), one frame each
+        self.sub = session.declare_subscriber(keys.can_function(function="nmt"), self._on_frame)
 
     def _on_frame(self, sample: zenoh.Sample) -> None:
         now = time.monotonic()

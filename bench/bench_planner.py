@@ -14,6 +14,13 @@ collision-free configuration, so IK is part of the measured time. Measured per q
 
 Run: ``python bench/bench_planner.py [--queries N] [--no-roadmap]``; prints a Markdown table.
 
+``--cold-start N`` starts N processes at once on an empty numba cache directory, each
+running ``python -m services.planner.warm`` (what the planner does when it starts), then N
+more on the cache they left: one compiles, the others wait for its lock and load.
+
+``--ready`` measures how long after modelgen's put of a new model the planner service
+(in this process, on a router of its own) reports ``ready`` on ``status/planner``.
+
 ``--round-trip`` measures instead what a client sees: ``moirs up`` (simulator, discovery,
 modelgen, planner) as a subprocess, and ``planner/plan`` queries over Zenoh, timed from the
 query to the decoded reply, against the ``ik + planning + timing`` times the reply reports:
@@ -25,7 +32,10 @@ full-range joint goals in the farm cell, each from the last goal.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import math
+import operator
 import os
 import platform
 import statistics
@@ -272,6 +282,101 @@ def round_trips(queries: int, seed: int) -> int:
     return 0
 
 
+def cold_start(processes: int) -> int:
+    """N processes warm up together on an empty numba cache, then N on the full one."""
+    import subprocess
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "MOIRS_NUMBA_CACHE_DIR": cache}
+        repo = str(Path(__file__).resolve().parents[1])
+        for round_ in ("empty cache", "cache on disk"):
+            print(f"# {processes} processes at once, {round_}, load {os.getloadavg()[0]:.1f}")
+            t0 = time.perf_counter()
+            children = [
+                subprocess.Popen(
+                    [sys.executable, "-m", "services.planner.warm"],
+                    cwd=repo,
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+                for _ in range(processes)
+            ]
+            for child in children:
+                out, _ = child.communicate()
+                print(f"  after {time.perf_counter() - t0:6.1f} s: {out.strip()}")
+    return 0
+
+
+def ready_after_publish(rounds: int) -> int:
+    """Publish ``rounds`` models in turn (as modelgen does) and time each until the planner
+    reports ``ready`` on it."""
+    import threading
+
+    import zenoh
+
+    from common.fabric import keys
+    from common.fabric.messages import JSON_ENCODING, ServiceStatus
+    from common.fabric.service import Service
+    from common.fabric.zenoh_conf import start_router
+    from common.model.sequence import parse_sequence
+    from services.modelgen.service import build_published
+    from services.planner.service import Planner
+
+    robot = "benchready"
+    arms = ("H1-L3(pivot=90,port=45)-L1", "H1-H4-H4-L1-L4-L2", "H1-H4(pivot=90)-L4(port=30)")
+    models = [build_published(parse_sequence(a), robot) for a in arms]  # modelgen's own
+    with start_router(port=24417) as router:
+        planner_session = zenoh.open(router.client_config())
+        gen_session = zenoh.open(router.client_config())
+        with (
+            Service(planner_session, robot, "planner", handle_signals=False) as svc,
+            Service(gen_session, robot, "modelgen", handle_signals=False) as gen,
+        ):
+            t_start = time.perf_counter()
+            planner = Planner(svc)
+            planner.start()
+            latest = gen.latest(f"{keys.prefix(robot)}/model/*")
+            ready: dict[str, float] = {}
+            changed = threading.Condition()
+
+            def on_status(sample: zenoh.Sample) -> None:
+                status = ServiceStatus.from_json(sample.payload.to_bytes())
+                if status.state == "ready" and status.model_id is not None:
+                    with changed:
+                        ready.setdefault(status.model_id, time.perf_counter())
+                        changed.notify_all()
+
+            sub = gen_session.declare_subscriber(keys.service_status(robot, "planner"), on_status)
+            print(f"# planner ready after modelgen's put, load {os.getloadavg()[0]:.1f}\n")
+            for k in range(rounds):
+                model = models[k % len(models)]
+                ready.pop(model.model_id, None)
+                prefix = keys.prefix(robot)
+                t0 = time.perf_counter()
+                latest.publish(
+                    {
+                        f"{prefix}/model/urdf": (model.urdf, "application/xml"),
+                        f"{prefix}/model/srdf": (model.srdf, "application/xml"),
+                        f"{prefix}/model/limits": (model.limits_yaml, "application/yaml"),
+                        keys.model_info(robot): (model.info_json, JSON_ENCODING),
+                    }
+                )
+                with changed:
+                    changed.wait_for(
+                        functools.partial(operator.contains, ready, model.model_id), 120
+                    )
+                took = ready.get(model.model_id, math.inf) - t0
+                first = " (first model: includes the start and warm-up)" if k == 0 else ""
+                since = f", {ready[model.model_id] - t_start:.2f} s after start" if k == 0 else ""
+                print(f"  {model.sequence} -> ready in {took * 1e3:7.1f} ms{first}{since}")
+            sub.undeclare()
+        planner_session.close()
+        gen_session.close()
+    print(f"\nload average {os.getloadavg()[0]:.2f} at the end")
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--queries", type=int, default=100)
@@ -285,7 +390,17 @@ def main() -> int:
     parser.add_argument(
         "--padding-starts", action="store_true", help="plans from starts inside the padding"
     )
+    parser.add_argument(
+        "--cold-start", type=int, metavar="N", help="N processes warm up on an empty cache"
+    )
+    parser.add_argument(
+        "--ready", action="store_true", help="model put -> planner ready on status/planner"
+    )
     args = parser.parse_args()
+    if args.cold_start:
+        return cold_start(args.cold_start)
+    if args.ready:
+        return ready_after_publish(min(args.queries, 12))
     if args.round_trip:
         return round_trips(min(args.queries, 60), args.seed)
     if args.padding_starts:

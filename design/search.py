@@ -32,6 +32,7 @@ import contextlib
 import itertools
 import multiprocessing
 import os
+import signal
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -61,7 +62,9 @@ OBJECTIVES = ("modules", "mass", "duration")
 BATCH = 64
 TOUR_BATCH = 4
 
-Progress = Callable[[str, int, int], None]
+#: ``progress(label, done, total, note)``: ``done`` of ``total`` candidates of the class
+#: ``label``; ``note`` counts every evaluation so far and names the best arm yet
+Progress = Callable[[str, int, int, str], None]
 
 
 def parse_objective(text: str) -> tuple[str, ...]:
@@ -142,6 +145,13 @@ def _init(task: Task) -> None:
     _TASK = task
 
 
+def _init_worker(task: Task) -> None:
+    # Ctrl-C reaches the whole process group: the parent stops the pool, a worker says nothing
+    # (no KeyboardInterrupt traceback per worker).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init(task)
+
+
 def _evaluate_one(item: tuple[str, bool]) -> tuple[Evaluation, float]:
     assert _TASK is not None
     t0 = time.perf_counter()
@@ -162,17 +172,22 @@ class _Runner:
         _init(task)
         self.pool = None
         if workers > 1:
-            self.pool = multiprocessing.get_context("fork").Pool(workers, _init, (task,))
+            self.pool = multiprocessing.get_context("fork").Pool(workers, _init_worker, (task,))
 
     def map(self, fn: Callable[[Any], Any], items: list[Any]) -> list[Any]:
         if self.pool is None:
             return [fn(i) for i in items]
         return self.pool.map(fn, items, chunksize=max(1, len(items) // 8))
 
-    def close(self) -> None:
+    def close(self, abort: bool = False) -> None:
+        """Wait for the workers; with ``abort`` (an error, Ctrl-C), end them first."""
         if self.pool is not None:
-            self.pool.close()
+            if abort:
+                self.pool.terminate()
+            else:
+                self.pool.close()
             self.pool.join()
+            self.pool = None
 
 
 # -- the search -----------------------------------------------------------------------------
@@ -247,7 +262,14 @@ class _State:
 
 def _progress(state: _State, label: str, done: int, total: int) -> None:
     if state.options.progress is not None:
-        state.options.progress(label, done, total)
+        note = f"{state.stats['evaluated']} arms evaluated in all"
+        if state.ranked:
+            top = state.ranked[0]
+            note += (
+                f", best so far {top.evaluation.sequence} ({top.evaluation.modules} modules, "
+                f"{top.evaluation.mass_kg:.2f} kg, tour {top.tour.duration_s or 0.0:.2f} s)"
+            )
+        state.options.progress(label, done, total, note)
 
 
 def _exhaustive(state: _State, cls: DesignClass, label: str, total: int) -> list[Evaluation]:
@@ -305,6 +327,7 @@ def _search_class(
     if method == "auto":
         method = "exhaustive" if size <= opts.exhaustive_limit else "ga"
     label = f"class {index + 1}/{n_classes} {cls} ({method})"
+    _progress(state, label, 0, size if method == "exhaustive" else opts.budget)
     before = state.stats["evaluated"]
     search_class = _exhaustive if method == "exhaustive" else _ga
     evs = search_class(state, cls, label, size)
@@ -368,9 +391,11 @@ def search(task: Task, inventory: Inventory, options: SearchOptions | None = Non
             # comes closest, which the report names.
             for index, cls in out_of_reach:
                 _search_class(state, inventory, cls, index, len(all_classes))
-    finally:
+    except BaseException:
         with contextlib.suppress(Exception):
-            runner.close()
+            runner.close(abort=True)
+        raise
+    runner.close()
     best_infeasible = None
     if not state.ranked and state.best_infeasible is not None:
         # Its full story: every target checked, none skipped.

@@ -12,6 +12,7 @@ import os
 from pathlib import Path
 
 from moirs.cli import COMMANDS
+from moirs.exits import EXIT_TABLE
 
 __all__ = ["DOC", "render"]
 
@@ -26,14 +27,66 @@ and `tests/test_cli_docs.py` checks that it matches the commands: a flag that ch
 here too. Flags shared by every service and tool (design.md §5): `--robot`, the Zenoh flags
 `--mode`, `--connect`, `--listen`, `--config`, and `--can-interface`/`--can-channel` where a
 program touches CAN. A bad argument exits with status 2 and a one-line error.
+
+`moirs --help`, a bare `moirs` and a mistyped command (`moirs pln`: "did you mean 'plan'?")
+import no command, so they answer at once; `moirs --version` prints the package's version.
+A client command with no router fails at once (exit 1), before it loads any model code.
+
+## Exit codes
+
+The same for every command (`moirs.exits`). With `--json`, an error is also one JSON object
+on stdout, `{"error": {"kind", "message", "details", "exit_code"}}`, beside its line on
+stderr.
+
+| code | meaning |
+|---|---|
+{exit_rows}
+
+## The same flag everywhere
+
+| what | spelling | commands |
+|---|---|---|
+{flag_rows}
+
+Anything that takes more than 2 s says what it does on stderr: a bar on a terminal, plain
+lines otherwise (`design`: candidates evaluated and the best arm so far; `plan --execute`:
+the motion; `replay`: the message it is at; `plug`: each module; `view`: its start).
+Ctrl-C prints `interrupted` and exits 130, with no traceback and no worker left;
+`plan --execute` first stops the arm (`bus/stop`).
 """
+
+
+#: (what, spelling, commands) of the flags that mean one thing in every command (issue 24)
+FLAGS: tuple[tuple[str, str, str], ...] = (
+    (
+        "joint values",
+        "`--joints 60,-30,45` or `--q 60 -30 45` (either form, both names)",
+        "`plan`, `render`",
+    ),
+    ("degrees", "`--deg` or `--degrees`", "`plan`, `render`"),
+    ("a reply timeout", "`--reply-timeout S` (old name `--wait S`)", "`plan`"),
+    (
+        "the wait for a new model",
+        "`--plug-timeout S` (old name `--wait S`)",
+        "`plug`, `design --plug`",
+    ),
+    ("a scene", "`--scene FILE` (`farm_cell`: the shipped cell)", "`plan`, `design`"),
+    (
+        "targets",
+        "`--target NAME` (`design`: `--targets` or `--target`, comma-separated)",
+        "`plan`, `design`",
+    ),
+    ("JSON output", "`--json` (errors too)", "`plan`, `plug`, `design`, `info`, `dh2seq`"),
+)
 
 
 def render() -> str:
     previous = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = WIDTH
     try:
-        parts = [HEADER]
+        rows = "\n".join(f"| {code} | {text} |" for code, text in EXIT_TABLE)
+        flags = "\n".join(f"| {what} | {spelling} | {where} |" for what, spelling, where in FLAGS)
+        parts = [HEADER.replace("{exit_rows}", rows).replace("{flag_rows}", flags)]
         for name, (module_path, help_text) in COMMANDS.items():
             parser = argparse.ArgumentParser(prog=f"moirs {name}", description=help_text)
             importlib.import_module(module_path).add_arguments(parser)

@@ -3,11 +3,15 @@
 ::
 
     with UpProcess(log_dir, only=("sim", "discovery", "modelgen")) as up:
-        info = up.wait_info(lambda i: i["dof"] == 3)
-        up.session.put(keys.sim_plug(), b'{"unit": "L1"}')
+        model_id = up.wait_ready()                  # every service ready on the chain's model
+        ack = up.plug("L1")                         # sim/plug as a query: accepted or refused
+        up.wait_ready(model_id=ack.details["model_id"])
 
 ``moirs up`` runs as a real subprocess on a free loopback port, and :attr:`session` is a
-plain Zenoh client of its router, as a user's own program would be.
+plain Zenoh client of its router, as a user's own program would be. Commands go as queries
+(:func:`common.fabric.service.command`), so a command that reached nobody, or was refused,
+says so rather than vanishing; readiness is what the services say on their status keys
+(:class:`common.fabric.readiness.StatusBoard`), not a sleep.
 """
 
 from __future__ import annotations
@@ -25,9 +29,23 @@ import zenoh
 
 from common.fabric import keys
 from common.fabric.closing import Closing
+from common.fabric.messages import Ack, Message, Plug, Unplug
+from common.fabric.readiness import StatusBoard
+from common.fabric.service import command
 from common.fabric.zenoh_conf import apply_settings, free_tcp_port, make_config, open_session
+from moirs.commands.up import SERVICES
+from moirs.commands.up_story import SILENT_S, STATUS_NAME
 
-__all__ = ["UpProcess", "get_bytes", "wait_info"]
+__all__ = ["CommandRefused", "UpProcess", "get_bytes", "wait_info"]
+
+
+class CommandRefused(RuntimeError):
+    """A command's owner answered ``refused``; ``ack`` is its answer."""
+
+    def __init__(self, key: str, ack: Ack) -> None:
+        super().__init__(f"{key}: refused: {ack.reason}")
+        self.ack = ack
+
 
 Info = dict[str, Any]
 
@@ -77,6 +95,11 @@ class UpProcess(Closing):
         """``secure``: a ``moirs certs`` directory: mTLS and the ACL, and :attr:`session`
         connects with ``role``'s certificate (:meth:`client_config` for other roles)."""
         self.secure = secure
+        self.robot = keys.DEFAULT_ROBOT
+        started = [*(only or SERVICES), *(["record"] if record is not None else [])]
+        #: the status names of the services this ``moirs up`` runs
+        self.services = [STATUS_NAME.get(name, name) for name in started]
+        self._board: StatusBoard | None = None
         scheme = "tls" if secure is not None else "tcp"
         self.endpoint = f"{scheme}/127.0.0.1:{free_tcp_port()}"
         argv = [sys.executable, "-m", "moirs", "up", "--listen", self.endpoint]
@@ -111,8 +134,48 @@ class UpProcess(Closing):
     def wait_info(self, predicate: Callable[[Info], bool], timeout_s: float = 60.0) -> Info:
         return wait_info(self.session, predicate, timeout_s)
 
+    @property
+    def board(self) -> StatusBoard:
+        """The services' status keys, the chain and the model, as :attr:`session` sees them."""
+        if self._board is None:
+            self._board = StatusBoard(self.session, self.robot)
+        return self._board
+
+    def wait_ready(
+        self,
+        timeout_s: float = 120.0,
+        model_id: str | None = None,
+        services: Iterable[str] | None = None,
+    ) -> str:
+        """Wait until every service (or ``services``) is ready on the chain's model.
+
+        Returns the model id (``model_id``: wait for that one). ``TimeoutError`` names
+        each service that is not ready. A service that publishes no status at all is counted
+        out after a few seconds, as ``moirs up`` does.
+        """
+        wanted = self.services if services is None else list(services)
+        return self.board.wait_ready(wanted, timeout_s, model_id, silent_s=SILENT_S)
+
+    def command(self, key: str, message: Message, timeout_s: float = 10.0) -> Ack:
+        """Send a command as a query; raise :class:`CommandRefused` if its owner refused it."""
+        ack = command(self.session, key, message, timeout_s=timeout_s)
+        if not ack.accepted:
+            raise CommandRefused(key, ack)
+        return ack
+
+    def plug(self, unit: str, timeout_s: float = 10.0) -> Ack:
+        """Plug a simulated module; the Ack's details name the new chain and its model id."""
+        return self.command(keys.sim_plug(self.robot), Plug(unit), timeout_s)
+
+    def unplug(self, position: int, timeout_s: float = 10.0) -> Ack:
+        """Unplug the simulated module at ``position`` and those behind it."""
+        return self.command(keys.sim_unplug(self.robot), Unplug(position), timeout_s)
+
     def stop(self, timeout_s: float = 60.0) -> tuple[int, str]:
         """Ctrl-C, as a user would; returns the exit status and what it printed."""
+        if self._board is not None:
+            self._board.close()
+            self._board = None
         if not self.session.is_closed():
             self.session.close()
         if self.process.poll() is None:

@@ -9,6 +9,7 @@ through the chain. Faults (:class:`Faults`) apply to each frame in each directio
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import heapq
 import itertools
@@ -22,10 +23,11 @@ from typing import Any
 
 import can
 
-from common.canbus.objects import DEFAULT_HEARTBEAT_MS
+from common.canbus.frames import FrameBatch, messages_of, send_frames
+from common.canbus.objects import COB_RPDO1, COB_SYNC, DEFAULT_HEARTBEAT_MS
 from common.fabric.closing import Closing
 from common.model.sequence import Sequence, Unit, parse_sequence, parse_unit
-from simulator.drive402 import ideal_drive
+from simulator.drive402 import Drive402, ideal_drive, run_cycle
 from simulator.module import DriveFactory, SimModule
 
 __all__ = ["DEFAULT_SERIAL_BASE", "Faults", "SimChain"]
@@ -33,6 +35,8 @@ __all__ = ["DEFAULT_SERIAL_BASE", "Faults", "SimChain"]
 log = logging.getLogger("moirs.sim")
 
 DEFAULT_SERIAL_BASE = 0x00100001
+#: the cycle's frames, which take the fast path where the bus can tap them (zenoh)
+_CYCLE_IDS = (COB_SYNC, *range(COB_RPDO1 + 1, COB_RPDO1 + 0x80))
 
 
 @dataclass
@@ -241,17 +245,53 @@ class SimChain(Closing):
 
     # -- frames -------------------------------------------------------------------------------
     def _receive_loop(self) -> None:
-        while not self._stop.is_set():
+        # The cycle (SYNC, RPDO1s) comes as one sample on the zenoh interface: recv() below
+        # hands it to _on_cycle_frames in one call, in order with the other frames.
+        tap = getattr(self.bus, "tap", None)
+        cycle_tap = tap(_CYCLE_IDS, self._on_cycle_frames) if tap is not None else None
+        try:
+            while not self._stop.is_set():
+                try:
+                    msg = self.bus.recv(self.RECV_TIMEOUT)
+                except can.CanError as exc:
+                    log.warning("bus receive failed: %s", exc)
+                    time.sleep(self.RECV_TIMEOUT)
+                    continue
+                if msg is None:
+                    continue
+                self.frames_in += 1
+                self._through_faults(self._deliver, msg)
+        finally:
+            if cycle_tap is not None:
+                self.bus.untap(cycle_tap)  # type: ignore[attr-defined]
+
+    def _on_cycle_frames(self, batch: FrameBatch) -> None:
+        """A sample of SYNCs and RPDO1s: every drive's part in one call, its TPDOs in one send.
+        With faults to inject, or a module whose drive is not a Drive402, frame by frame."""
+        if self._stop.is_set():
+            return
+        modules = [m for m in self._reachable() if not m.muted and m.node is not None]
+        if (
+            self.faults.drop_rate > 0
+            or self.faults.delay_s > 0
+            or not all(isinstance(m.drive, Drive402) for m in modules)
+        ):
+            for msg in messages_of(batch, self.bus.channel_info):
+                self.frames_in += 1
+                self._through_faults(self._deliver, msg)
+            return
+        self.frames_in += len(batch.frames)
+        with contextlib.ExitStack() as held:  # as _deliver holds each module's lock
+            for module in modules:
+                held.enter_context(module._lock)
+            tpdos = run_cycle({m.node_id or 0: m.drive for m in modules}, batch.frames)
+        if len(tpdos):
             try:
-                msg = self.bus.recv(self.RECV_TIMEOUT)
+                with self._send_lock:
+                    send_frames(self.bus, tpdos)
+                self.frames_out += len(tpdos)
             except can.CanError as exc:
-                log.warning("bus receive failed: %s", exc)
-                time.sleep(self.RECV_TIMEOUT)
-                continue
-            if msg is None:
-                continue
-            self.frames_in += 1
-            self._through_faults(self._deliver, msg)
+                log.warning("bus send failed: %s", exc)
 
     def _through_faults(self, forward: Callable[[can.Message], None], msg: can.Message) -> None:
         """Drop ``msg``, or ``forward`` it after the fault delay: the same in either direction."""

@@ -122,7 +122,7 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
     faults = Faults(drop_rate=args.drop_rate, delay_s=args.delay_ms / 1000, seed=args.seed)
     start = start_pose(args)  # a bad --start fails here, before anything comes up
     with zenoh.open(conf) as session, Service(session, args.robot, "sim") as svc:
-        bus = open_can_bus(args, session)
+        bus = open_can_bus(args, session, functions=("nmt", "pdo", "sdo", "lss"))
         # The arm's dynamics behind the drives, powered up where it can physically be.
         twin = ArmTwin(payload_kg=args.payload_kg, start_q=start)
         with (

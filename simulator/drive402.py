@@ -15,6 +15,10 @@ joint of :class:`simulator.twin.ArmTwin`, whose servo and arm dynamics make the 
 - the following error: demand minus actual over the window 0x6065 for longer than 0x6066 ms
   sets statusword bit 13, faults the drive and sends EMCY 0x8611 (COB-ID 0x80 + node);
   fault reset (controlword bit 7, rising edge) clears it and sends EMCY 0x0000.
+
+:func:`run_cycle` is the same PDO behaviour for all the drives of a chain at once: a sample of
+RPDO1s and SYNCs in, numpy rows of every TPDO out, packed in one call (the chain's fast path on
+the ``zenoh`` interface; frame by frame through canopen otherwise).
 """
 
 from __future__ import annotations
@@ -22,14 +26,17 @@ from __future__ import annotations
 import logging
 import struct
 import time
+from collections.abc import Mapping
 from typing import Protocol
 
 import canopen
+import numpy as np
 from canopen.objectdictionary import ODVariable, datatypes
 from canopen.sdo.exceptions import SdoAbortedError
 
 from common.canbus import cia402
 from common.canbus.cia402 import Emergency, State, Statusword
+from common.canbus.frames import RECORD
 from common.canbus.objects import (
     COB_RPDO1,
     COB_RPDO2,
@@ -61,6 +68,7 @@ __all__ = [
     "Drive402",
     "IdealAxis",
     "ideal_drive",
+    "run_cycle",
 ]
 
 log = logging.getLogger("moirs.sim.drive402")
@@ -72,6 +80,11 @@ _ABORT_VALUE_RANGE = 0x06090030
 _ERROR_REGISTER_GENERIC = 0x01
 _POS = struct.Struct("<ii")
 _TORQUE_STATUS = struct.Struct("<hH")
+# RECORD rows (id u32, flags u8, DLC u8, 8 data bytes) of TPDO1 and TPDO2, for struct
+_TPDO1_ROW = "IBBii"
+_TPDO2_ROW = "IBBhH4x"
+#: one drive's answer to a SYNC: node, TPDO1 due, 0x6064, 0x606C, TPDO2 due, 0x6077, 0x6041
+SyncRow = tuple[int, bool, int, int, bool, int, int]
 
 
 class Axis(Protocol):
@@ -278,31 +291,49 @@ class Drive402:
         return self.node.nmt.state == "OPERATIONAL"
 
     def _on_rpdo1(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if len(data) >= 4 and self._operational():
-            self.target = struct.unpack_from("<i", data)[0]
+        if len(data) >= 4:
+            self.latch(struct.unpack_from("<i", data)[0])
+
+    def latch(self, target: int) -> None:
+        """An RPDO1's target position (0x607A), taken in NMT Operational only."""
+        if self._operational():
+            self.target = target
 
     def _on_rpdo2(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) >= 2 and self._operational():
             self._apply_controlword(struct.unpack_from("<H", data)[0])
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if not self._operational():
+        row = self.sync()
+        if row is None:
             return
+        node_id, tpdo1, q, v, tpdo2, torque, status = row
+        send = self.node.network.send_message
+        if tpdo1:
+            send(COB_TPDO1 + node_id, _POS.pack(q, v))
+        if tpdo2:
+            send(COB_TPDO2 + node_id, _TORQUE_STATUS.pack(torque, status))
+
+    def sync(self) -> SyncRow | None:
+        """A SYNC: the latched target becomes the demand; the TPDO values, None outside NMT
+        Operational (the frames are the caller's to send)."""
+        if not self._operational():
+            return None
         if self.state is State.OPERATION_ENABLED:
             self.axis.command(self.target / POSITION_UNITS_PER_RAD, self.period_s)
         q, v, tau = self.axis.actual()
         if self.state is State.OPERATION_ENABLED:
             self._check_following_error(self.axis.demand_rad() - q)
         self._syncs += 1
-        send = self.node.network.send_message
-        node_id = self.node_id
-        if self._syncs % self._every[TPDO1_COMMUNICATION] == 0:
-            send(
-                COB_TPDO1 + node_id,
-                _POS.pack(round(q * POSITION_UNITS_PER_RAD), round(v * VELOCITY_UNITS_PER_RAD_S)),
-            )
-        if self._syncs % self._every[TPDO2_COMMUNICATION] == 0:
-            send(COB_TPDO2 + node_id, _TORQUE_STATUS.pack(self._permille(tau), self.statusword))
+        return (
+            self.node_id,
+            self._syncs % self._every[TPDO1_COMMUNICATION] == 0,
+            round(q * POSITION_UNITS_PER_RAD),
+            round(v * VELOCITY_UNITS_PER_RAD_S),
+            self._syncs % self._every[TPDO2_COMMUNICATION] == 0,
+            self._permille(tau),
+            self.statusword,
+        )
 
     def _check_following_error(self, error_rad: float) -> None:
         if abs(error_rad) * POSITION_UNITS_PER_RAD <= self.window or self.window == 0xFFFFFFFF:
@@ -318,3 +349,41 @@ class Drive402:
                 "node %d: following error %.3f rad over the window", self.node_id, error_rad
             )
             self.fault(cia402.EMCY_FOLLOWING_ERROR)
+
+
+def _tpdo_rows(rows: list[SyncRow]) -> np.ndarray:
+    """Every TPDO1 and TPDO2 of ``rows`` as frame rows (:data:`RECORD`), drive by drive, TPDO1
+    before TPDO2 as each drive puts them on the wire, packed by one ``struct.pack``."""
+    fmt: list[str] = ["<"]
+    values: list[int] = []
+    for node, tpdo1, q, v, tpdo2, torque, status in rows:
+        if tpdo1:
+            fmt.append(_TPDO1_ROW)
+            values += (COB_TPDO1 + node, 0, _POS.size, q, v)
+        if tpdo2:
+            fmt.append(_TPDO2_ROW)
+            values += (COB_TPDO2 + node, 0, _TORQUE_STATUS.size, torque, status)
+    return np.frombuffer(struct.pack("".join(fmt), *values), dtype=RECORD)
+
+
+def run_cycle(drives: Mapping[int, Drive402], frames: np.ndarray) -> np.ndarray:
+    """RPDO1s and SYNCs (numpy frame rows, in wire order) for ``drives`` (node id -> drive);
+    the TPDO rows they answer with. Other frames are ignored: they take the frame path."""
+    ids = frames["id"]
+    out: list[SyncRow] = []
+    start = 0
+    for end in [*np.flatnonzero(ids == COB_SYNC).tolist(), len(frames)]:
+        seg = frames[start:end]
+        rpdo = seg[(seg["id"] > COB_RPDO1) & (seg["id"] < COB_RPDO1 + 0x80) & (seg["dlc"] >= 4)]
+        if len(rpdo):
+            targets = np.ascontiguousarray(rpdo["data"][:, :4]).view("<i4")[:, 0]
+            for node, target in zip(
+                (rpdo["id"] - COB_RPDO1).tolist(), targets.tolist(), strict=True
+            ):
+                drive = drives.get(node)
+                if drive is not None:
+                    drive.latch(target)
+        if end < len(frames):
+            out += [row for drive in drives.values() if (row := drive.sync()) is not None]
+        start = end + 1
+    return _tpdo_rows(out)

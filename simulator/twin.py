@@ -21,6 +21,13 @@ clear of itself (by the padding), else the rest pose of
 ``start_q`` overrides it (``moirs sim --start``). A module plugged later comes up at its own
 zero beside the joints that stay; if that pose is not clear, the nearest clear pose to it is
 taken instead.
+
+**An arm at rest costs nothing.** Once the arm has not moved (position change under 1e-12 rad,
+speed under 1e-9 rad/s per step) for :data:`_STILL_STEPS` steps while its demand is constant,
+it is at its fixed point: the integration is skipped (time still advances) and the thread
+wakes every 5 ms instead of every 1 ms, until a demand that moves, a hold or a rebuild. The
+state then differs from an integrated one by less than 1e-9 rad, a thousandth of the
+drives' µrad resolution.
 """
 
 from __future__ import annotations
@@ -51,6 +58,10 @@ log = logging.getLogger("moirs.sim.twin")
 
 _MAX_CATCH_UP_STEPS = 20  # behind by more than 20 ms: drop the time rather than race
 _SEQUENCE_CHECK_STEPS = 50
+_STILL_STEPS = 200  # steps without motion before the arm counts as at rest
+_STILL_DQ_RAD = 1e-12
+_STILL_V_RAD_S = 1e-9
+_STILL_WAKE_STEPS = 5  # at rest, wake every 5 steps
 
 
 class _TwinAxis:
@@ -105,6 +116,10 @@ class ArmTwin(Closing):
         self._empty = np.zeros(0)
         # CSP demand per joint: from seg_q0 at seg_t0 to seg_q1 over seg_T (linear)
         self._seg_q0 = self._seg_q1 = self._seg_t0 = self._seg_T = self._empty
+        self._still = 0  # steps in a row without motion under a constant demand
+        self._settled_s = 0.0  # twin time when every demand segment has ended
+        #: steps skipped because the arm was at rest
+        self.skipped_steps = 0
 
     # -- wiring -------------------------------------------------------------------------------
     def bind(self, chain: SimChain) -> None:
@@ -156,6 +171,7 @@ class ArmTwin(Closing):
             self.sequence = sequence
             self._seg_q0, self._seg_q1 = q.copy(), q.copy()
             self._seg_t0, self._seg_T = np.zeros(n), np.ones(n)
+            self._still = 0
         log.info("twin: arm %s with %d joint(s)", format_sequence(sequence) or "(empty)", n)
 
     def _power_up_pose(self, sequence: Sequence, q: np.ndarray) -> np.ndarray:
@@ -185,15 +201,21 @@ class ArmTwin(Closing):
     def _command(self, i: int, q_rad: float, period_s: float) -> None:
         with self._lock:
             if i < len(self._seg_q0):
-                self._seg_q0[i] = self._demand_now(i)
+                q0 = self._demand_now(i)
+                if q0 == q_rad == self._seg_q1[i]:
+                    return  # the same constant demand (a hold in CSP): nothing changes
+                self._seg_q0[i] = q0
                 self._seg_q1[i] = q_rad
                 self._seg_t0[i] = self._clock_s
                 self._seg_T[i] = period_s
+                self._still = 0
+                self._settled_s = max(self._settled_s, self._clock_s + period_s)
 
     def _hold(self, i: int) -> None:
         with self._lock:
             if self.state is not None and i < len(self._seg_q0):
                 self._seg_q0[i] = self._seg_q1[i] = self.state.q[i]
+                self._still = 0
 
     def _demand(self, i: int) -> float:
         with self._lock:
@@ -211,11 +233,22 @@ class ArmTwin(Closing):
             arm, state = self.arm, self.state
             if arm is None or state is None:
                 return
+            if self._still >= _STILL_STEPS and self._clock_s >= self._settled_s:
+                state.t_s += self.dt_s  # at its fixed point: integrating would change nothing
+                self.skipped_steps += 1
+                return
             frac = np.clip((self._clock_s - self._seg_t0) / self._seg_T, 0.0, 1.0)
             delta = self._seg_q1 - self._seg_q0
             q_ref = self._seg_q0 + delta * frac
             v_ref = np.where(frac < 1.0, delta / self._seg_T, 0.0)
+            q_before = state.q.copy()
             step(arm, state, q_ref, v_ref, self.dt_s)
+            still = (
+                float(np.abs(state.q - q_before).max(initial=0.0)) < _STILL_DQ_RAD
+                and float(np.abs(state.v).max(initial=0.0)) < _STILL_V_RAD_S
+                and self._clock_s >= self._settled_s
+            )
+            self._still = self._still + 1 if still else 0
 
     def _run(self) -> None:
         dt_ns = round(self.dt_s * 1e9)
@@ -238,5 +271,7 @@ class ArmTwin(Closing):
                 next_ns = now + dt_ns
             self.busy_s += (time.perf_counter_ns() - now) / 1e9
             delay_ns = next_ns - time.perf_counter_ns()
+            if self._still >= _STILL_STEPS:
+                delay_ns += (_STILL_WAKE_STEPS - 1) * dt_ns  # caught up on waking
             if delay_ns > 0:
                 time.sleep(delay_ns / 1e9)

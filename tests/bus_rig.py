@@ -38,6 +38,7 @@ class Rig:
     chain: SimChain
     client: zenoh.Session
     service: BusService | None = None
+    channel: str = ""  #: the python-can virtual channel of the chain
     statuses: list[tuple[float, Status]] = field(default_factory=list)
     states: list[tuple[float, dict]] = field(default_factory=list)
     rpdo: list[tuple[float, int, float]] = field(default_factory=list)  # t, node, target rad
@@ -99,7 +100,7 @@ def make_rig(
     twin.bind(chain)
     sessions = [zenoh.open(router.client_config()) for _ in range(3)]  # type: ignore[attr-defined]
     disc_session, bus_session, client = sessions
-    rig = Rig(robot, chain, client)
+    rig = Rig(robot, chain, client, channel=channel)
 
     def on_status(sample: zenoh.Sample) -> None:
         with rig.lock:

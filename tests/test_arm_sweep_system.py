@@ -24,7 +24,7 @@ import pytest
 from common.fabric import keys
 from common.model.assembly import random_sequence
 from common.model.model import build_complete_model
-from common.model.sequence import format_sequence, parse_sequence
+from common.model.sequence import format_sequence, model_id, parse_sequence
 from moirs.harness import UpProcess, get_bytes
 from services.planner.collision import CollisionChecker
 from services.planner.model import load_model
@@ -43,20 +43,24 @@ ARMS = [
 
 
 def _plan(up: UpProcess, request: dict[str, Any], text: str) -> dict[str, Any]:
-    """The planner's reply; while it is still loading the new model, ask again."""
-    deadline = time.monotonic() + 30
+    """The planner's reply, once every service is ready on the model: no retries needed."""
+    replies = list(up.session.get(keys.planner_plan(), payload=json.dumps(request), timeout=60))
+    assert replies, f"{text}: no reply from the planner"
+    assert replies[0].ok is not None, (text, replies[0].err.payload.to_bytes())  # type: ignore[union-attr]
+    return dict(json.loads(replies[0].ok.payload.to_bytes()))
+
+
+def _states_after(latest: dict[str, Any], lock: threading.Lock, count: int) -> None:
+    """Wait for ``count`` more joint states: the arm has settled on its drives by then."""
+    with lock:
+        start = latest.get("n", 0)
+    deadline = time.monotonic() + 60
     while True:
-        replies = list(up.session.get(keys.planner_plan(), payload=json.dumps(request), timeout=30))
-        assert replies, f"{text}: no reply from the planner"
-        if replies[0].ok is not None:
-            return dict(json.loads(replies[0].ok.payload.to_bytes()))
-        assert replies[0].err is not None
-        error = json.loads(replies[0].err.payload.to_bytes())["error"]
-        assert error["kind"] in ("no_model", "stale_model") and time.monotonic() < deadline, (
-            text,
-            error,
-        )
-        time.sleep(0.2)
+        with lock:
+            if latest.get("n", 0) >= start + count:
+                return
+        assert time.monotonic() < deadline, "the bus stopped sending joint states"
+        time.sleep(0.01)
 
 
 @pytest.mark.slow
@@ -71,34 +75,20 @@ def test_an_arm_powers_up_where_it_can_be_and_moves_to_a_nearby_goal(
         def on_state(sample) -> None:  # type: ignore[no-untyped-def]
             with lock:
                 latest["q"] = np.array(json.loads(sample.payload.to_bytes())["position"])
-
-        def on_status(sample) -> None:  # type: ignore[no-untyped-def]
-            with lock:
-                latest["status"] = json.loads(sample.payload.to_bytes())
+                latest["n"] = latest.get("n", 0) + 1
 
         up.session.declare_subscriber(keys.bus_joint_states(), on_state)
-        up.session.declare_subscriber(keys.bus_status(), on_status)
-        info = up.wait_info(lambda i: i.get("sequence") == text, timeout_s=120)
-        deadline = time.monotonic() + 60
-        status: dict[str, Any] = {}
-        while time.monotonic() < deadline:
-            status = json.loads(get_bytes(up.session, keys.bus_status()) or b"{}")
-            with lock:
-                q = latest.get("q")
-            if (
-                status.get("state") == "idle"
-                and status.get("model_id") == info["model_id"]
-                and str(status.get("reason", "")).startswith("ready")
-                and isinstance(q, np.ndarray)
-                and len(q) == info["dof"]
-            ):
-                break
-            time.sleep(0.1)
-        else:
-            pytest.fail(f"{text}: the bus never became ready: {status}")
-        time.sleep(0.3)  # a few more joint states, so that q is where the arm rests
+        expected = model_id(parse_sequence(text))
+        # Every service ready on this arm's model, as each says on its status key: the bus has
+        # its drives up, the planner its model (a busy machine may take minutes: a bound, not
+        # a sleep).
+        up.wait_ready(timeout_s=240, model_id=expected)
+        info = json.loads(get_bytes(up.session, keys.model_info()) or b"{}")
+        assert info.get("model_id") == expected, info
+        _states_after(latest, lock, 20)
         with lock:
             start = np.array(latest["q"])
+        assert len(start) == info["dof"]
         # Powered up where it can physically be: q = 0 if clear, else the rest pose. (A
         # heavy arm sags a little on its brakes before the drives hold it: SAG_RAD.)
         power_up = np.array(info["clearance"]["power_up_rad"])
@@ -122,7 +112,8 @@ def test_an_arm_powers_up_where_it_can_be_and_moves_to_a_nearby_goal(
         while time.monotonic() < deadline:
             with lock:
                 q = np.array(latest["q"])
-                state = dict(latest.get("status") or {})
+            # asked, not only heard: a sample may be late on a busy machine, a query answers
+            state = json.loads(get_bytes(up.session, keys.bus_status()) or b"{}")
             if state.get("state") == "idle" and np.abs(q - goal).max() < GOAL_TOLERANCE_RAD:
                 break
             time.sleep(0.05)

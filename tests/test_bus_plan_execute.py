@@ -80,8 +80,8 @@ def test_moirs_plan_execute_exits_non_zero_with_the_reason(rig, zenoh_router, ca
     common = ["--robot", ROBOT, "--connect", zenoh_router.endpoint]
     code = moirs_main(["plan", "--joints", "0.1,0.1,0.1", "--start", "1,0,0", "--execute", *common])
     err = capsys.readouterr().err
-    assert code == 1
-    line = [x for x in err.splitlines() if x.startswith("moirs plan: the actuator bus refused")]
+    assert code == 3  # refused by the system (moirs/exits.py)
+    line = [x for x in err.splitlines() if x.startswith("moirs plan: error: the actuator bus")]
     assert len(line) == 1 and "from the measured position" in line[0]
     time.sleep(0.5)
     code = moirs_main(["plan", "--joints", "0,0,0", "--execute", *common])

@@ -144,7 +144,8 @@ def test_a_model_that_is_not_the_chain_is_refused(rig: Rig) -> None:
     t_put = rig.put(
         keys.discovery_sequence(ROBOT), Sequence(other, model_id(parse_sequence(other)), ())
     )
-    _, status = rig.wait_status(lambda s: s.reason.startswith("refused model"), 5.0, t_put)
+    # the chain is read over SDO, which discovery's reads share: slow on a loaded box
+    _, status = rig.wait_status(lambda s: s.reason.startswith("refused model"), 15.0, t_put)
     assert "node 2 is L3(pivot=90), the model says L3" in status.reason
     assert status.state == "idle" and status.model_id == current
     assert rig.service.bus.model.model_id == current

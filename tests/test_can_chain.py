@@ -7,6 +7,7 @@ test_can_chain_processes.py.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import struct
 import threading
@@ -223,9 +224,11 @@ def test_heartbeat_time_written_over_sdo(master: tuple[SimChain, canopen.Network
     node = network.add_node(1, od.build_object_dictionary())
     node.sdo[od.PRODUCER_HEARTBEAT_TIME].raw = 20
     beats: list[float] = []
-    network.subscribe(od.COB_HEARTBEAT + 1, lambda *_: beats.append(time.monotonic()))
-    time.sleep(0.25)
-    assert len(beats) >= 8  # 20 ms period instead of 100 ms
+    network.subscribe(od.COB_HEARTBEAT + 1, lambda _id, _data, stamp: beats.append(stamp))
+    assert _until(lambda: len(beats) >= 10, timeout=5.0)
+    # 20 ms instead of 100 ms, by the frames' own stamps (a loaded machine delays delivery)
+    periods = sorted(b - a for a, b in itertools.pairwise(beats[-8:]))
+    assert periods[len(periods) // 2] < 0.06, periods
 
 
 # -- discovery ----------------------------------------------------------------------------
@@ -268,6 +271,11 @@ def test_plug_and_unplug_at_end_and_middle() -> None:
         watch.wait_for("")
 
 
+def _without_changes(message: SequenceMessage | None) -> SequenceMessage | None:
+    """The chain a message names, without the words of what changed."""
+    return dataclasses.replace(message, changes=()) if message is not None else None
+
+
 def test_restart_of_discovery_reconstructs_the_sequence() -> None:
     with rig("H1-L3(pivot=90,port=45)-L1") as (_chain, discovery, watch, channel):
         watch.wait_for("H1-L3(pivot=90,port=45)-L1")
@@ -278,7 +286,9 @@ def test_restart_of_discovery_reconstructs_the_sequence() -> None:
         again.start()
         try:
             watch2.wait_for("H1-L3(pivot=90,port=45)-L1")
-            assert again.latest == first  # same ids, serials and model id
+            assert _without_changes(again.latest) == _without_changes(
+                first
+            )  # same ids, serials and model id
         finally:
             again.close()
         discovery.start = lambda: discovery  # type: ignore[method-assign]  # closed already

@@ -27,6 +27,7 @@ def _closed_endpoint() -> str:
 def _commands(tmp_path: Path) -> dict[str, list[str]]:
     return {
         "plan": ["plan", "--joints", "30,-20,45", "--deg"],
+        "status": ["status"],
         "view": ["view", "--port", "0"],
         "replay": ["replay", str(REPO / "tests" / "fixtures" / "plug_run.mcap")],
         "record": ["record", "-o", str(tmp_path / "rec.mcap")],

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -337,9 +338,13 @@ def _design(*args: str) -> subprocess.CompletedProcess[str]:
 def test_cli_reports_an_infeasible_shelf_and_refuses_bad_arguments(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    # One H module alone cannot reach the plants: exit 1, the misses named.
+    # One H module alone cannot reach the plants: exit 4 (no solution), the misses named.
     out = _design("--scene", "farm_cell", "--inventory", "H:1", "--json", "--workers", "1")
-    assert out.returncode == 1, out.stderr
+    assert out.returncode == 4, out.stderr
+    # piped, it still says what it does: plain lines, no bar
+    assert "moirs design: searching the assemblies of H:1" in out.stderr
+    assert "candidates" in out.stderr and "\r" not in out.stderr
+    assert re.search(r"moirs design: \d+ arms evaluated in [\d.]+ s", out.stderr), out.stderr
     doc = json.loads(out.stdout)
     assert doc["feasible"] is False and doc["ranked"] == []
     missed = {t["name"]: t for t in doc["best_infeasible"]["targets"]}

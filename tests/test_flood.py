@@ -124,10 +124,9 @@ def test_a_flood_of_invalid_plug_and_unplug_costs_no_downtime(
     assert growth <= 10_000, f"sim.log grew {growth} bytes for {sent} rejected commands"
     new = sim_log.read_bytes()[size_before:].decode(errors="replace")
     assert "sim/unplug" in new and "sim/plug" in new and "more rejected on this key" in new
-    # and the simulator still obeys: a good plug gives a 4-DoF model
-    time.sleep(0.5)  # let the rings drain
-    up.session.put(keys.sim_plug(), json.dumps({"unit": "L1"}))
-    up.wait_info(lambda i: i.get("dof") == 4, timeout_s=60)
+    # and the simulator still obeys: a good plug, acknowledged, gives a 4-DoF model
+    ack = up.plug("L1", timeout_s=30)
+    up.wait_info(lambda i: i.get("model_id") == ack.details["model_id"], timeout_s=60)
 
 
 def test_a_5_mb_unit_string_is_one_short_log_line(system: tuple[UpProcess, Path]) -> None:

@@ -3,7 +3,9 @@
 The WebSocket client here is written to the published protocol (github.com/foxglove/ws-protocol
 docs/spec.md: serverInfo, advertise, subscribe, binary Message Data frames), not taken from
 foxglove-sdk. foxglove-sdk 0.30's server selects the subprotocol ``foxglove.sdk.v1`` (the
-successor name of ``foxglove.websocket.v1``, which it refuses); the client offers both.
+successor name of ``foxglove.websocket.v1``, which it refuses); ``moirs foxglove`` relays
+either, and the live test runs once offering each name alone, as Foxglove's reference client
+and Lichtblick offer only ``foxglove.websocket.v1``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import Any
 import jsonschema
 import numpy as np
 import pinocchio as pin
+import pytest
 import zenoh
 from mcap.reader import make_reader
 from websockets.sync.client import connect
@@ -164,9 +167,9 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 class ProtocolClient:
     """A client of the spec: JSON ops as text frames, message data as binary frames."""
 
-    def __init__(self, url: str) -> None:
-        self.ws = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=10)  # type: ignore[arg-type]
-        assert self.ws.subprotocol in SUBPROTOCOLS
+    def __init__(self, url: str, subprotocols: list[str] = SUBPROTOCOLS) -> None:
+        self.ws = connect(url, subprotocols=subprotocols, open_timeout=10)  # type: ignore[arg-type]
+        assert self.ws.subprotocol in subprotocols
         self.channels: dict[str, dict[str, Any]] = {}
         self.server_info: dict[str, Any] | None = None
 
@@ -205,14 +208,16 @@ class ProtocolClient:
         return out
 
 
+@pytest.mark.parametrize("subprotocol", SUBPROTOCOLS)
 def test_websocket_client_subscribes_and_gets_frame_transforms_that_validate(
-    zenoh_session: Any,
+    zenoh_session: Any, subprotocol: str
 ) -> None:
     session = zenoh_session()
     with Service(session, "arm", "foxglove", handle_signals=False) as svc:
         server = FoxgloveServer(svc, port=0, scene_period_s=0.2).start()
         try:
-            client = ProtocolClient(f"ws://127.0.0.1:{server.port}")
+            client = ProtocolClient(f"ws://127.0.0.1:{server.port}", [subprotocol])
+            assert client.ws.subprotocol == subprotocol
             transforms_topic, arm_topic = "moirs/arm/foxglove/transforms", "moirs/arm/foxglove/arm"
             client.read_until_advertised({transforms_topic, arm_topic, keys.bus_joint_states()})
             assert client.server_info is not None and client.server_info["name"] == "moirs arm"
@@ -253,6 +258,24 @@ def test_websocket_client_subscribes_and_gets_frame_transforms_that_validate(
                 _check_tree({t["child_frame_id"]: t for t in message["transforms"]}, q)
             jsonschema.validate(got[8][0], json.loads(client.channels[arm_topic]["schema"]))
             client.ws.close()
+        finally:
+            server.close()
+
+
+def test_the_relay_refuses_a_client_without_a_foxglove_subprotocol(zenoh_session: Any) -> None:
+    from websockets.exceptions import InvalidHandshake
+
+    with Service(zenoh_session(), "arm", "foxglove", handle_signals=False) as svc:
+        server = FoxgloveServer(svc, port=0)
+        try:
+            with pytest.raises(InvalidHandshake, match="400"):
+                connect(f"ws://127.0.0.1:{server.port}", subprotocols=["bogus.v1"])  # type: ignore[list-item]
+            # and the sdk's own server, behind the relay, refuses the old name: the relay's reason
+            with pytest.raises(InvalidHandshake, match="400"):
+                connect(
+                    f"ws://127.0.0.1:{server.server.port}",
+                    subprotocols=["foxglove.websocket.v1"],  # type: ignore[list-item]
+                )
         finally:
             server.close()
 

@@ -272,7 +272,9 @@ def _base(key: str, system: System) -> tuple[type[Message], dict[str, Any]]:
                 "goal": {"joints": [0.3, 0.2, 0.1]},
                 "start": q0,
                 "execute": True,
-                "options": {"planner": "RRTConnect"},
+                # model_wait 0: a request for a model the planner has not seen waits for it
+                # (issue 21) by default, 3 s; the wrong id is refused at once here
+                "options": {"planner": "RRTConnect", "model_wait": 0},
                 "model_id": "not-the-model",
             },
         ),
@@ -292,7 +294,15 @@ SUBSCRIBED = {
     "bus/joint_states": ("planner",),
 }
 #: queryable key suffix (all payloads are requests: hostile ones must get a clean answer)
-QUERYABLES = ("planner/plan", "scene", "discovery/sequence", "model/info", "bus/status")
+QUERYABLES = (
+    "planner/plan",
+    "scene",
+    "discovery/sequence",
+    "model/info",
+    "bus/status",
+    "sim/plug",  # commands as queries (issue 21 item 4): hostile ones get a clean answer
+    "sim/unplug",
+)
 
 FUZZ = settings(
     max_examples=EXAMPLES,
@@ -355,13 +365,22 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
     @given(hostile_payloads(base))
     def one(data: bytes) -> None:
         nonlocal sent, bad
-        bad += _rejected_locally(message_type, data)
+        is_bad = _rejected_locally(message_type, data)
+        bad += is_bad
         publisher.put(data)
         sent += 1
         if suffix.startswith("sim/") and sent % SimControl.RING == 0:
             # the simulator's ring holds RING commands: let it drain, or Zenoh drops them
             target = handled0 + sent
-            wait_for(lambda: system.sim_control.handled >= target, timeout_s=10)
+            wait_for(lambda: system.sim_control.handled >= target, timeout_s=30)
+        if suffix in ("bus/trajectory", "bus/stop") and is_bad:
+            # every stop, even a malformed one, stops and latches (issue 20) and says so on
+            # bus/status; a client waits for that answer before the next one, as for a
+            # trajectory
+            # the bus checks MAX_WAITING trajectories at a time and refuses more at once,
+            # undecoded (on bus/status): a client waits for its answer before the next one
+            svc, target = decoders[0], before[id(decoders[0])][0] + bad
+            wait_for(lambda: svc.rejected >= target, timeout_s=30)
 
     try:
         one()
@@ -396,7 +415,7 @@ def test_fuzz_queryable(system: System, suffix: str) -> None:
     started = time.monotonic()
 
     @FUZZ
-    @given(hostile_payloads(base, keep=("model_id",)))
+    @given(hostile_payloads(base, keep=("model_id", "options")))
     def one(data: bytes) -> None:
         nonlocal sent
         bad = _rejected_locally(message_type, data)

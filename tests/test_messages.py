@@ -206,10 +206,11 @@ def test_key_to_message_type() -> None:
 def test_joint_state_decoding_is_fast_enough_for_500_hz() -> None:
     raw = JointState(1, ("j1", "j2", "j3"), (0.1, 0.2, 0.3), (0, 0, 0), (0, 0, 0)).to_json()
     n = 2000
-    start = time.perf_counter()
+    # CPU time of this process: other processes on a busy machine do not count against it
+    start = time.process_time()
     for _ in range(n):
         JointState.from_json(raw)
-    per_message_s = (time.perf_counter() - start) / n
+    per_message_s = (time.process_time() - start) / n
     assert per_message_s < 0.5e-3, f"{per_message_s * 1e6:.0f} us per joint state"
 
 

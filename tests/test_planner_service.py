@@ -18,6 +18,7 @@ from common.model.sequence import model_id, parse_sequence
 from common.model.srdf import build_srdf
 from common.model.urdf import sequence_to_urdf
 from moirs.cli import main as moirs_main
+from moirs.exits import ExitCode
 from services.planner.service import Planner
 from tests.conftest import wait_for
 
@@ -74,6 +75,13 @@ def _plan(client, body: dict, timeout_s: float = 10.0) -> Trajectory:
     )
 
 
+def _first_plan(model: str) -> dict:
+    """A plan for ``model`` that waits for the planner to load it (and to warm up: seconds
+    under load; issue 21 item 1)."""
+    body = {"goal": {"joints": [0.1] * 3}, "start": [0.0] * 3, "model_id": model}
+    return {**body, "options": {"model_wait": 30.0}}
+
+
 def _error(client, body: dict) -> ReplyError:
     with pytest.raises(ReplyError) as err:
         _plan(client, body)
@@ -85,10 +93,13 @@ def test_plan_end_to_end_over_zenoh(system):
     goal = {"goal": {"joints": [0.3, -0.4, 0.1]}, "start": [0.0, 0.0, 0.0]}
     assert _error(client, goal).kind == "no_model"
 
+    # A plan sent right after modelgen published the model waits for the planner to load it
+    # (issue 21 item 1): the client names the model it saw, and gets a plan for it.
     first = _publish_model(latest, DEFAULT_ARM)
-    wait_for(lambda: planner.model is not None, what="the planner to load the model")
-    reply = _plan(client, goal)
+    reply = _plan(client, {**goal, "model_id": first, "options": {"model_wait": 30.0}}, 40.0)
     assert reply.model_id == first
+    assert planner.status is not None and planner.status.status.state == "ready"
+    assert planner.status.status.model_id == first
     assert reply.joint_names == ("joint_1", "joint_2", "joint_3")
     assert np.allclose(reply.points[0].q, [0, 0, 0]) and np.allclose(
         reply.points[-1].q, goal["goal"]["joints"]
@@ -114,7 +125,7 @@ def test_plan_end_to_end_over_zenoh(system):
             effort=(),
         ),
     )
-    wait_for(lambda: planner.joint_state is not None, what="the joint state")
+    wait_for(lambda: planner.joint_state is not None, timeout_s=30.0, what="the joint state")
     assert np.allclose(_plan(client, {"goal": goal["goal"]}).points[0].q, [0.1, 0, 0])
 
     # execute: true puts the same trajectory on bus/trajectory, and the reply carries what the
@@ -127,7 +138,7 @@ def test_plan_end_to_end_over_zenoh(system):
 
     sub = client.declare_subscriber(keys.bus_trajectory(ROBOT), on_trajectory)
     executed = _plan(client, {**goal, "execute": True})
-    wait_for(lambda: bool(received), what="the trajectory on bus/trajectory")
+    wait_for(lambda: bool(received), timeout_s=30.0, what="the trajectory on bus/trajectory")
     assert received[0].points == executed.points and received[0].model_id == first
     assert executed.stats["executed"] is True
     assert executed.stats["bus"]["accepted"] is True
@@ -146,22 +157,27 @@ def test_plan_end_to_end_over_zenoh(system):
 
     # A model change: the old id is refused, the new model is planned for (an empty cell).
     put(client, keys.scene(ROBOT), Scene())
-    wait_for(lambda: not planner.scene.obstacles, what="the planner to take the empty scene")
-    second = _publish_model(latest, "H1-H4-H4-L1-L4-L2")
     wait_for(
-        lambda: planner.model is not None and planner.model.model_id == second,
-        what="the planner to follow the model change",
+        lambda: not planner.scene.obstacles,
+        timeout_s=30.0,
+        what="the planner to take the empty scene",
     )
-    stale = _error(client, {**goal, "model_id": first})
-    assert stale.kind == "stale_model" and first in stale.message
+    # Fired right after the model change, a plan for the new model gets a plan, not
+    # stale_model (issue 21 item 1); then the old id is refused at once.
+    second = _publish_model(latest, "H1-H4-H4-L1-L4-L2")
     six = _plan(client, {"goal": {"joints": [0.2] * 6}, "start": [0.0] * 6, "model_id": second})
     assert six.model_id == second and len(six.points[0].q) == 6
+    assert planner.status.status.state == "ready" and planner.status.status.model_id == second
+    t0 = time.monotonic()
+    stale = _error(client, {**goal, "model_id": first, "options": {"model_wait": 30.0}})
+    assert stale.kind == "stale_model" and first in stale.message
+    assert time.monotonic() - t0 < 15.0  # refused at once, not after the 30 s wait
 
 
 def test_errors_over_zenoh(system):
     planner, latest, client = system
-    _publish_model(latest, DEFAULT_ARM)
-    wait_for(lambda: planner.model is not None, what="the planner to load the model")
+    model = _publish_model(latest, DEFAULT_ARM)
+    _plan(client, _first_plan(model), 40.0)
     reply = next(iter(client.get(keys.planner_plan(ROBOT), payload=b"{not json", timeout=5)))
     assert reply.err is not None and b"bad_request" in reply.err.payload.to_bytes()
     assert _error(client, {"goal": {"joints": [0, 0]}, "start": [0, 0, 0]}).kind == "bad_request"
@@ -175,18 +191,24 @@ def test_errors_over_zenoh(system):
         ).kind
         == "bad_request"
     )
-    # A model announced on model/info but not yet loaded is never planned for.
+    # A model announced on model/info but not yet loaded is never planned for: the request
+    # waits for it (options.model_wait), then is refused.
     planner.announced = "mod3-not-loaded-yet"
-    assert _error(client, {"goal": {"joints": [0, 0, 0]}, "start": [0, 0, 0]}).kind == "stale_model"
+    waited = _error(
+        client, {"goal": {"joints": [0, 0, 0]}, "start": [0, 0, 0], "options": {"model_wait": 0.2}}
+    )
+    assert waited.kind == "stale_model" and "still loading after 0.2 s" in waited.message
     planner.announced = planner.model.model_id
+    bad_wait = {"goal": {"joints": [0, 0, 0]}, "start": [0, 0, 0], "options": {"model_wait": -1}}
+    assert _error(client, bad_wait).kind == "bad_request"
     assert planner.svc.rejected >= 1  # the bad payloads were counted, and the service goes on
     assert _plan(client, {"goal": {"joints": [0.3, -0.4, 0.1]}, "start": [0, 0, 0]}).points
 
 
 def test_moirs_plan_cli(system, zenoh_router, capsys):
-    planner, latest, _client = system
-    _publish_model(latest, DEFAULT_ARM)
-    wait_for(lambda: planner.model is not None, what="the planner to load the model")
+    _planner, latest, client = system
+    model = _publish_model(latest, DEFAULT_ARM)
+    _plan(client, _first_plan(model), 40.0)
     common = ["--robot", ROBOT, "--connect", zenoh_router.endpoint]
     code = moirs_main(
         ["plan", "--target", "plant_3", "--scene", "farm_cell", "--start", "0,0,0", *common]
@@ -200,4 +222,6 @@ def test_moirs_plan_cli(system, zenoh_router, capsys):
         for line in capsys.readouterr().err.splitlines()
         if line.startswith("moirs plan: error:")
     ]
-    assert code == 2 and len(errors) == 1 and "unreachable" in errors[0] and "mm away" in errors[0]
+    # (an error reply is "refused by the system": moirs.exits, issue 24)
+    assert code == ExitCode.REFUSED and len(errors) == 1
+    assert "unreachable" in errors[0] and "mm away" in errors[0]

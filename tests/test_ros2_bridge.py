@@ -112,7 +112,11 @@ def test_shipped_msg_files_match_the_jazzy_typestore_and_the_sdk_hashes(
     from zenoh_ros2_sdk.utils import get_type_hash, load_dependencies_recursive
 
     written = interfaces.write_msg_files(tmp_path)
-    shipped = sorted(interfaces.INTERFACES_DIR.rglob("*.msg"))
+    # the released files (SOURCES) are shipped as they are, not generated
+    sources = {interfaces.INTERFACES_DIR / s for s in interfaces.SOURCES}
+    shipped = sorted(set(interfaces.INTERFACES_DIR.rglob("*.msg")) - sources)
+    for source in sources:
+        assert source.is_file() and (source.parents[1] / "LICENSE").is_file(), source
     assert [p.relative_to(tmp_path) for p in written] == [
         p.relative_to(interfaces.INTERFACES_DIR) for p in shipped
     ]

@@ -68,13 +68,11 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[UpProcess
     certs = make_certs(base / "certs")
     only = ("sim", "discovery", "modelgen", "planner", "actuator-bus")
     with UpProcess(base / "logs", only=only, secure=certs.path) as up:
-        info = up.wait_info(lambda i: i.get("dof") == 3, timeout_s=90)
-
-        def ready() -> bool:
-            status = json.loads(get_bytes(up.session, keys.bus_status()) or b"{}")
-            return status.get("state") == "idle" and status.get("model_id") == info["model_id"]
-
-        wait_for(ready, timeout_s=60, what="the bus ready in secure mode")
+        # every service ready on the chain's model, through the ACL (status keys are each
+        # service's own to put, everyone's to read)
+        model_id = up.wait_ready(timeout_s=180)
+        info = up.wait_info(lambda i: i.get("model_id") == model_id, timeout_s=30)
+        assert info["dof"] == 3
         yield up, info
 
 

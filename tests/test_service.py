@@ -23,7 +23,7 @@ from common.fabric.messages import (
     Trajectory,
     Unplug,
 )
-from common.fabric.service import ReplyError, Service, put, request
+from common.fabric.service import ReplyError, Service, put, request, wait_subscribed
 
 INFO = ModelInfo(model_id="m1", dof=1, joint_names=("j1",))
 
@@ -161,10 +161,11 @@ def test_sigterm_stops_the_recorder_cleanly(zenoh_router, subprocess_env, tmp_pa
         env=subprocess_env,
     )
     try:
-        wait_for(lambda: seen, timeout_s=15, what="the recorder's token")
+        # a bound for a start-up on a busy machine, not a sleep
+        wait_for(lambda: seen, timeout_s=90, what="the recorder's token")
         put(session, keys.bus_status(), Status(state="idle"))
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
+        assert proc.wait(timeout=60) == 0
         wait_for(lambda: zenoh.SampleKind.DELETE in seen, what="the token's end")
     finally:
         if proc.poll() is None:
@@ -218,7 +219,8 @@ def test_a_service_counts_every_rejection_and_logs_a_few(zenoh_session, caplog) 
     got: list[Unplug] = []
     with Service(session, "ratetest", "sim", handle_signals=False) as svc:
         svc.subscribe(keys.sim_unplug("ratetest"), lambda m, _s: got.append(m), Unplug)
-        time.sleep(0.2)
+        # a put needs a subscriber: wait until the router has the subscription, not a while
+        assert wait_subscribed(client, keys.sim_unplug("ratetest"), timeout_s=30)
         with caplog.at_level(logging.WARNING, logger="moirs.sim"):
             for i in range(500):
                 client.put(

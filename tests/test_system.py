@@ -1,8 +1,11 @@
 """The whole system as a user runs it: ``moirs up`` as a subprocess, a plain Zenoh client.
 
-The client gets URDF, SRDF and info, checks them against ``moirs urdf`` and ``moirs info``
-for the same sequence, plugs a module through ``sim/plug`` and sees the new model. Ctrl-C
-then stops everything, leaving no orphan processes and a valid MCAP file.
+The client waits until every service is ready on the chain's model (their status keys), gets
+URDF, SRDF and info, checks them against ``moirs urdf`` and ``moirs info`` for the same
+sequence, plugs a module through ``sim/plug`` as a query (the simulator's Ack names the new
+chain's model id) and waits for the system to be ready on that model. ``moirs status`` prints
+the same. Ctrl-C then stops everything, leaving no orphan processes and a valid MCAP file, and
+the console has told the story: each chain change, then ``model ready`` tied to it.
 """
 
 from __future__ import annotations
@@ -19,7 +22,9 @@ import pytest
 from mcap.reader import make_reader
 
 from common.fabric import keys
-from moirs.harness import UpProcess, get_bytes
+from common.fabric.messages import Ack
+from common.fabric.service import ReplyError, request
+from moirs.harness import CommandRefused, UpProcess, get_bytes
 from tests.conftest import run_moirs
 
 SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
@@ -71,7 +76,9 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[UpProcess
 
 def test_models_match_the_cli_then_follow_a_plug(system: tuple[UpProcess, Path]) -> None:
     up, _ = system
-    info = up.wait_info(lambda i: i.get("dof") == 3)
+    model_id = up.wait_ready()
+    info = up.wait_info(lambda i: i.get("model_id") == model_id)
+    assert info["dof"] == 3
     urdf = get_bytes(up.session, keys.model_urdf())
     srdf = get_bytes(up.session, keys.model_srdf())
     assert urdf is not None and srdf is not None
@@ -81,14 +88,42 @@ def test_models_match_the_cli_then_follow_a_plug(system: tuple[UpProcess, Path])
         assert info[field] == cli_info[field], field
     assert b"disable_collisions" in srdf
 
-    up.session.put(keys.sim_plug(), json.dumps({"unit": "L1"}))
-    new = up.wait_info(lambda i: i.get("dof") == 4, timeout_s=30)
-    assert new["model_id"] != info["model_id"]
+    ack = up.plug("L1")
+    assert ack.details["sequence"] == SEQUENCE + "-L1" and ack.details["modules"] == 4
+    ready_on = up.wait_ready(model_id=ack.details["model_id"])
+    new = up.wait_info(lambda i: i.get("model_id") == ready_on, timeout_s=30)
+    assert new["model_id"] != info["model_id"] and new["dof"] == 4
     assert new["sequence"] == SEQUENCE + "-L1"
     new_urdf = get_bytes(up.session, keys.model_urdf())
     assert new_urdf is not None and b'name="joint_4"' in new_urdf
     # One model at a time: the URDF the queryable answers with belongs to the new info.
     assert new_urdf.decode() == _moirs("urdf", new["sequence"])
+
+
+def test_a_bad_plug_or_unplug_is_refused_with_the_reason(system: tuple[UpProcess, Path]) -> None:
+    up, _ = system
+    with pytest.raises(CommandRefused, match="cannot plug 'X9'") as bad_unit:
+        up.plug("X9")
+    assert bad_unit.value.ack.result == "refused"
+    with pytest.raises(CommandRefused, match="unplug position 99 is not on the chain"):
+        up.unplug(99)
+    with pytest.raises(ReplyError) as bad_payload:  # not a Plug at all: a bad request
+        request(up.session, keys.sim_plug(), Ack, (b'{"unit": 7}', "application/json"))
+    assert bad_payload.value.kind == "bad_request"
+
+
+def test_moirs_status_prints_every_service_ready(system: tuple[UpProcess, Path]) -> None:
+    up, _ = system
+    model_id = up.wait_ready()
+    out = run_moirs("status", "--json", "--connect", up.endpoint, "--wait", "60")
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    assert doc["ready"] is True and doc["model_id"] == model_id
+    states = {row["service"]: (row["state"], row["model_id"]) for row in doc["services"]}
+    for name in ("sim", "modelgen"):
+        assert states[name] == ("ready", model_id), states
+    text = _moirs("status", "--connect", up.endpoint, "--wait", "60")  # a busy chain may flap
+    assert f"model {model_id}: ready" in text and "modelgen" in text
 
 
 def _child_running(up: UpProcess, command: str) -> int | None:
@@ -129,6 +164,12 @@ def test_ctrl_c_leaves_no_orphans_and_a_valid_mcap(system: tuple[UpProcess, Path
     returncode, output = up.stop()
     assert returncode == 0, output
     assert "model ready:" in output and "stopped" in output
+    lines = output.splitlines()
+    # the story: a chain line before each model ready line, which says what it followed
+    ready = [i for i, line in enumerate(lines) if line.startswith("model ready:")]
+    assert ready and all(" s after " in lines[i] for i in ready), output
+    assert any(line.startswith("chain: ") for line in lines[: ready[0]]), output
+    assert any("the recorder finished its file in" in line for line in lines), output
     alive = {pid for pid in children if _pid_alive(pid)}
     assert not alive, f"orphans left: {alive}"
     with (tmp / "run.mcap").open("rb") as f:

@@ -14,10 +14,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from common.fabric import keys
-from moirs.harness import UpProcess, get_bytes
+from moirs.harness import UpProcess
+from tests.conftest import wait_for
 
 GOAL_TOLERANCE_RAD = 0.01
 PATH_TOLERANCE_RAD = 0.05
@@ -43,21 +43,11 @@ def test_plan_execute_reaches_the_goal_and_tracks_the_path(tmp_path: Path) -> No
 
         up.session.declare_subscriber(keys.bus_joint_states(), on_state)
         up.session.declare_subscriber(keys.bus_status(), on_status)
-        # The bus says when its drives of this model are up; a trajectory before that is
-        # refused ("no model is ready on the bus yet"), as it should be.
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            status = json.loads(get_bytes(up.session, keys.bus_status()) or b"{}")
-            if (
-                status.get("state") == "idle"
-                and status.get("model_id") == info["model_id"]
-                and str(status.get("reason", "")).startswith("ready")
-            ):
-                break
-            time.sleep(0.05)
-        else:
-            pytest.fail(f"the bus never became ready: {reasons}")
-        assert states, "no joint states from the actuator bus"
+        # Every service says on its status key when it is ready on this model: the bus once its
+        # drives are up (a trajectory before that is refused, as it should be), the planner
+        # once its model is loaded.
+        assert up.wait_ready(model_id=info["model_id"], timeout_s=180) == info["model_id"]
+        wait_for(lambda: bool(states), timeout_s=30, what="joint states from the actuator bus")
 
         goal = [0.5, -0.4, 0.8]
         request = {"goal": {"joints": goal}, "execute": True, "options": {"seed": 3}}
@@ -70,7 +60,7 @@ def test_plan_execute_reaches_the_goal_and_tracks_the_path(tmp_path: Path) -> No
         planned = np.array([p["q"] for p in trajectory["points"]])
         np.testing.assert_allclose(planned[-1], goal, atol=1e-6)
 
-        deadline = time.monotonic() + trajectory["points"][-1]["t"] + 20
+        deadline = time.monotonic() + trajectory["points"][-1]["t"] + 60  # a bound, not a wait
         while time.monotonic() < deadline:
             with lock:
                 if "executing" in statuses and statuses[-1] == "idle":
@@ -80,7 +70,8 @@ def test_plan_execute_reaches_the_goal_and_tracks_the_path(tmp_path: Path) -> No
             assert "executing" in statuses and statuses[-1] == "idle", reasons
             start = len(states) - 1
             seen = list(states)
-        time.sleep(0.3)
+        # a few more joint states at rest (counted, not slept for)
+        wait_for(lambda: len(states) >= start + 21, timeout_s=30, what="joint states at rest")
         with lock:
             final = states[-1]
         np.testing.assert_allclose(final, goal, atol=GOAL_TOLERANCE_RAD)

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import logging
 import re
 import signal
 import subprocess
+import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -326,8 +328,61 @@ def test_moirs_view_runs_as_a_service_and_stops_on_sigint(
         wait_for(alive, timeout_s=30.0, what="the viewer's liveliness token")
         child.send_signal(signal.SIGINT)
         out, _ = child.communicate(timeout=15)
-        assert child.returncode == 0, out
+        assert child.returncode in (0, 130), out  # 130: "interrupted", as for any Ctrl-C
+        assert "Traceback" not in out, out
         assert re.search(r"moirs view: http://127\.0\.0\.1:\d+/", out), out
     finally:
         if child.poll() is None:
             child.kill()
+
+
+def test_view_survives_model_changes_under_a_flood_of_joint_states(
+    live: tuple[LiveView, zenoh.Session], caplog: pytest.LogCaptureFixture
+) -> None:
+    # The bus keeps publishing the old chain's states while modelgen swaps the arm (3 -> 1
+    # -> 3 DoF...): the view must follow every model with no error, and say why it skips.
+    view, session = live
+    sequences = ["H1-H4-L4", "H1", "H1-L1", "H1-H4-L4", "H1", "H1-H4-L4"]
+    names = {1: ["joint_1"], 2: ["joint_1", "joint_2"], 3: ["joint_1", "joint_2", "joint_3"]}
+    stop = threading.Event()
+
+    def flood() -> None:
+        publisher = session.declare_publisher(keys.bus_joint_states(ROBOT))
+        i = 0
+        while not stop.wait(0.002):  # about the bus's feedback rate, 500 Hz
+            dof = 1 + i % 3
+            state = {"stamp_ns": i + 1, "name": names[dof], "position": [0.01 * i] * dof}
+            publisher.put(json.dumps({**state, "velocity": [], "effort": []}))
+            i += 1
+        publisher.undeclare()
+
+    thread = threading.Thread(target=flood, daemon=True)
+    thread.start()
+    try:
+        for text in sequences:
+            session.put(keys.model_urdf(ROBOT), _urdf(text))
+            _wait_for_arm(view, text)
+    finally:
+        stop.set()
+        thread.join(5.0)
+    assert view.service.failed == 0
+    assert view.service.rejected == 0
+    assert not [r for r in caplog.records if r.levelno >= logging.WARNING], caplog.text
+
+
+def _wait_for_arm(view: LiveView, text: str) -> None:
+    """Wait until ``view`` shows ``text`` with its sliders, and joint states move it again."""
+    dof = parse_sequence(text).dof
+
+    def shown() -> bool:
+        arm = view.scene.arm
+        return arm is not None and arm.sequence == text and len(view.panel.sliders) == dof
+
+    wait_for(shown, what=f"the view of {text}")
+    drawn = view.scene.q_rad.copy()
+
+    def moving() -> bool:  # the view did not stall on the change
+        q = view.scene.q_rad
+        return q.shape == (dof,) and not np.allclose(q, drawn)
+
+    wait_for(moving, what=f"joint motion of {text}")

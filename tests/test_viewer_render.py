@@ -71,3 +71,49 @@ def test_bad_render_requests_exit_2_naming_the_value(
 def test_render_rejects_non_finite_angles() -> None:
     with pytest.raises(ViewerError, match="finite"):
         render_sequence(parse_sequence("H1-L1"), [0.0, float("nan")], width=32, height=32)
+
+
+def _count(image: np.ndarray, rgb: tuple[int, int, int], tolerance: int = 40) -> int:
+    return int((np.abs(image.astype(int) - np.array(rgb)).max(axis=2) < tolerance).sum())
+
+
+def test_render_draws_the_mount_and_the_axis_triad() -> None:
+    # H3-L4 stands at z = 0: a mounting plate, no pedestal; the farm arm reaches below its
+    # base at q = 0: a pedestal down to the lowered floor, so more mount grey.
+    flat = render_sequence(parse_sequence("H3-L4"), width=480, height=360)
+    low = render_sequence(parse_sequence("H1-L3(pivot=90,port=45)-L1"), width=480, height=360)
+    r, g, b = (flat[..., i].astype(int) for i in range(3))
+    assert ((r > 150) & (g < 90) & (b < 90)).sum() > 40, "no red x axis"
+    assert ((g > 110) & (r < 90) & (b < 100)).sum() > 40, "no green y axis"
+    assert ((b > 150) & (r < 90) & (g < 120)).sum() > 40, "no blue z axis"
+
+    def mount_grey(image: np.ndarray) -> int:
+        c = image.astype(int)
+        spread = c.max(axis=2) - c.min(axis=2)
+        return int(((spread < 14) & (c.max(axis=2) < 110) & (c.min(axis=2) > 40)).sum())
+
+    assert mount_grey(flat) > 300
+    assert mount_grey(low) > mount_grey(flat) * 1.5
+
+
+def test_design_picture_labels_every_target_and_says_which_pose_reaches_it() -> None:
+    from common.model.scene import farm_cell_scene, scene_targets
+    from design.picture import render_design
+    from viewer.annotate import rgb255
+
+    scene = farm_cell_scene()
+    targets = {name: p.tolist() for name, p in scene_targets(scene).items()}
+    names = list(targets)
+    seq = parse_sequence("H2-L2(pivot=75)-L4(pivot=-45)")
+    poses = [[0.0, 0.0, 0.0], [0.6, 0.2, -0.3]]
+    plain = render_design(seq, scene, poses, targets)
+    labelled = render_design(seq, scene, poses, targets, pose_targets=names[:2])
+    assert labelled.shape == (640, 960, 3)
+    # The legend box (top right, white) names the poses: its white area is there.
+    legend = labelled[10:110, 620:955]
+    assert (legend.min(axis=2) > 245).mean() > 0.5
+    # Pose 2's tint marks its target and legend line; targets no pose reaches keep the green.
+    pose2 = rgb255((0.20, 0.45, 0.85))
+    assert _count(labelled, pose2, 30) > _count(plain, pose2, 30) + 30
+    green = rgb255((0.15, 0.65, 0.30))
+    assert _count(plain, green, 30) > 4 * 30  # four labelled markers

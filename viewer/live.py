@@ -147,7 +147,9 @@ class LiveView:
             self.scene.show_model(arm, q)
             self.panel.set_joints(arm, q)
             self._refresh_identity()
-            self.panel.say(f"model: {arm.robot_name}, {arm.dof} joints" if arm else "no model")
+            text = f"model: {arm.robot_name}, {arm.dof} joints" if arm else "no model"
+            self.panel.say(text)
+            self.service.log.info("%s", text)
 
     def _on_info(self, info: ModelInfo, _sample: zenoh.Sample) -> None:
         self._info = info
@@ -202,8 +204,10 @@ class LiveView:
         self._skipped_names = None
         q = order_q(arm, state.name, state.position)
         with self._lock:
-            self._q = q
-        self.scene.set_q(q)
+            # The model may have changed since ``arm`` was read: then these angles are for
+            # the old arm, and the next state (matched to the new one) is drawn instead.
+            if self.scene.set_q(q, arm):
+                self._q = q
 
     def _on_status(self, status: Status, _sample: zenoh.Sample) -> None:
         self.panel.set_status(status)
@@ -229,6 +233,13 @@ class LiveView:
             self.panel.say(
                 f"trajectory for model `{trajectory.model_id}`, not the current "
                 f"`{current}`: not drawn"
+            )
+            return False
+        if not set(arm.joint_names) <= set(trajectory.joint_names):
+            # A trajectory of the chain before a plug, with no model id to tell: not an error.
+            self.panel.say(
+                f"trajectory for joints {list(trajectory.joint_names)}, not the arm's "
+                f"{list(arm.joint_names)}: not drawn"
             )
             return False
         qs = [order_q(arm, trajectory.joint_names, p.q) for p in trajectory.points]

@@ -26,6 +26,7 @@ __all__ = [
     "Frame",
     "encode_png",
     "frame_camera",
+    "project",
     "rasterise",
     "shadow_mask",
     "to_uint8",
@@ -117,6 +118,12 @@ def _project(camera: Camera, points_m: Array, width: int, height: int) -> tuple[
     sx = width / 2.0 + focal * (rel @ right) / safe
     sy = height / 2.0 - focal * (rel @ up) / safe
     return np.stack([sx, sy], axis=-1), depth
+
+
+def project(camera: Camera, points_m: Array, width: int, height: int) -> tuple[Array, Array]:
+    """Pixel coordinates (x (n,), y (n,)) of ``points_m`` (n, 3) and their depths (n,) in m."""
+    screen, depth = _project(camera, points_m, width, height)
+    return (screen[..., 0], screen[..., 1]), depth  # type: ignore[return-value]
 
 
 def _covered(

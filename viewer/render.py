@@ -8,6 +8,7 @@ shows exactly what the URDF says, colours included), placed at ``q``, and drawn 
 from __future__ import annotations
 
 import io
+import math
 from collections.abc import Sequence as Seq
 
 import numpy as np
@@ -16,8 +17,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from common.fabric.exceptions import MoirsError
 from common.model.catalogue import Catalogue
-from common.model.sequence import Sequence
+from common.model.sequence import Sequence, format_sequence
 from common.model.urdf import sequence_to_urdf
+from viewer.annotate import Parts, annotate, mount_parts, triad_labels, triad_parts
 from viewer.raster import frame_camera, rasterise, shadow_mask, to_uint8
 
 __all__ = [
@@ -25,6 +27,7 @@ __all__ = [
     "DEFAULT_ELEVATION_DEG",
     "ViewerError",
     "arm_triangles",
+    "floor_tiles",
     "load_urdf",
     "render_sequence",
     "render_urdf",
@@ -90,13 +93,17 @@ def arm_triangles(
     return np.concatenate(tris), np.concatenate(colours), np.concatenate(parts)
 
 
-def _ground(
+def _floor_square(points_m: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+    """Centre (x, y) and half side in metres of the floor square under ``points_m``."""
+    lo, hi = points_m[:, :2].min(axis=0), points_m[:, :2].max(axis=0)
+    return (lo + hi) / 2.0, max(float((hi - lo).max()) * 0.75, 0.25)
+
+
+def floor_tiles(
     points_m: NDArray[np.float64], z_m: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """A checkered square of tiles at height ``z_m`` under the arm: triangles and colours."""
-    lo, hi = points_m[:, :2].min(axis=0), points_m[:, :2].max(axis=0)
-    half = max(float((hi - lo).max()) * 0.75, 0.25)
-    centre = (lo + hi) / 2.0
+    centre, half = _floor_square(points_m)
     first = np.floor((centre - half) / _TILE_M).astype(int)
     last = np.ceil((centre + half) / _TILE_M).astype(int)
     tris, colours = [], []
@@ -129,8 +136,14 @@ def render_urdf(
     height: int = 600,
     azimuth_deg: float = DEFAULT_AZIMUTH_DEG,
     elevation_deg: float = DEFAULT_ELEVATION_DEG,
+    title: str = "",
 ) -> NDArray[np.uint8]:
-    """An RGB image (height, width, 3) of the URDF's robot at ``q`` (rad; zeros by default)."""
+    """An RGB image (height, width, 3) of the URDF's robot at ``q`` (rad; zeros by default).
+
+    The base stands on a mounting plate (and a pedestal when the arm reaches below it); an
+    axis triad of the base frame with its length in cm stands on the floor; ``title`` (e.g.
+    the sequence) is written in the top left corner.
+    """
     for label, side in (("width", width), ("height", height)):
         if isinstance(side, bool) or not isinstance(side, int) or not 16 <= side <= _MAX_SIDE_PX:
             raise ViewerError(
@@ -142,11 +155,21 @@ def render_urdf(
         raise ViewerError(f"{urdf.robot.name} has no visual geometry to render")
     points = arm.reshape(-1, 3)
     # The floor is the base's mounting plane, z = 0, unless the arm reaches below it (a pose
-    # that would hit the table): then it goes down to the lowest point, so nothing is hidden.
-    floor_z = min(0.0, float(points[:, 2].min()))
-    floor, floor_rgb = _ground(points, floor_z)
+    # that would hit the table): then it goes down to the lowest point, so nothing is hidden,
+    # and the base stands on a pedestal from that floor.
+    floor_z = min(0.0, float(points[:, 2].min()) - 0.01)
+    triad_at = _triad_origin(points, floor_z, azimuth_deg)
+    extras = Parts.join([mount_parts(floor_z), triad_parts(triad_at)])
+    n_arm = len(arm)
+    arm = np.concatenate([arm, extras.triangles])
+    arm_rgb = np.concatenate([arm_rgb, extras.rgb])
+    arm_part = np.concatenate([arm_part, np.full(len(extras.triangles), arm_part.max() + 1)])
+    points = arm.reshape(-1, 3)
+    floor, floor_rgb = floor_tiles(points, floor_z)
     w, h = width * _SUPERSAMPLE, height * _SUPERSAMPLE
-    camera = frame_camera(points, azimuth_deg, elevation_deg, aspect=w / h)
+    labels = triad_labels(triad_at)
+    framed = np.vstack([points, [label.position_m for label in labels]])
+    camera = frame_camera(framed, azimuth_deg, elevation_deg, aspect=w / h)
 
     top, bottom = np.array([0.98, 0.98, 0.99]), np.array([0.84, 0.87, 0.91])
     ramp = np.linspace(0.0, 1.0, h)[:, None, None]
@@ -159,12 +182,23 @@ def render_urdf(
     frame = rasterise(triangles, rgb, part, camera, w, h, background, cull=cull)
 
     # Drop shadow: the arm flattened straight down onto the floor, darkening floor pixels only.
-    flat = arm.copy()
+    flat = arm[:n_arm].copy()
     flat[..., 2] = floor_z
     shadow = shadow_mask(flat, camera, w, h) & (frame.part == _GROUND_ID)
     frame.rgb[shadow] *= 0.72
     _outline(frame.rgb, frame.part)
-    return to_uint8(frame.rgb, _SUPERSAMPLE)
+    image = to_uint8(frame.rgb, _SUPERSAMPLE)
+    return annotate(image, camera, labels, title=title)
+
+
+def _triad_origin(
+    points_m: NDArray[np.float64], floor_z_m: float, azimuth_deg: float
+) -> NDArray[np.float64]:
+    """Where the axis triad stands: on the floor, between the arm and the camera, to one side."""
+    centre, half = _floor_square(points_m)
+    az = math.radians(azimuth_deg + 35.0)
+    offset = 0.75 * half * np.array([math.cos(az), math.sin(az)])
+    return np.array([centre[0] + offset[0], centre[1] + offset[1], floor_z_m])
 
 
 def render_sequence(
@@ -184,4 +218,5 @@ def render_sequence(
         height,
         azimuth_deg,
         elevation_deg,
+        title=format_sequence(sequence),
     )

@@ -131,15 +131,21 @@ class ArmScene:
             self._arm = arm
             self._draw_frames()
 
-    def set_q(self, q: ArrayLike) -> None:
-        """Draw the arm at ``q`` (rad, the arm's joint order) on the next tick."""
+    def set_q(self, q: ArrayLike, arm: ArmModel | None = None) -> bool:
+        """Draw the arm at ``q`` (rad, the arm's joint order) on the next tick.
+
+        ``arm`` is the model ``q`` was computed for: when the model has changed since (a
+        plug or unplug racing the joint states), ``q`` is dropped and False returned, because
+        that is a normal moment of a model change, not an error.
+        """
         with self._lock:
-            if self._arm is None:
-                return
+            if self._arm is None or (arm is not None and arm is not self._arm):
+                return False
             q_rad = np.asarray(q, dtype=float).reshape(-1)
             if q_rad.shape != (self._arm.dof,):
                 raise ValueError(f"expected {self._arm.dof} joint angles, got {q_rad.size}")
             self._pending = q_rad
+            return True
 
     def set_goal(self, q: ArrayLike | None) -> None:
         """Show a translucent ghost of the arm at the goal ``q`` (None: hide it)."""
@@ -149,6 +155,9 @@ class ArmScene:
             if q is None:
                 self._remove_ghost()
                 return
+            q_rad = np.asarray(q, dtype=float).reshape(-1)
+            if q_rad.shape != (self._arm.dof,):
+                return  # a slider of the arm shown before a model change: nothing to show
             if self._ghost is None:
                 self._ghost_root = self.server.scene.add_frame("/goal", show_axes=False)
                 self._ghost = ViserUrdf(
@@ -157,7 +166,7 @@ class ArmScene:
                     root_node_name="/goal",
                     mesh_color_override=_GOAL_RGBA,
                 )
-            self._ghost.update_cfg(np.asarray(q, dtype=float))
+            self._ghost.update_cfg(q_rad)
 
     @property
     def show_joint_frames(self) -> bool:

@@ -8,11 +8,13 @@ the machine, and our machines may send only to loopback.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterable
 from typing import Any
 
 import can
 import zenoh
 
+from common.canbus.functions import filters_for
 from common.fabric import keys
 from common.fabric.exceptions import CanProtocolError
 
@@ -46,11 +48,22 @@ def add_can_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def open_can_bus(args: argparse.Namespace, session: zenoh.Session | None = None) -> can.BusABC:
-    """The bus the flags name; the ``zenoh`` interface shares ``session`` when given."""
+def open_can_bus(
+    args: argparse.Namespace,
+    session: zenoh.Session | None = None,
+    *,
+    functions: Iterable[str] | None = None,
+) -> can.BusABC:
+    """The bus the flags name; the ``zenoh`` interface shares ``session`` when given.
+
+    ``functions`` (of :mod:`common.canbus.functions`, e.g. ``("nmt", "sdo")``): receive only
+    those frames, by python-can filters (the kernel's on socketcan; on ``zenoh`` the other
+    functions' keys are not even subscribed to). Default: every frame."""
     interface = _interface(args.can_interface)
     channel = args.can_channel or (keys.can(args.robot) if interface == "zenoh" else None)
     kwargs: dict[str, Any] = {}
+    if functions is not None:
+        kwargs["can_filters"] = filters_for(*functions)
     if interface == "zenoh" and session is not None:
         kwargs["zenoh_session"] = session
     try:

@@ -12,7 +12,16 @@ from dataclasses import dataclass
 
 from common.canbus.objects import PDO_MAPS
 
-__all__ = ["BITRATE", "CycleLoad", "cycle_load", "frame_bits", "frames_per_second", "load_table"]
+__all__ = [
+    "BITRATE",
+    "CycleLoad",
+    "cycle_load",
+    "fd_cycle_time_us",
+    "fd_frame_time_us",
+    "frame_bits",
+    "frames_per_second",
+    "load_table",
+]
 
 BITRATE = 1_000_000  #: bit/s of the classic CAN bus moirs sizes against
 _INTERFRAME_BITS = 3
@@ -77,6 +86,41 @@ def load_table(rates: tuple[int, ...] = (100, 250, 500, 1000), max_joints: int =
     return "\n".join(lines)
 
 
+_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+def fd_frame_time_us(nbytes: int, data_bitrate: int, bitrate: int = BITRATE) -> float:
+    """Worst-case time on the wire of a CAN FD base frame carrying ``nbytes`` (rounded up to
+    an FD length), bit rate switched to ``data_bitrate`` (ISO 11898-1:2015): 17 arbitration
+    bits (SOF to BRS) and 13 after the CRC (delimiter, ACK, EOF, 3 of inter-frame space) at the
+    nominal rate; ESI, DLC, the data, the stuff count and CRC-17/21 with their fixed stuff
+    bits, and the data's worst-case dynamic stuffing, at the data rate."""
+    length = next((n for n in _FD_LENGTHS if n >= nbytes), None)
+    if length is None:
+        raise ValueError(f"a CAN FD frame carries 0..64 data bytes, got {nbytes}")
+    crc = 17 if length <= 16 else 21
+    data_bits = 1 + 4 + 8 * length
+    data_phase = data_bits + (data_bits - 1) // 4 + 4 + crc + (4 + crc + 3) // 4
+    nominal = 17 + 16 // 4 + 13
+    return nominal / bitrate * 1e6 + data_phase / data_bitrate * 1e6
+
+
+def fd_cycle_time_us(joints: int, data_bitrate: int) -> float:
+    """One CSP cycle on CAN FD: the SYNC (classic), one master frame with every joint's 32-bit
+    target, one 12-byte frame per joint back (position, velocity, torque, statusword)."""
+    return (
+        frame_bits(0) / BITRATE * 1e6
+        + fd_frame_time_us(4 * joints, data_bitrate)
+        + joints * fd_frame_time_us(12, data_bitrate)
+    )
+
+
 if __name__ == "__main__":
     print(load_table())
     print(f"\n8-byte frames/s at 1 Mbit/s (worst-case stuffing): {frames_per_second(8):.0f}")
+    for data_rate in (2_000_000, 5_000_000):
+        t = fd_cycle_time_us(6, data_rate)
+        print(
+            f"CAN FD, 6 joints, data phase {data_rate / 1e6:g} Mbit/s: {t:.0f} µs per cycle, "
+            f"{t / 1e3:.0%} of a 1 kHz cycle"
+        )

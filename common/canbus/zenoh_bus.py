@@ -1,26 +1,31 @@
 """A python-can interface that carries CAN frames over Zenoh: ``can.Bus(interface="zenoh")``.
 
-Every bus on one channel (a Zenoh key expression, ``moirs/{robot}/can`` by default) sees the
-frames the others send, like nodes on one wire. This is how the simulator, discovery and the
-actuator bus share a simulated bus across processes and containers, through the same router as
-everything else. It is *not* python-can's ``udp_multicast``, which sends off the machine.
+Every bus on one channel (``moirs/{robot}/can`` by default) sees the frames the others send,
+like nodes on one wire. This is how the simulator, discovery and the actuator bus share a
+simulated bus across processes and containers, through the same router as everything else.
+It is *not* python-can's ``udp_multicast``, which sends off the machine.
 
-Frame encoding (one Zenoh put per frame, little-endian, 10 + len(data) bytes)::
+Keys: each CANopen function has a key under the channel, ``{channel}/{function}``
+(:mod:`common.canbus.functions`: ``nmt``, ``emcy``, ``pdo``, ``sdo``, ``lss``, ``other``), and
+a bus subscribes only to the functions its python-can filters can match (python-can then
+applies the filters exactly). Frames sent on the bare channel key (the single key of moirs
+before issue 22) are still received; ``single_key=True`` makes a bus send there, one sample
+per frame, for tools that still listen only there.
 
-    offset size field
-    0      1    flags: bit0 extended id, bit1 remote, bit2 error frame, bit3 FD,
-                bit4 bitrate switch, bit5 error state indicator, bits 6-7 format (0)
-    1      4    sender id: random per bus instance, so a bus can skip its own frames
-    5      4    arbitration id (11 or 29 bits)
-    9      1    DLC (for a remote frame the requested length; data is then empty)
-    10     n    data, 0..8 bytes (0..64 for FD)
+Wire forms (:mod:`common.canbus.frames`): :meth:`ZenohBus.send` puts one frame per sample;
+:meth:`ZenohBus.send_records` puts a cycle's frames (numpy rows) as one sample per function.
+:meth:`ZenohBus.tap` hands the frames of chosen identifiers to a callback as numpy rows, one
+call per sample, instead of one ``can.Message`` each: the PDO path of the actuator bus and the
+simulator. The call is made by the thread that reads the bus (:meth:`recv`, e.g. canopen's
+notifier or the simulator's receive loop), in order with the other frames; never on Zenoh's
+own thread, which must go on receiving while a handler sends.
 
 Zenoh session, first that applies: ``zenoh_session`` (an open session to share; not closed by
 :meth:`shutdown`), ``zenoh_config`` (a ``zenoh.Config`` or a file path), else
 :func:`common.fabric.zenoh_conf.make_config` from ``zenoh_mode``/``zenoh_connect``/
-``zenoh_listen``, which
-fall back to ``$MOIRS_ZENOH_MODE``/``$MOIRS_ZENOH_CONNECT`` (comma-separated) and
-``$ZENOH_CONFIG``. Multicast scouting is forced off unless a config file turns it on.
+``zenoh_listen``, which fall back to ``$MOIRS_ZENOH_MODE``/``$MOIRS_ZENOH_CONNECT``
+(comma-separated) and ``$ZENOH_CONFIG``. Multicast scouting is forced off unless a config file
+turns it on.
 """
 
 from __future__ import annotations
@@ -30,79 +35,60 @@ import logging
 import os
 import queue
 import struct
+import threading
 import time
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import can
+import numpy as np
 import zenoh
 
+from common.canbus.frames import (
+    ERR,
+    EXT,
+    FrameBatch,
+    decode_frame,
+    decode_payload,
+    encode_batch,
+    encode_frame,
+    messages_of,
+    records_of,
+    sender_of,
+)
+from common.canbus.functions import FUNCTION_OF_ID, FUNCTIONS, function_of, functions_for_filters
 from common.fabric.exceptions import CanProtocolError
 from common.fabric.zenoh_conf import make_config
 
-__all__ = ["CONNECT_ENV", "DEFAULT_CHANNEL", "MODE_ENV", "ZenohBus", "decode_frame", "encode_frame"]
+__all__ = [
+    "CONNECT_ENV",
+    "DEFAULT_CHANNEL",
+    "MODE_ENV",
+    "Tap",
+    "ZenohBus",
+    "decode_frame",
+    "encode_frame",
+]
 
 log = logging.getLogger("moirs.can.zenoh")
 
 DEFAULT_CHANNEL = "moirs/arm/can"
 CONNECT_ENV = "MOIRS_ZENOH_CONNECT"
 MODE_ENV = "MOIRS_ZENOH_MODE"
+_OTHER = FUNCTIONS.index("other")
 
-_HEADER = struct.Struct("<BIIB")
-_EXT, _RTR, _ERR, _FD, _BRS, _ESI = (1 << i for i in range(6))
-_FORMAT_MASK = 0xC0
-_FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
+TapCallback = Callable[[FrameBatch], None]
 
 
-def encode_frame(msg: can.Message, sender_id: int) -> bytes:
-    """The wire form of ``msg`` (see the module docstring)."""
-    flags = (
-        (_EXT if msg.is_extended_id else 0)
-        | (_RTR if msg.is_remote_frame else 0)
-        | (_ERR if msg.is_error_frame else 0)
-        | (_FD if msg.is_fd else 0)
-        | (_BRS if msg.bitrate_switch else 0)
-        | (_ESI if msg.error_state_indicator else 0)
-    )
-    data = b"" if msg.is_remote_frame else bytes(msg.data)
-    return _HEADER.pack(flags, sender_id, msg.arbitration_id, msg.dlc) + data
+class Tap:
+    """Frames of ``ids`` (standard identifiers) go to ``callback`` as numpy rows."""
 
-
-def decode_frame(payload: bytes) -> tuple[int, can.Message]:
-    """``(sender_id, message)`` of a wire frame; :class:`CanProtocolError` if it is malformed."""
-    if len(payload) < _HEADER.size:
-        raise CanProtocolError(
-            f"CAN-over-Zenoh frame of {len(payload)} bytes is shorter than its "
-            f"{_HEADER.size}-byte header"
-        )
-    flags, sender, can_id, dlc = _HEADER.unpack_from(payload)
-    data = payload[_HEADER.size :]
-    if flags & _FORMAT_MASK:
-        raise CanProtocolError(f"CAN-over-Zenoh frame format {flags >> 6} is unknown (expected 0)")
-    extended, fd = bool(flags & _EXT), bool(flags & _FD)
-    if can_id >= (1 << (29 if extended else 11)):
-        raise CanProtocolError(
-            f"arbitration id 0x{can_id:X} does not fit a {'29' if extended else '11'}-bit id"
-        )
-    if (len(data) not in _FD_LENGTHS) if fd else len(data) > 8:
-        raise CanProtocolError(
-            f"{len(data)} data bytes is not a valid {'FD' if fd else 'CAN'} length"
-        )
-    remote = bool(flags & _RTR)
-    msg = can.Message(
-        timestamp=time.time(),
-        arbitration_id=can_id,
-        is_extended_id=extended,
-        is_remote_frame=remote,
-        is_error_frame=bool(flags & _ERR),
-        is_fd=fd,
-        bitrate_switch=bool(flags & _BRS),
-        error_state_indicator=bool(flags & _ESI),
-        dlc=dlc if remote else None,
-        data=None if remote else data,
-        is_rx=True,
-        check=False,
-    )
-    return sender, msg
+    def __init__(self, ids: Iterable[int], callback: TapCallback) -> None:
+        self.ids = frozenset(int(i) for i in ids)
+        bad = [i for i in self.ids if not 0 <= i < 0x800]
+        if bad:
+            raise ValueError(f"tap ids {sorted(bad)} are not 11-bit CAN identifiers")
+        self.callback = callback
 
 
 def _session_config(
@@ -130,7 +116,7 @@ def _session_config(
 
 
 class ZenohBus(can.BusABC):
-    """A CAN bus whose wire is a Zenoh key expression (``channel``)."""
+    """A CAN bus whose wire is a set of Zenoh keys under ``channel``."""
 
     #: frames buffered for ``recv``; beyond it the oldest are dropped, like an rx overrun
     RX_QUEUE_SIZE = 65536
@@ -146,11 +132,12 @@ class ZenohBus(can.BusABC):
         zenoh_connect: str | list[str] | None = None,
         zenoh_listen: str | list[str] | None = None,
         fd: bool = False,
+        single_key: bool = False,
         **kwargs: object,
     ) -> None:
         channel = DEFAULT_CHANNEL if channel in (None, "") else str(channel)
         try:
-            key = zenoh.KeyExpr(channel)
+            zenoh.KeyExpr(channel)
         except zenoh.ZError as exc:
             raise can.CanInitializationError(
                 f"zenoh CAN channel {channel!r} is not a Zenoh key expression: {exc}"
@@ -162,12 +149,20 @@ class ZenohBus(can.BusABC):
         self.channel = channel
         self.channel_info = f"Zenoh CAN channel {channel}"
         self.receive_own_messages = bool(receive_own_messages)
+        self.single_key = bool(single_key)
         self.sender_id = struct.unpack("<I", os.urandom(4))[0]
         self.overruns = 0
         self.malformed = 0
         self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
-        self._rx: queue.Queue[can.Message] = queue.Queue(self.RX_QUEUE_SIZE)
+        self._rx: queue.Queue[can.Message | tuple[Tap, FrameBatch]] = queue.Queue(
+            self.RX_QUEUE_SIZE
+        )
         self._own_session = zenoh_session is None
+        self._lock = threading.Lock()
+        self._taps: list[Tap] = []
+        self._tap_of = np.full(0x800, -1, dtype=np.int16)  # id -> index into _taps
+        self._subscribers: dict[str, zenoh.Subscriber[None]] = {}
+        self._publishers: dict[str, zenoh.Publisher] = {}
         try:
             if zenoh_session is None:
                 conf = _session_config(zenoh_config, zenoh_mode, zenoh_connect, zenoh_listen)
@@ -177,35 +172,118 @@ class ZenohBus(can.BusABC):
                 f"zenoh CAN bus: cannot open a session: {exc}"
             ) from None
         self.session = zenoh_session
-        # Express: a CAN frame is tiny and latency matters more than batching; BLOCK: a full
-        # queue holds the sender back, as arbitration does on a real bus, rather than losing frames.
-        self._publisher = self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
-        )
         # With a session of its own, a bus that does not want its own frames asks Zenoh not
-        # to deliver them at all: at 500 Hz that is half the frames this process would decode.
-        # A shared session may hold other buses on the channel, so it takes local frames too
-        # and the sender id tells them apart.
+        # to deliver them at all. A shared session may hold other buses on the channel, so
+        # it takes local frames too and the sender id tells them apart.
         skip_own = self._own_session and not self.receive_own_messages
-        self._subscriber = self.session.declare_subscriber(
-            key,
-            self._on_sample,
-            allowed_origin=zenoh.Locality.REMOTE if skip_own else zenoh.Locality.ANY,
-        )
+        self._origin = zenoh.Locality.REMOTE if skip_own else zenoh.Locality.ANY
+        self._subscribe("")  # the bare channel: senders of the single-key contract
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
 
+    # -- keys -----------------------------------------------------------------------------
+    def key_of(self, function: str) -> str:
+        """The Zenoh key of a CAN function on this channel ("" for the bare channel)."""
+        return f"{self.channel}/{function}" if function else self.channel
+
+    def _subscribe(self, function: str) -> None:
+        if function not in self._subscribers:
+            self._subscribers[function] = self.session.declare_subscriber(
+                self.key_of(function), self._on_sample, allowed_origin=self._origin
+            )
+
+    def _wanted(self) -> set[str]:
+        wanted = functions_for_filters(self._filters)
+        for tap in self._taps:
+            wanted.update(function_of(i) for i in tap.ids)
+        return wanted
+
+    def _resubscribe(self) -> None:
+        with self._lock:
+            wanted = self._wanted()
+            for function in [f for f in self._subscribers if f and f not in wanted]:
+                with contextlib.suppress(zenoh.ZError):
+                    self._subscribers.pop(function).undeclare()
+            for function in sorted(wanted):
+                self._subscribe(function)
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        # python-can still filters every frame exactly; the keys only keep away whole
+        # functions that no filter can match.
+        self._filters = filters
+        self._resubscribe()
+
+    @property
+    def functions(self) -> tuple[str, ...]:
+        """The CAN functions this bus subscribes to."""
+        return tuple(sorted(f for f in self._subscribers if f))
+
+    def tap(self, ids: Iterable[int], callback: TapCallback) -> Tap:
+        """Hand the frames of ``ids`` to ``callback`` (one call per sample, numpy rows of
+        :data:`common.canbus.frames.RECORD`), made by the thread in :meth:`recv`, in order with
+        the frames it returns; those frames are not returned."""
+        tap = Tap(ids, callback)
+        with self._lock:
+            clash = [i for i in tap.ids if self._tap_of[i] >= 0]
+            if clash:
+                raise ValueError(f"CAN ids {sorted(clash)} are tapped already")
+            self._taps.append(tap)
+            self._index_taps()
+        self._resubscribe()
+        return tap
+
+    def untap(self, tap: Tap) -> None:
+        with self._lock:
+            if tap in self._taps:
+                self._taps.remove(tap)
+                self._index_taps()
+
+    def _index_taps(self) -> None:
+        tap_of = np.full(0x800, -1, dtype=np.int16)
+        for index, tap in enumerate(self._taps):
+            tap_of[list(tap.ids)] = index
+        self._tap_of = tap_of
+
+    # -- receive --------------------------------------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        if sender_of(payload) == self.sender_id and not self.receive_own_messages:
+            return  # our own, looped back by a shared session: not even decoded
         try:
-            sender, msg = decode_frame(sample.payload.to_bytes())
+            sender, frame = decode_payload(payload)
         except CanProtocolError as exc:
             self.malformed += 1
-            log.warning("dropped a malformed frame on %s: %s", self.channel, exc)
+            log.warning("dropped a malformed frame on %s: %s", sample.key_expr, exc)
             return
-        if sender == self.sender_id:
-            if not self.receive_own_messages:
+        own = sender == self.sender_id
+        if own and not self.receive_own_messages:
+            return
+        if isinstance(frame, can.Message):
+            tap_index = -1 if frame.is_extended_id else int(self._tap_of[frame.arbitration_id])
+            if tap_index < 0:
+                frame.is_rx = not own
+                frame.channel = self.channel
+                self._queue(frame)
                 return
-            msg.is_rx = False
-        msg.channel = self.channel
+            frame = records_of([frame])
+        self._dispatch(FrameBatch(frame, sender, time.time()), own)
+
+    def _dispatch(self, batch: FrameBatch, own: bool) -> None:
+        frames, taps = batch.frames, self._taps
+        if taps:
+            std = (frames["flags"] & (EXT | ERR)) == 0
+            which = np.where(std, self._tap_of[frames["id"] & 0x7FF], -1)
+            for index in np.unique(which[which >= 0]).tolist():
+                mine = which == index
+                rows = frames if mine.all() else frames[mine]
+                self._queue((taps[index], FrameBatch(rows, batch.sender, batch.timestamp)))
+            if (which >= 0).all():
+                return
+            frames = frames[which < 0]
+        for msg in messages_of(FrameBatch(frames, batch.sender, batch.timestamp), self.channel):
+            msg.is_rx = not own
+            self._queue(msg)
+
+    def _queue(self, msg: can.Message | tuple[Tap, FrameBatch]) -> None:
         try:
             self._rx.put_nowait(msg)
         except queue.Full:
@@ -217,19 +295,69 @@ class ZenohBus(can.BusABC):
                 pass
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        try:
-            return self._rx.get(timeout=timeout), False
-        except queue.Empty:
-            return None, False
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                item = self._rx.get(timeout=wait)
+            except queue.Empty:
+                return None, False
+            if isinstance(item, can.Message):
+                return item, False
+            tap, batch = item
+            try:
+                tap.callback(batch)
+            except Exception:  # a bad handler must not stop the bus
+                log.exception("CAN tap failed on %d frame(s)", len(batch.frames))
 
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+    # -- send -----------------------------------------------------------------------------
+    def _publisher(self, function: str) -> zenoh.Publisher:
+        publisher = self._publishers.get(function)
+        if publisher is None:
+            # Express: a frame is tiny and latency matters more than batching; BLOCK: a full
+            # queue holds the sender back, as arbitration does on a real bus.
+            publisher = self.session.declare_publisher(
+                self.key_of(function),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,
+            )
+            self._publishers[function] = publisher
+        return publisher
+
+    def _put(self, function: str, payload: bytes) -> None:
         if self._is_shutdown:
             raise can.CanOperationError(f"zenoh CAN bus on {self.channel} is shut down")
         try:
-            self._publisher.put(encode_frame(msg, self.sender_id))
+            self._publisher("" if self.single_key else function).put(payload)
         except zenoh.ZError as exc:
             raise can.CanOperationError(f"zenoh CAN bus on {self.channel}: {exc}") from None
 
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        function = function_of(msg.arbitration_id, msg.is_extended_id, msg.is_error_frame)
+        self._put(function, encode_frame(msg, self.sender_id))
+
+    def send_records(self, frames: np.ndarray) -> None:
+        """Send :data:`~common.canbus.frames.RECORD` rows, in order: one sample per CAN
+        function (a cycle's RPDOs and SYNC are one sample), or one per frame with
+        ``single_key``."""
+        if not len(frames):
+            return
+        if self.single_key:
+            for msg in messages_of(FrameBatch(frames, self.sender_id, 0.0)):
+                self.send(msg)
+            return
+        std = (frames["flags"] & (EXT | ERR)) == 0
+        function = np.where(std, FUNCTION_OF_ID[frames["id"] & 0x7FF], _OTHER)
+        first = int(function[0])
+        if (function == first).all():
+            self._put(FUNCTIONS[first], encode_batch(frames, self.sender_id))
+            return
+        # Mixed functions: runs of one function each, so the order on every key is kept.
+        cut = np.flatnonzero(np.diff(function)) + 1
+        for run in np.split(np.arange(len(frames)), cut):
+            self._put(FUNCTIONS[int(function[run[0]])], encode_batch(frames[run], self.sender_id))
+
+    # -- state ----------------------------------------------------------------------------
     @property
     def state(self) -> can.BusState:
         """ERROR while a client session has no router to carry frames, else ACTIVE."""
@@ -251,9 +379,12 @@ class ZenohBus(can.BusABC):
         if self._is_shutdown:
             return
         super().shutdown()
-        for entity in (self._subscriber, self._publisher):
+        for subscriber in self._subscribers.values():
             with contextlib.suppress(zenoh.ZError):
-                entity.undeclare()
+                subscriber.undeclare()
+        for publisher in self._publishers.values():
+            with contextlib.suppress(zenoh.ZError):
+                publisher.undeclare()
         if self._own_session and not self.session.is_closed():
             self.session.close()
 

@@ -36,6 +36,7 @@ __all__ = [
     "ROS2_DATA",
     "ROS2_DOMAIN",
     "ROS2_GRAPH",
+    "STATUS_ROLES",
     "KeyRights",
     "acl_config",
     "acl_table_markdown",
@@ -54,6 +55,24 @@ def _any_robot(key_of: Callable[[str], str]) -> str:
 
 def _token(service: str) -> Callable[[str], str]:
     return lambda robot: keys.alive(robot, service)
+
+
+def _status(service: str) -> Callable[[str], str]:
+    return lambda robot: keys.service_status(robot, service)
+
+
+#: the role (certificate) of each service that reports on ``status/{service}``
+STATUS_ROLES = {
+    "discovery": "discovery",
+    "modelgen": "modelgen",
+    "planner": "planner",
+    "actuator_bus": "actuator-bus",
+    "sim": "sim",
+    "recorder": "recorder",
+    "viewer": "viewer",
+    "foxglove": "viewer",
+    "ros2": "operator",
+}
 
 
 @dataclass(frozen=True)
@@ -83,12 +102,23 @@ KEY_TABLE: tuple[KeyRights, ...] = (
     _row(keys.scene, write=("planner", "operator"), serve=("planner",), query=EVERYONE),
     # CAN frames: the drives (sim), the bus master and discovery's LSS master all send
     _row(keys.can, write=("sim", "actuator-bus", "discovery")),
-    # commands
-    _row(keys.bus_trajectory, write=("planner", "operator")),
+    _row(keys.can_function, write=("sim", "actuator-bus", "discovery")),
+    # commands: a put, or a query answered with an Ack by the key's owner (issue 21 item 4)
+    _row(
+        keys.bus_trajectory,
+        write=("planner", "operator"),
+        serve=("actuator-bus",),
+        query=("planner", "operator"),
+    ),
     _row(keys.planner_plan, serve=("planner",), query=("planner", "operator")),
-    _row(keys.bus_stop, write=EVERYONE),
-    _row(keys.sim_plug, write=("operator",)),
-    _row(keys.sim_unplug, write=("operator",)),
+    _row(keys.bus_stop, write=EVERYONE, serve=("actuator-bus",), query=EVERYONE),
+    _row(keys.sim_plug, write=("operator",), serve=("sim",), query=("operator",)),
+    _row(keys.sim_unplug, write=("operator",), serve=("sim",), query=("operator",)),
+    # each service's state on the current model, put and served by the service itself
+    *(
+        _row(_status(service), write=(role,), serve=(role,), query=EVERYONE)
+        for service, role in STATUS_ROLES.items()
+    ),
     # each service's own liveliness token (Service(...) names; the bus is actuator_bus)
     _row(_token("discovery"), token=("discovery",)),
     _row(_token("modelgen"), token=("modelgen",)),

@@ -18,6 +18,7 @@ __all__ = [
     "bus_stop",
     "bus_trajectory",
     "can",
+    "can_function",
     "discovery_sequence",
     "model_all",
     "model_info",
@@ -159,6 +160,11 @@ def service_status_all(robot: str = DEFAULT_ROBOT) -> str:
 def can(robot: str = DEFAULT_ROBOT) -> str:
     """``moirs/{robot}/can``: CAN frames of the simulated bus, carried over Zenoh."""
     return _key(robot, "can")
+
+
+def can_function(robot: str = DEFAULT_ROBOT, function: str = "*") -> str:
+    """``moirs/{robot}/can/{function}``: one CANopen function's frames (docs/can-protocol.md)."""
+    return _key(robot, f"can/{function}")
 
 
 def alive(robot: str, service: str) -> str:

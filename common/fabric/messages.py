@@ -217,6 +217,9 @@ class Sequence(Message):
     sequence: str
     model_id: str
     modules: tuple[Module, ...] = ()
+    #: why the chain changed since discovery's last sequence, in words, one item per event
+    #: ("module 3 L1 plugged", "module 2 lost: no heartbeat for 0.3 s"); ``moirs up`` prints it
+    changes: tuple[str, ...] = ()
 
     def check(self) -> None:
         positions = [m.position for m in self.modules]

@@ -50,12 +50,14 @@ __all__ = [
     "ReplyError",
     "RouterUnreachable",
     "Service",
+    "acknowledge",
     "command",
     "encode_payload",
     "open_client",
     "put",
     "request",
     "service_cli",
+    "wait_subscribed",
 ]
 
 log = logging.getLogger("moirs.service")
@@ -117,6 +119,27 @@ def put(session: zenoh.Session, key: str, payload: Outgoing, **options: Any) -> 
     session.put(key, data, encoding=zenoh.Encoding(encoding), **options)
 
 
+def wait_subscribed(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) -> bool:
+    """Wait until some subscriber matches ``key``, as the router sees it; False on timeout.
+
+    A put reaches only the subscribers the router knows of: a service that has just come up
+    may have declared its subscriber without the declaration having reached the router yet
+    (its liveliness token is no proof). A client that must not lose a put waits here, or
+    sends the command as a query (:func:`command`), whose answer proves it arrived.
+    """
+    publisher = session.declare_publisher(key)
+    try:
+        deadline = time.monotonic() + timeout_s
+        # a MatchingStatus object at run time (zenoh's stubs say bool)
+        while not getattr(publisher.matching_status, "matching", False):
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+    finally:
+        publisher.undeclare()
+
+
 def command(session: zenoh.Session, key: str, message: Message, *, timeout_s: float = 2.0) -> Ack:
     """Send a command as a query and return its owner's :class:`Ack`.
 
@@ -126,6 +149,20 @@ def command(session: zenoh.Session, key: str, message: Message, *, timeout_s: fl
     :class:`ReplyError` of kind ``bad_request``.
     """
     return request(session, key, Ack, message, timeout_s=timeout_s)
+
+
+def acknowledge(handler: Callable[[Any], Ack], message: Message) -> Ack:
+    """``handler(message)``, with a :class:`MoirsError` it raises as a refusal naming it.
+
+    A :class:`MessageError` (a bad payload) is raised on: it is a ``bad_request``, not a
+    refusal of a well-formed command.
+    """
+    try:
+        return handler(message)
+    except MessageError:
+        raise
+    except MoirsError as exc:
+        return Ack("refused", str(exc))
 
 
 def request(
@@ -320,23 +357,7 @@ class Service:
         """
 
         def on_query(query: zenoh.Query) -> None:
-            try:
-                if request_type is None:
-                    result = handler(query)
-                else:
-                    if query.payload is None:
-                        raise MessageError(f"a query on {key} needs a {request_type.__name__}")
-                    request_type.check_size(len(query.payload))
-                    result = handler(request_type.from_json(query.payload.to_bytes()), query)
-                if result is not None:
-                    try:
-                        data, encoding = encode_payload(result)
-                    except MessageError as exc:  # our reply is wrong, not the request
-                        raise RuntimeError(f"reply does not match its schema: {exc}") from None
-                    query.reply(key, data, encoding=zenoh.Encoding(encoding))
-            except Exception as exc:
-                self._reject(f"query on {key}", exc)
-                query.reply_err(_error_for(exc).to_json(), encoding=JSON_ENCODING)
+            self.answer(query, key, handler, request_type)
 
         return self.track(
             self.session.declare_queryable(
@@ -344,37 +365,75 @@ class Service:
             )
         )
 
+    def answer(
+        self,
+        query: zenoh.Query,
+        key: str,
+        handler: Callable[..., Outgoing | None],
+        request_type: type[Message] | None = None,
+    ) -> None:
+        """Reply to one ``query`` as :meth:`serve` does; for queries taken from a channel.
+
+        A service that must not run Python on Zenoh's receive path (the simulator's
+        commands) declares its queryable with a bounded channel and answers from a worker.
+        """
+        try:
+            if request_type is None:
+                result = handler(query)
+            else:
+                if query.payload is None:
+                    raise MessageError(f"a query on {key} needs a {request_type.__name__}")
+                request_type.check_size(len(query.payload))
+                result = handler(request_type.from_json(query.payload.to_bytes()), query)
+            if result is not None:
+                try:
+                    data, encoding = encode_payload(result)
+                except MessageError as exc:  # our reply is wrong, not the request
+                    raise RuntimeError(f"reply does not match its schema: {exc}") from None
+                query.reply(key, data, encoding=zenoh.Encoding(encoding))
+        except Exception as exc:
+            self._reject(f"query on {key}", exc)
+            query.reply_err(_error_for(exc).to_json(), encoding=JSON_ENCODING)
+
     def command(
         self,
         key: str,
         handler: Callable[[Any], Ack],
         message_type: type[Message],
+        *,
+        current: Callable[[], Outgoing] | None = None,
     ) -> None:
         """Serve a command key in both forms with one ``handler(message) -> Ack``.
 
         A put runs the handler and logs a refusal; a query runs it and replies with the
         :class:`Ack`. A :class:`MoirsError` raised by the handler is a refusal naming it; a
         bad payload is an ``ErrorReply`` of kind ``bad_request`` to a query, a logged
-        rejection for a put.
+        rejection for a put. A key that is also state (``scene``) passes ``current``: a query
+        with no payload is answered with ``current()``, the value now in force.
         """
 
-        def run(message: Message) -> Ack:
-            try:
-                return handler(message)
-            except MessageError:
-                raise
-            except MoirsError as exc:
-                return Ack("refused", str(exc))
-
         def on_put(message: Message, _sample: zenoh.Sample) -> None:
-            ack = run(message)
-            if not ack.accepted:
-                self.rejections.report(
-                    f"command on {key}", logging.WARNING, f"refused {key}: {ack.reason}"
-                )
+            self.run_put(key, handler, message)
+
+        def on_query(query: zenoh.Query) -> Outgoing:
+            if query.payload is None and current is not None:
+                return current()
+            if query.payload is None:
+                raise MessageError(f"a command on {key} needs a {message_type.__name__}")
+            message_type.check_size(len(query.payload))
+            return acknowledge(handler, message_type.from_json(query.payload.to_bytes()))
 
         self.subscribe(key, on_put, message_type)
-        self.serve(key, lambda message, _query: run(message), message_type)
+        self.serve(key, on_query)
+
+    def run_put(self, key: str, handler: Callable[[Any], Ack], message: Message) -> Ack:
+        """Run a command that came as a put: there is nobody to answer, so a refusal is logged."""
+        ack = acknowledge(handler, message)
+        if not ack.accepted:
+            self.rejections.report(
+                f"command on {key}", logging.WARNING, f"refused {key}: {ack.reason}"
+            )
+        return ack
 
     def latest(
         self,
@@ -430,7 +489,14 @@ class LatestValues:
             # Puts happen under the lock, so that two publishes cannot interleave their puts.
             for key in changed:
                 data, encoding = encoded[key]
-                self._service.session.put(key, data, encoding=zenoh.Encoding(encoding))
+                # Not blocking congestion control: these puts also run inside Zenoh callbacks
+                # (a status on a bad sample), where blocking stalled a flooded service's
+                # receive path (tests/test_fuzz.py); a late subscriber queries for the latest.
+                self._service.session.put(
+                    key,
+                    data,
+                    encoding=zenoh.Encoding(encoding),
+                )
         return changed
 
     def clear(self) -> list[str]:

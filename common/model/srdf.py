@@ -339,19 +339,19 @@ class _Context:
     ) -> _Events:
         if near.size == 0:
             return []
-        # Per geometry (3, samples) rows: each pair of geometries is one row operation.
+        # Every geometry pair of the two links in one array operation, (g1, g2, 3, samples):
+        # one Python step per pair cost more than the arithmetic (issue 23).
         rows = self.world_rows
         all_samples = near.size == rows.shape[2]
-        out = []
-        for g in g1:
-            a = rows[g] if all_samples else rows[g][:, near]
-            for h in g2:
-                diff = a - (rows[h] if all_samples else rows[h][:, near])
-                reach = self.radius[g] + self.radius[h] + self.padding_m
-                close = (diff * diff).sum(axis=0) < reach * reach
-                if close.any():
-                    out.append((int(g), int(h), near[close]))
-        return out
+        a = rows[g1] if all_samples else rows[g1][:, :, near]
+        b = rows[g2] if all_samples else rows[g2][:, :, near]
+        diff = a[:, None] - b[None]
+        reach = self.radius[g1][:, None] + self.radius[g2][None] + self.padding_m
+        close = np.einsum("ghks,ghks->ghs", diff, diff) < (reach * reach)[:, :, None]
+        # argwhere is row-major: the events come in the order of the nested loops before.
+        return [
+            (int(g1[i]), int(g2[j]), near[close[i, j]]) for i, j in np.argwhere(close.any(axis=2))
+        ]
 
     def touching(self, events: _Events, s: int) -> bool:
         return any(

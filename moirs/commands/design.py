@@ -4,12 +4,15 @@ Searches the assemblies the inventory and the assembly rules allow for the ones 
 every target of the scene collision-free, within the actuators' torques at the payload, and
 ranks them by a lexicographic cost: modules, then mass, then the timed tour of the targets
 (``--objective`` reorders it). See docs/design.md. Exit status 0 when some arm is feasible,
-1 when none is (the report then names the best arm and each missed target).
+4 when none is (the report then names the best arm and each missed target). While it
+searches it says so on stderr: a bar on a terminal, a line every few seconds otherwise, with
+the candidates evaluated and the best arm so far. Ctrl-C ends the workers and exits 130.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -38,6 +41,7 @@ def _angles(text: str) -> list[float]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from common.fabric.zenoh_conf import add_zenoh_arguments
     from design.search import OBJECTIVES
+    from moirs.commands.plug import add_plug_timeout
 
     parser.add_argument(
         "--scene",
@@ -53,6 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--targets",
+        "--target",
+        dest="targets",
         metavar="NAMES",
         help="comma-separated target names, in tour order (default: all the scene's)",
     )
@@ -135,41 +141,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="reconfigure the running simulated chain (moirs up) to the best arm",
     )
-    parser.add_argument(
-        "--wait",
-        type=float,
-        default=60.0,
-        metavar="S",
-        help="with --plug: seconds to wait for the new model (default 60)",
-    )
+    add_plug_timeout(parser, "with --plug: ")
     add_zenoh_arguments(parser)
-
-
-def _progress(enabled: bool):  # type: ignore[no-untyped-def]
-    if not enabled:
-        return None, lambda: None
-    from tqdm import tqdm
-
-    bar = tqdm(total=1, file=sys.stderr, leave=False, dynamic_ncols=True)
-
-    def update(label: str, done: int, total: int) -> None:
-        bar.set_description_str(label, refresh=False)
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    return update, bar.close
 
 
 def run(args: argparse.Namespace) -> int:
     from common.fabric.exceptions import MoirsError
     from common.model.scene import farm_cell_scene, load_scene
-    from design.evaluate import Task
+    from design.evaluate import Task, warm_up
     from design.inventory import parse_inventory, twist_choices
     from design.report import report_dict, report_text
     from design.search import SearchOptions, parse_objective, search
     from design.task import base_pose, scene_in_base, task_targets
     from moirs.commands._common import write_report
+    from moirs.exits import ExitCode
+    from moirs.progress import Progress, announce_if_slow
 
     if args.top < 1 or (args.workers is not None and args.workers < 1) or args.budget < 1:
         raise MoirsError(
@@ -185,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     choices = twist_choices(
         task.catalogue, custom=args.custom_twists, pivots_deg=args.pivots, ports_deg=args.ports
     )
-    update, close = _progress(sys.stderr.isatty() and not args.json)
+    bar = Progress("moirs design", "candidates")
     options = SearchOptions(
         top=args.top,
         seed=args.seed,
@@ -195,12 +181,21 @@ def run(args: argparse.Namespace) -> int:
         budget=args.budget,
         choices=choices,
         method=args.method,
-        progress=update,
+        progress=lambda label, done, total, note: bar.update(done, note, total=total, label=label),
     )
-    try:
+    with bar:
+        bar.line(f"searching the assemblies of {inventory} for {len(task.targets)} targets")
+        if (args.workers or os.cpu_count() or 1) > 1:
+            with announce_if_slow(
+                "moirs design: loading the compiled IK (the first run compiles it: about a minute)"
+            ):
+                warm_up(task)
         result = search(task, inventory, options)
-    finally:
-        close()
+    total_s = result.stats.get("total_s", 0.0)
+    print(
+        f"moirs design: {result.stats.get('evaluated', 0)} arms evaluated in {total_s:.1f} s",
+        file=sys.stderr,
+    )
     doc = report_dict(result, task, str(inventory), args.scene)
     if args.base is not None:  # what `moirs plan --scene` needs for this arm
         doc["base"] = args.base
@@ -210,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     if result.feasible and args.plug:
         doc["plugged"] = _plug(args, doc["ranked"][0]["sequence"])
     write_report(doc, args.json, report_text)
-    return 0 if result.feasible else 1
+    return ExitCode.OK if result.feasible else ExitCode.NO_SOLUTION
 
 
 def _render(path: Path, arm: dict[str, Any], scene: Any) -> None:
@@ -218,9 +213,17 @@ def _render(path: Path, arm: dict[str, Any], scene: Any) -> None:
     from design.picture import render_design
     from viewer.raster import write_png
 
-    poses = [t["q_rad"] for t in arm["targets"] if t.get("q_rad") is not None]
-    targets = [p.tolist() for p in scene_targets_of(scene).values()]
-    write_png(path, render_design(parse_sequence(str(arm["sequence"])), scene, poses, targets))
+    posed = [t for t in arm["targets"] if t.get("q_rad") is not None and t.get("reached", True)]
+    poses = [t["q_rad"] for t in posed]
+    targets = {name: p.tolist() for name, p in scene_targets_of(scene).items()}
+    picture = render_design(
+        parse_sequence(str(arm["sequence"])),
+        scene,
+        poses,
+        targets,
+        pose_targets=[t["name"] for t in posed],
+    )
+    write_png(path, picture)
     print(f"wrote {path}", file=sys.stderr)
 
 
@@ -233,12 +236,12 @@ def scene_targets_of(scene: Any) -> dict[str, Any]:
 def _plug(args: argparse.Namespace, sequence: str) -> dict[str, object]:
     import zenoh
 
+    from common.fabric.session import open_client
     from common.fabric.zenoh_conf import zenoh_config_from_args
-    from common.model.sequence import parse_sequence
-    from design.plug import plug_sequence
+    from moirs.commands.plug import plug
 
     zenoh.init_log_from_env_or("error")
-    with zenoh.open(zenoh_config_from_args(args)) as session:
-        info = plug_sequence(session, parse_sequence(sequence), args.robot, args.wait)
-    print(f"plugged {sequence}: model {info.get('model_id')}", file=sys.stderr)
-    return {"sequence": info.get("sequence"), "model_id": info.get("model_id")}
+    with open_client(zenoh_config_from_args(args)) as session:
+        report = plug(session, sequence, args.robot, args.plug_timeout)
+    print(f"plugged {sequence}: model {report['model_id']}", file=sys.stderr)
+    return {"sequence": report["sequence"], "model_id": report["model_id"]}

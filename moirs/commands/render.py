@@ -11,7 +11,7 @@ import math
 import sys
 from pathlib import Path
 
-from common.fabric.cli_types import number
+from common.fabric.cli_types import add_degrees_flag, add_joint_values, number
 from moirs.commands._common import add_catalogue_argument, load_sequence
 
 __all__ = ["add_arguments", "run"]
@@ -24,14 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-o", "--output", type=Path, required=True, help="PNG file to write")
     parser.add_argument("--width", type=int, default=800, help="pixels (default: 800)")
     parser.add_argument("--height", type=int, default=600, help="pixels (default: 600)")
-    parser.add_argument(
-        "--q",
-        type=float,
-        nargs="+",
-        metavar="Q",
-        help="joint angles, one per joint, in rad (default: all zero)",
+    add_joint_values(
+        parser, "--q", "--joints", dest="joints", help="joint angles, one per joint (default: 0)"
     )
-    parser.add_argument("--degrees", action="store_true", help="read --q in degrees")
+    add_degrees_flag(parser, "--q")
     parser.add_argument(
         "--azimuth",
         type=number("azimuth", "deg"),
@@ -53,8 +49,8 @@ def run(args: argparse.Namespace) -> int:
 
     # A rule-breaking arm is still drawn: its violations are only warnings here.
     sequence, catalogue = load_sequence(args.sequence, args.catalogue, rules=False)
-    q = args.q
-    if q is not None and args.degrees:
+    q = args.joints
+    if q is not None and args.deg:
         q = [math.radians(x) for x in q]
     image = render_sequence(
         sequence, q, args.width, args.height, args.azimuth, args.elevation, catalogue=catalogue

@@ -3,7 +3,13 @@
 An embedded Zenoh router, the simulated chain, every service as its own process under a
 supervisor that restarts a crashed one, and the MCAP recorder. Ctrl-C (or SIGTERM) stops
 the children in reverse start order, the recorder last so that the file holds everything,
-and leaves a valid MCAP and no orphans.
+and leaves a valid MCAP and no orphans. A recorder still finishing its file (its size keeps
+growing) is waited for however long its backlog takes, and the time is printed; a second
+Ctrl-C cuts it off.
+
+The console tells the story (:mod:`moirs.commands.up_story`): each chain change as discovery
+words it, each service fault, and ``model ready`` once every service started here is ready on
+the chain's model, as their status keys say (docs/architecture.md, "Ready").
 
 Each child is ``python -m moirs <command> --robot R --connect <router>``; its output goes
 to ``<log-dir>/<command>.log``. With ``--secure DIR`` (docs/security.md) the router speaks
@@ -15,13 +21,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import signal
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -39,6 +45,8 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 SERVICES = ("sim", "discovery", "modelgen", "planner", "actuator-bus")
 #: the certificate (role) of a child in --secure mode, where it is not the child's name
 ROLE_OF = {"record": "recorder", "view": "viewer", "foxglove": "viewer", "ros2": "operator"}
+#: seconds between the lines that say a clean stop is still waiting for a child
+WAIT_NOTE_S = 5.0
 
 
 def _die_with_parent() -> None:
@@ -64,6 +72,11 @@ class Child:
     restarts: int = 0
     next_start_s: float = 0.0
     started_s: float = 0.0  # monotonic time of the last start
+    #: a value that changes while the child makes progress (the recorder: its file's size);
+    #: a clean stop waits for such a child as long as it keeps changing
+    progress: Callable[[], object] | None = None
+    #: the last stop had to SIGKILL it
+    killed: bool = False
     _log: IO[bytes] | None = field(default=None, repr=False)
 
     def start(self) -> None:
@@ -81,23 +94,72 @@ class Child:
             preexec_fn=_die_with_parent,
         )
 
-    def stop(self, timeout_s: float) -> None:
+    def stop(
+        self,
+        timeout_s: float,
+        *,
+        force: threading.Event | None = None,
+        on_wait: Callable[[Child, float], None] | None = None,
+    ) -> float:
+        """SIGTERM, then SIGKILL after ``timeout_s`` without progress; returns the seconds it took.
+
+        A child without a :attr:`progress` probe gets ``timeout_s`` in all. One with a probe
+        (the recorder) is waited for as long as the probe's value keeps changing: a recorder
+        with a long backlog is finishing its file, and killing it would cut the file off.
+        ``force`` (a second Ctrl-C) kills at once; ``on_wait(child, elapsed_s)`` is called
+        every :data:`WAIT_NOTE_S` while the wait goes on.
+        """
         proc = self.process
+        t0 = time.monotonic()
+        self.killed = False
         if proc is None:
-            return
+            return 0.0
         if proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+            seen = self._progress_value()
+            last_change = next_note = t0
+            while True:
+                try:
+                    proc.wait(0.2)
+                    break
+                except subprocess.TimeoutExpired:
+                    pass
+                now = time.monotonic()
+                value = self._progress_value()
+                if value != seen:
+                    seen, last_change = value, now
+                if (force is not None and force.is_set()) or now - last_change >= timeout_s:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
+                    self.killed = True
+                    break
+                if on_wait is not None and now >= next_note + WAIT_NOTE_S:
+                    next_note = now
+                    on_wait(self, now - t0)
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(proc.pid, signal.SIGKILL)  # grandchildren left behind, if any
         if self._log is not None:
             self._log.close()
+        return time.monotonic() - t0
+
+    def _progress_value(self) -> object:
+        """What the probe says now, with the child's CPU time: both still moving is progress."""
+        if self.progress is None:
+            return None
+        return (self.progress(), _cpu_ticks(self.process.pid if self.process else None))
+
+
+def _cpu_ticks(pid: int | None) -> int | None:
+    """User + system CPU ticks of ``pid`` (Linux ``/proc``), or None where unknown."""
+    if pid is None:
+        return None
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15 of stat)
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 class Supervisor:
@@ -111,6 +173,8 @@ class Supervisor:
     def __init__(self, children: list[Child]) -> None:
         self.children = children
         self.stopping = threading.Event()
+        #: kill whatever is still stopping (a second Ctrl-C)
+        self.force = threading.Event()
 
     def start(self) -> None:
         for child in self.children:
@@ -140,10 +204,17 @@ class Supervisor:
                 child.start()
         return notes
 
-    def stop(self) -> None:
+    def stop(self, on_wait: Callable[[Child, float], None] | None = None) -> dict[str, float]:
+        """Stop every child, last started first; returns each one's seconds to stop.
+
+        A child with a progress probe is not killed while it makes progress (see
+        :meth:`Child.stop`); :attr:`force` (set by a second Ctrl-C) kills what is left.
+        """
         self.stopping.set()
-        for child in reversed(self.children):
-            child.stop(self.STOP_TIMEOUT_S)
+        return {
+            child.name: child.stop(self.STOP_TIMEOUT_S, force=self.force, on_wait=on_wait)
+            for child in reversed(self.children)
+        }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -227,6 +298,8 @@ def _children(args: argparse.Namespace, endpoint: str, installed: set[str]) -> l
                 "record",
                 [*base, "record", *common, "-o", str(args.record)],
                 args.log_dir / "record.log",
+                # a recorder whose file still grows is finishing it: never cut it off
+                progress=lambda: _recording_bytes(Path(args.record)),
             ),
         )
     if args.secure is not None:
@@ -253,10 +326,42 @@ def _print_recordings(record: Path) -> None:
         print(f"  {path} ({state})", flush=True)
 
 
+def _recording_bytes(record: Path) -> int:
+    from services.recorder.files import run_files
+
+    total = 0
+    for path in run_files(record):
+        with contextlib.suppress(OSError):
+            total += path.stat().st_size
+    return total
+
+
+def _stop_all(supervisor: Supervisor, record: Path | None) -> None:
+    """Stop every child, saying how long the recorder takes to finish its file."""
+
+    def on_wait(child: Child, elapsed_s: float) -> None:
+        what = f"{child.name} to stop"
+        if child.name == "record" and record is not None:
+            size_mb = _recording_bytes(record) / 1e6
+            what = f"the recorder to finish its file ({size_mb:.1f} MB so far)"
+        print(
+            f"moirs up: waiting {elapsed_s:.0f} s for {what}; Ctrl-C again cuts it off",
+            flush=True,
+        )
+
+    took = supervisor.stop(on_wait)
+    for child in supervisor.children:
+        if child.name != "record" or child.name not in took:
+            continue
+        if child.killed:
+            print(f"moirs up: the recorder was killed after {took['record']:.1f} s", flush=True)
+        else:
+            print(f"moirs up: the recorder finished its file in {took['record']:.1f} s", flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from common.fabric import keys
     from common.fabric.zenoh_conf import make_config
     from common.model.sequence import parse_sequence
     from moirs.cli import COMMANDS
@@ -287,29 +392,21 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
+        if supervisor.stopping.is_set():
+            supervisor.force.set()  # a second Ctrl-C: do not wait for anyone
         stop.set()
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, on_signal)
 
-    last_model: list[str] = [""]
+    from common.fabric.readiness import StatusBoard
+    from moirs.commands.up_story import UpConsole
 
-    def on_info(sample: zenoh.Sample) -> None:
-        try:
-            info = json.loads(sample.payload.to_bytes())
-            model_id = str(info.get("model_id", "?"))
-        except (ValueError, AttributeError):
-            return
-        if model_id != last_model[0]:
-            last_model[0] = model_id
-            print(
-                f"model ready: {info.get('sequence', '?')}  model id {model_id}  "
-                f"({info.get('dof', '?')} DoF)",
-                flush=True,
-            )
+    console = UpConsole(c.name for c in supervisor.children)
+    from services.recorder.cache import RecentCache  # a restarted recorder catches up from it
 
-    with router:
-        router.declare_subscriber(keys.model_info(args.robot), on_info)
+    _cache = None if args.no_record else RecentCache(router, args.robot)
+    with router, StatusBoard(router, args.robot, on_change=console.on_change) as board:
         print(f"moirs up: Zenoh router on {endpoint} (robot {args.robot!r})", flush=True)
         if args.secure is not None:
             print(f"  secure: mTLS only, ACL on; certificates in {args.secure}", flush=True)
@@ -330,16 +427,20 @@ def run(args: argparse.Namespace) -> int:
             )
         print("  Ctrl-C stops everything", flush=True)
         supervisor.start()
+        console.attach(board)
         deadline = None if args.duration is None else time.monotonic() + args.duration
         try:
             while not stop.wait(0.2):
                 for note in supervisor.poll():
                     print(f"moirs up: {note}", flush=True)
+                console.tick()
                 if deadline is not None and time.monotonic() >= deadline:
                     break
         finally:
-            print("moirs up: stopping", flush=True)
-            supervisor.stop()
+            console.stopping = True
+            lag = console.recorder_lag()
+            print(f"moirs up: stopping{f' (recorder: {lag})' if lag else ''}", flush=True)
+            _stop_all(supervisor, None if args.no_record else Path(args.record))
     if not args.no_record:
         _print_recordings(Path(args.record))
     print("moirs up: stopped", flush=True)

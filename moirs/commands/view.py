@@ -49,9 +49,7 @@ def _run_static(args: argparse.Namespace) -> int:
         flush=True,
     )
     try:
-        threading.Event().wait()
-    except KeyboardInterrupt:
-        pass
+        threading.Event().wait()  # until Ctrl-C: moirs.cli says "interrupted", exits 130
     finally:
         view.close()
         server.stop()
@@ -59,6 +57,10 @@ def _run_static(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    # The viewer's imports and first scene take seconds on a busy machine: say so at once,
+    # on stdout beside the address line (stderr keeps to one line for an error).
+    what = f"static view of {args.sequence}" if args.sequence is not None else "live view"
+    print(f"moirs view: starting the {what} (Ctrl-C stops)", flush=True)
     if args.sequence is not None:
         return _run_static(args)
     return _run_live(args)

@@ -9,6 +9,9 @@
 - :mod:`~services.actuator_bus.streamer`: the timing loop;
 - :mod:`~services.actuator_bus.executor`: states, faults and stops on top of them;
   :mod:`~services.actuator_bus.bringup` its bring-up worker, :mod:`.restart` its marker;
+- :mod:`~services.actuator_bus.intake`: ``bus/trajectory`` and ``bus/stop``, puts and queries,
+  the stop first; :mod:`.decoder` decodes large trajectories in a child process;
+- :mod:`~services.actuator_bus.intruder`: another master's frames on the CAN bus are an alarm;
 - :mod:`~services.actuator_bus.service`: the Zenoh keys; ``cli``: ``moirs actuator-bus``;
 - :mod:`~services.actuator_bus.client`: put a trajectory and wait for the bus's answer.
 """

@@ -14,6 +14,12 @@ over the whole path:
   differences of consecutive setpoints over the cycle period, with the held setpoint before
   and after) within the limits.
 
+The held setpoint is the bus's own (``q_held``), not the trajectory's first point: when they
+differ (the servo's sag, or a client that starts ahead of the arm), the path begins with a
+*start move*, a ruckig rest-to-rest motion under the limits from the held setpoint to the first
+point, checked with the rest. So back-to-back trajectories cannot ratchet the setpoint past
+the limits, however many there are.
+
 It returns the setpoints as a :class:`StreamedPath`, which the bus then streams unchanged, so
 what was checked is exactly what moves. A refusal is one :class:`TrajectoryRefused` naming the
 point, the joint, the quantity, its value and its limit.
@@ -29,6 +35,7 @@ from operator import attrgetter
 from typing import Any
 
 import numpy as np
+import ruckig
 from numpy.typing import NDArray
 
 from common.fabric.exceptions import MoirsError
@@ -41,8 +48,10 @@ __all__ = [
     "MAX_POINTS",
     "SLACK",
     "StreamedPath",
+    "TrajectoryArrays",
     "TrajectoryRefused",
     "check_trajectory",
+    "points_of",
     "trajectory_arrays",
 ]
 
@@ -82,20 +91,42 @@ class TrajectoryRefused(MoirsError):
 @dataclass(frozen=True, slots=True)
 class StreamedPath:
     """Setpoints at ``t = i * period_s`` (``i = 0..N``; the last at the duration) and the
-    velocity and acceleration the drives see (backward differences), ``(N + 1, dof)``."""
+    velocity and acceleration the drives see (backward differences), ``(N + 1, dof)``;
+    the first ``start_cycles`` are the start move from the held setpoint."""
 
     period_s: float
     q: Array
     v: Array
     a: Array
+    start_cycles: int = 0
 
     @property
     def duration_s(self) -> float:
         return (len(self.q) - 1) * self.period_s
 
 
-def trajectory_arrays(trajectory: Trajectory) -> tuple[Array, Array, Array, Array]:
-    """``t`` (m,) and ``q``, ``v``, ``a`` (m, dof) of a trajectory's points, as floats."""
+@dataclass(frozen=True, slots=True)
+class TrajectoryArrays:
+    """A trajectory as arrays: ``t`` (m,) and ``q``, ``v``, ``a`` (m, dof), floats. What the
+    decoder process sends back (:mod:`.decoder`), and what the check works on."""
+
+    model_id: str
+    joint_names: tuple[str, ...]
+    t: Array
+    q: Array
+    v: Array
+    a: Array
+
+
+def points_of(trajectory: Trajectory | TrajectoryArrays) -> int:
+    """How many points ``trajectory`` has."""
+    if isinstance(trajectory, TrajectoryArrays):
+        return len(trajectory.t)
+    return len(trajectory.points)
+
+
+def trajectory_arrays(trajectory: Trajectory) -> TrajectoryArrays:
+    """The points of ``trajectory`` as arrays."""
     pts = trajectory.points
     n = len(trajectory.joint_names)
     m = len(pts)
@@ -104,7 +135,14 @@ def trajectory_arrays(trajectory: Trajectory) -> tuple[Array, Array, Array, Arra
     flat = np.fromiter(
         itertools.chain.from_iterable(p.q + p.v + p.a for p in pts), dtype=float, count=m * 3 * n
     ).reshape(m, 3, n)
-    return t, flat[:, 0].copy(), flat[:, 1].copy(), flat[:, 2].copy()  # contiguous: faster
+    return TrajectoryArrays(
+        trajectory.model_id,
+        tuple(trajectory.joint_names),
+        t,
+        flat[:, 0].copy(),  # contiguous: faster
+        flat[:, 1].copy(),
+        flat[:, 2].copy(),
+    )
 
 
 def _first(mask: NDArray[np.bool_]) -> tuple[int, int]:
@@ -132,15 +170,41 @@ def _quintic(
     return out
 
 
+def _start_move(
+    q_held: Array, q0: Array, vmax: Array, amax: Array, jmax: Array, period_s: float
+) -> Array:
+    """Samples ``0..K-1`` (at the cycles) of a ruckig rest-to-rest motion from ``q_held`` to
+    ``q0`` under the limits, ``K`` the cycles it needs; sample 0 is ``q_held``. Finite
+    differences of a jerk-limited profile are averages of its derivatives, so they stay within
+    the same limits."""
+    n = len(q0)
+    inp = ruckig.InputParameter(n)
+    inp.current_position = q_held.tolist()
+    inp.target_position = q0.tolist()
+    inp.max_velocity, inp.max_acceleration = vmax.tolist(), amax.tolist()
+    inp.max_jerk = jmax.tolist()
+    move = ruckig.Trajectory(n)
+    result = ruckig.Ruckig(n).calculate(inp, move)
+    if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+        raise TrajectoryRefused(
+            f"no start move from the held setpoint {q_held.tolist()} to the first point "
+            f"{q0.tolist()}: {result}"
+        )
+    cycles = max(1, math.ceil(move.duration / period_s - 1e-9))
+    return np.array([move.at_time(min(i * period_s, move.duration))[0] for i in range(cycles)])
+
+
 def check_trajectory(
     model: BusModel,
-    trajectory: Trajectory,
+    trajectory: Trajectory | TrajectoryArrays,
     q_measured: Sequence[float] | Array,
     period_s: float,
     start_tolerance_rad: float = DEFAULT_START_TOLERANCE_RAD,
+    q_held: Sequence[float] | Array | None = None,
 ) -> StreamedPath:
-    """The setpoints the bus will stream for ``trajectory``, or raise :class:`TrajectoryRefused`
-    naming the first reason not to execute it (see the module docstring)."""
+    """The setpoints the bus will stream for ``trajectory`` from its held setpoint ``q_held``
+    (None: the first point), or raise :class:`TrajectoryRefused` naming the first reason not
+    to execute it (see the module docstring)."""
     names = model.joint_names
     if trajectory.model_id != model.model_id:
         raise TrajectoryRefused(
@@ -151,7 +215,7 @@ def check_trajectory(
         raise TrajectoryRefused(
             f"trajectory joints {list(trajectory.joint_names)} are not the model's {list(names)}"
         )
-    m = len(trajectory.points)
+    m = points_of(trajectory)
     if m > MAX_POINTS:
         raise TrajectoryRefused(
             f"trajectory has {m} points, over the cap of {MAX_POINTS}", value=m, limit=MAX_POINTS
@@ -160,7 +224,11 @@ def check_trajectory(
         raise TrajectoryRefused(
             f"trajectory has {m} point: it needs at least 2 and a duration > 0 s", value=m
         )
-    t, q, v, a = trajectory_arrays(trajectory)
+    if isinstance(trajectory, TrajectoryArrays):
+        arrays = trajectory
+    else:
+        arrays = trajectory_arrays(trajectory)
+    t, q, v, a = arrays.t, arrays.q, arrays.v, arrays.a
     lim = model.limits
     lower = np.array([x.lower_rad for x in lim])
     upper = np.array([x.upper_rad for x in lim])
@@ -304,7 +372,18 @@ def check_trajectory(
     qs[-1] = q[-1]
     point_of = seg
     refuse("position", "rad", qs, lower, upper, slack_q, times, point_of)
-    # What the drives see: the held setpoint before (twice: the start at rest) and after.
+    held = q[0] if q_held is None else np.asarray(q_held, dtype=float)
+    if not (held.shape == q[0].shape and np.isfinite(held).all()):
+        raise TrajectoryRefused(f"the bus holds no finite setpoint to start from ({held})")
+    start_cycles = 0
+    if np.abs(held - q[0]).max() > 1e-9:
+        move = _start_move(held, q[0], vmax, amax, jmax, period_s)
+        start_cycles = len(move)
+        qs = np.concatenate([move, qs])
+        times = np.concatenate([(np.arange(start_cycles) - start_cycles) * period_s, times])
+        point_of = np.concatenate([np.zeros(start_cycles, dtype=np.intp), point_of])
+        steps += start_cycles
+    # What the drives see: the held setpoint before (twice: at rest) and after.
     stream = np.concatenate([qs[:1], qs[:1], qs, qs[-1:], qs[-1:]])
     vel = np.diff(stream, axis=0) / period_s  # row r: from sample r-2 to r-1
     acc = np.diff(vel, axis=0) / period_s
@@ -318,4 +397,4 @@ def check_trajectory(
         end = np.clip(np.arange(len(diffs)) + lag - 2, 0, steps)
         slack = dmax * SLACK[what] + _SLACK_ABS
         refuse(what, unit, diffs, -dmax, dmax, slack, times[end], point_of[end])
-    return StreamedPath(period_s, qs, vel[1 : steps + 2], acc[: steps + 1])
+    return StreamedPath(period_s, qs, vel[1 : steps + 2], acc[: steps + 1], start_cycles)

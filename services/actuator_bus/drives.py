@@ -5,10 +5,13 @@
 - :meth:`DriveBus.bring_up`: per node, over SDO, mode 8 (0x6060), the interpolation period
   (0x60C2), the following-error window and time-out (0x6065, 0x6066); NMT *start*; then the
   402 power state machine to *Operation enabled* (0x6040 commands, 0x6041 checked);
-- :meth:`DriveBus.send_sync`, then :meth:`DriveBus.send_targets`: the SYNC, then one RPDO1
-  (target position 0x607A) per node, which the drives latch at the next SYNC;
+- :meth:`DriveBus.send_targets`, then :meth:`DriveBus.send_sync`: one RPDO1 (target position
+  0x607A) per node, then the SYNC at which the drives latch them; the cycle's frames are packed
+  in one numpy call and go out together (on the ``zenoh`` interface as one sample);
 - TPDO1 (position, velocity) and TPDO2 (torque, statusword) fill :class:`Feedback`; once every
-  node's pair of the cycle is in, ``on_feedback`` is called (it publishes the joint states);
+  node's pair of the cycle is in, ``on_feedback`` is called (it publishes the joint states).
+  On the ``zenoh`` interface a cycle's TPDOs come as one sample and are unpacked in one call
+  (:meth:`ZenohBus.tap`); on any other interface (socketcan) frame by frame, by the same code;
 - :meth:`DriveBus.read_chain`: what the nodes say they are (0x1018, 0x2000), at bring-up;
 - watchdogs: a lost node (:mod:`.watchdog`, silence measured between receive timestamps), a
   boot-up, an EMCY, a statusword in Fault or with the following-error bit: each queues a
@@ -31,6 +34,7 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from common.canbus import cia402
 from common.canbus.cia402 import State, Statusword
+from common.canbus.frames import FrameBatch, records, send_frames
 from common.canbus.objects import (
     COB_EMCY,
     COB_HEARTBEAT,
@@ -83,7 +87,10 @@ _SDO_TIMEOUT_S = 0.3  # a loaded simulator answers late
 _SDO_TRIES = 6
 _SDO_RETRY_S = 0.05
 _STATE_MACHINE_STEPS = 8
-_TARGET = struct.Struct("<i")
+_INT32_MAX = 2**31 - 1
+_SYNC_FRAME = records([COB_SYNC], np.zeros((1, 0), dtype=np.uint8), 0)
+#: DLC of TPDO1 (position, velocity) and TPDO2 (torque, statusword)
+_TPDO_DLC = np.array([8, 4])
 _POS_VEL = struct.Struct("<ii")
 _TORQUE_STATUS = struct.Struct("<hH")
 
@@ -145,7 +152,13 @@ class DriveBus:
         #: joints whose TPDOs complete a cycle (a lost module's are not waited for)
         self.expected = np.zeros(0, dtype=bool)
         self._reported: set[int] = set()
-        self._rpdo_ids: list[int] = []
+        self._rpdo_ids = np.zeros(0, dtype=np.uint32)
+        #: COB-ID -> 2 * joint + (0 for TPDO1, 1 for TPDO2), -1 for the others
+        self._tpdo_slot = np.full(0x800, -1, dtype=np.int64)
+        self._tap: object | None = None
+        #: a whole cycle as the drives send it (per node TPDO1, TPDO2): ids, DLCs, its struct
+        self._cycle_layout: tuple[tuple[int, ...], tuple[int, ...], struct.Struct] | None = None
+        self._cycle_frames: np.ndarray | None = None  # the RPDOs that go with the next SYNC
 
     def close(self) -> None:
         self._unsubscribe()
@@ -156,6 +169,10 @@ class DriveBus:
         for cob_id, callback in self._subscribed:
             self.network.unsubscribe(cob_id, callback)
         self._subscribed.clear()
+        untap = getattr(self.network.bus, "untap", None)
+        if self._tap is not None and untap is not None:
+            untap(self._tap)
+        self._tap = None
 
     def _subscribe(self, cob_id: int, callback: Callable[[int, bytearray, float], None]) -> None:
         self.network.subscribe(cob_id, callback)
@@ -174,11 +191,26 @@ class DriveBus:
             self.watch.reset(n, DEFAULT_HEARTBEAT_MS * 1_000_000)
             self._seen = np.zeros((n, 2), dtype=bool)
             self.expected = np.ones(n, dtype=bool)
-            self._rpdo_ids = [COB_RPDO1 + node_id for node_id in model.node_ids]
+            self._rpdo_ids = np.array([COB_RPDO1 + i for i in model.node_ids], dtype=np.uint32)
+            slot = np.full(0x800, -1, dtype=np.int64)
+            for j, node_id in enumerate(model.node_ids):
+                slot[COB_TPDO1 + node_id], slot[COB_TPDO2 + node_id] = 2 * j, 2 * j + 1
+            self._tpdo_slot = slot
+            ids = tuple(c + i for i in model.node_ids for c in (COB_TPDO1, COB_TPDO2))
+            self._cycle_layout = (
+                ids,
+                (8, 4) * n,
+                struct.Struct("<" + "IBBii IBBhH4x " * n),
+            )
+        tpdo_ids = np.flatnonzero(self._tpdo_slot >= 0).tolist()
+        tap = getattr(self.network.bus, "tap", None)
+        if tap is not None:  # a cycle's TPDOs in one call, not through canopen frame by frame
+            self._tap = tap(tpdo_ids, self._on_tpdo_batch)
+        else:
+            for cob_id in tpdo_ids:
+                self._subscribe(cob_id, self._on_tpdo_frame)
         for j, node_id in enumerate(model.node_ids):
             self._node(node_id)
-            self._subscribe(COB_TPDO1 + node_id, self._tpdo_handler(j, 0))
-            self._subscribe(COB_TPDO2 + node_id, self._tpdo_handler(j, 1))
             self._subscribe(COB_EMCY + node_id, self._emcy_handler(j))
             self._subscribe(COB_HEARTBEAT + node_id, self._heartbeat_handler(j))
 
@@ -325,44 +357,121 @@ class DriveBus:
 
     # -- the cycle ----------------------------------------------------------------------------
     def send_sync(self) -> None:
-        self.network.send_message(COB_SYNC, b"")
+        """The SYNC, after the RPDOs of :meth:`send_targets`, in one send."""
+        frames, self._cycle_frames = self._cycle_frames, None
+        frames = _SYNC_FRAME if frames is None else np.concatenate((frames, _SYNC_FRAME))
+        bus = self.network.bus
+        assert bus is not None  # connected in __init__
+        with self.network.send_lock:
+            send_frames(bus, frames)
         self.watch.on_sync()
 
     def send_targets(self, targets_rad: np.ndarray, enabled: np.ndarray | None = None) -> None:
-        """RPDO1 (0x607A) per enabled joint: the drives latch them at the next SYNC."""
-        send = self.network.send_message
-        for j, cob_id in enumerate(self._rpdo_ids):
-            if enabled is None or enabled[j]:
-                send(cob_id, _TARGET.pack(round(targets_rad[j] * POSITION_UNITS_PER_RAD)))
+        """RPDO1 (0x607A) per enabled joint, packed now and sent with the next
+        :meth:`send_sync`: the drives latch them at that SYNC. ValueError for a target that
+        is not finite or does not fit 0x607A's INTEGER32."""
+        units = np.round(np.asarray(targets_rad, dtype=float) * POSITION_UNITS_PER_RAD)
+        ids = self._rpdo_ids
+        if enabled is not None:
+            units, ids = units[enabled], ids[enabled]
+        if not (np.isfinite(units).all() and (np.abs(units) <= _INT32_MAX).all()):
+            raise ValueError(f"targets {targets_rad!r} rad do not fit 0x607A (INTEGER32 µrad)")
+        payload = units.astype("<i4").view(np.uint8).reshape(-1, 4)
+        self._cycle_frames = records(ids, payload, 4)
 
-    def _tpdo_handler(self, j: int, which: int) -> Callable[[int, bytearray, float], None]:
-        def on_tpdo(can_id: int, data: bytearray, timestamp: float) -> None:
-            fb = self.feedback
-            if j >= len(fb.position):
-                return
-            if which == 0 and len(data) == 8:
-                p, v = _POS_VEL.unpack(data)
-                fb.position[j] = p / POSITION_UNITS_PER_RAD
-                fb.velocity[j] = v / VELOCITY_UNITS_PER_RAD_S
-            elif which == 1 and len(data) == 4:
-                t, sw = _TORQUE_STATUS.unpack(data)
-                fb.effort[j] = t * self._rated_nm[j] / 1000.0
-                fb.statusword[j] = sw
+    def _on_tpdo_frame(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """One TPDO from canopen (an interface without taps: socketcan, virtual)."""
+        fb = self.feedback
+        slot = int(self._tpdo_slot[can_id & 0x7FF])
+        j, which = slot >> 1, slot & 1
+        if slot < 0 or j >= len(fb.position) or len(data) != _TPDO_DLC[which]:
+            return
+        if which == 0:
+            p, v = _POS_VEL.unpack(data)
+            fb.position[j] = p / POSITION_UNITS_PER_RAD
+            fb.velocity[j] = v / VELOCITY_UNITS_PER_RAD_S
+        else:
+            t, sw = _TORQUE_STATUS.unpack(data)
+            fb.effort[j] = t * self._rated_nm[j] / 1000.0
+            fb.statusword[j] = sw
+            self._check_statusword(j, sw)
+        self.watch.on_tpdo(j, timestamp, which == 0)
+        self._seen[j, which] = True
+        self._complete(j, timestamp)
+
+    def _complete(self, joint: int | np.ndarray, timestamp: float) -> None:
+        """Once every expected node's TPDO1 and TPDO2 of the cycle are in: the joint state."""
+        fb, seen, expected = self.feedback, self._seen, self.expected
+        if np.any(expected[joint]) and seen[expected].all():
+            seen[:] = False
+            fb.stamp_ns = int(timestamp * 1e9)
+            fb.cycles += 1
+            if self.on_feedback is not None:
+                self.on_feedback(fb)
+
+    def _on_whole_cycle(self, batch: FrameBatch) -> bool:
+        """The common case, every node's TPDO1 and TPDO2 in node order (one sample of the
+        simulator, a full cycle): one ``struct.unpack``; False if ``batch`` is not that."""
+        layout, fb = self._cycle_layout, self.feedback
+        frames = batch.frames
+        if layout is None or len(frames) != len(layout[0]) or len(fb.position) * 2 != len(frames):
+            return False
+        ids, dlcs, unpack = layout
+        values = unpack.unpack(frames.tobytes())
+        if values[0::5] != ids or values[2::5] != dlcs or any(values[1::5]):
+            return False
+        first, second = values[3::5], values[4::5]
+        fb.position[:] = first[0::2]
+        fb.position /= POSITION_UNITS_PER_RAD
+        fb.velocity[:] = second[0::2]
+        fb.velocity /= VELOCITY_UNITS_PER_RAD_S
+        fb.effort[:] = first[1::2]
+        fb.effort *= self._rated_nm / 1000.0
+        fb.statusword[:] = second[1::2]
+        if (fb.statusword & Statusword.FAULT).any():
+            for j in np.flatnonzero(fb.statusword & Statusword.FAULT).tolist():
+                self._check_statusword(j, int(fb.statusword[j]))
+        # a TPDO2 would only repeat its TPDO1's receive time to the watch
+        for j in range(len(fb.position)):
+            self.watch.on_tpdo(j, batch.timestamp, True)
+        self._seen[:] = True
+        self._complete(np.arange(len(fb.position)), batch.timestamp)
+        return True
+
+    def _on_tpdo_batch(self, batch: FrameBatch) -> None:
+        """TPDO1s and TPDO2s of any nodes, unpacked in one pass."""
+        if self._on_whole_cycle(batch):
+            return
+        fb, slot_of = self.feedback, self._tpdo_slot
+        frames = batch.frames
+        slot = slot_of[frames["id"] & 0x7FF]
+        joint, which = slot >> 1, slot & 1
+        ok = (slot >= 0) & (joint < len(fb.position)) & (frames["dlc"] == _TPDO_DLC[which])
+        if not ok.any():
+            return
+        data, joint, which = frames["data"][ok], joint[ok], which[ok]
+        first = which == 0
+        if first.any():
+            pos_vel = data[first].view("<i4")  # (m, 2): 0x6064, 0x606C
+            fb.position[joint[first]] = pos_vel[:, 0] / POSITION_UNITS_PER_RAD
+            fb.velocity[joint[first]] = pos_vel[:, 1] / VELOCITY_UNITS_PER_RAD_S
+        if not first.all():
+            j2 = joint[~first]
+            torque_status = np.ascontiguousarray(data[~first][:, :4])
+            torque = torque_status.view("<i2")[:, 0]
+            statusword = torque_status.view("<u2")[:, 1]
+            fb.effort[j2] = torque * self._rated_nm[j2] / 1000.0
+            fb.statusword[j2] = statusword
+            for j, sw in zip(
+                j2[(statusword & Statusword.FAULT) != 0].tolist(),
+                statusword[(statusword & Statusword.FAULT) != 0].tolist(),
+                strict=True,
+            ):
                 self._check_statusword(j, sw)
-            else:
-                return
-            self.watch.on_tpdo(j, timestamp, which == 0)
-            seen = self._seen
-            seen[j, which] = True
-            expected = self.expected
-            if expected[j] and seen[expected].all():
-                seen[:] = False
-                fb.stamp_ns = int(timestamp * 1e9)
-                fb.cycles += 1
-                if self.on_feedback is not None:
-                    self.on_feedback(fb)
-
-        return on_tpdo
+        for j, answers in zip(joint.tolist(), first.tolist(), strict=True):
+            self.watch.on_tpdo(j, batch.timestamp, answers)
+        self._seen[joint, which] = True
+        self._complete(joint, batch.timestamp)
 
     # -- watchdogs ----------------------------------------------------------------------------
     def _fault(self, joint: int, reason: str, lost: bool) -> None:

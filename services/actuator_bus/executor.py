@@ -4,6 +4,12 @@ States (``bus/status``): ``idle`` (drives enabled, holding), ``executing`` (stre
 trajectory), ``stopping`` (a ruckig stop after ``bus/stop`` or a new model), ``fault`` (a
 module failed: the others are stopped with ruckig and held; a new model clears it).
 
+Every command gets a sequence number on arrival (:meth:`ActuatorBus.next_seq`, taken in the
+Zenoh receive callback, before any decoding). ``bus/stop`` is latched: it cancels the running
+motion and every trajectory whose number is lower (sent before it, still being decoded or
+checked); only a trajectory with a higher number starts again. What a new model does to a
+motion is decided in :meth:`ActuatorBus.on_model` and the bring-up worker (:mod:`.bringup`).
+
 Threads: the timing loop (:class:`CycleLoop`) samples the current motion, streams RPDOs and the
 SYNC, and applies the faults the watchdogs queued; a worker brings the drives of each new model
 up over SDO; Zenoh callbacks only check and hand over. One lock guards the shared state.
@@ -11,9 +17,11 @@ up over SDO; Zenoh callbacks only check and hand over. One lock guards the share
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import queue
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -24,16 +32,21 @@ from typing import Any
 import can
 import numpy as np
 
+from common.canbus.cia402 import Controlword
+from common.canbus.objects import COB_RPDO2
 from common.fabric.messages import Status, Trajectory
+from services.actuator_bus import bringup
 from services.actuator_bus.bringup import bring_up_worker
 from services.actuator_bus.check import (
     DEFAULT_START_TOLERANCE_RAD,
+    TrajectoryArrays,
     TrajectoryRefused,
     check_trajectory,
+    points_of,
 )
 from services.actuator_bus.drives import DriveBus, DriveFault, Feedback
-from services.actuator_bus.limits import BusModel, ChainMismatch, DetectedDrive, verified_model
-from services.actuator_bus.motion import Hold, Motion, PathMotion, StopMotion
+from services.actuator_bus.limits import BusModel, DetectedDrive
+from services.actuator_bus.motion import Hold, Motion, PathMotion, safe_stop
 from services.actuator_bus.restart import RestartMarker
 from services.actuator_bus.streamer import CycleLoop
 
@@ -78,6 +91,7 @@ class ActuatorBus:
         self._publish_status = publish_status
         self._publish_joint_state = publish_joint_state
         self._lock = threading.RLock()
+        self._publish_lock = threading.Lock()
         self.drives = DriveBus(bus, on_feedback=self._on_feedback)
         self.model: BusModel | None = None
         self.state, self.reason = "idle", "no model yet"
@@ -98,7 +112,15 @@ class ActuatorBus:
         self._refusal: dict[str, Any] | None = None  # put once with the next status
         self._force = False  # publish the next status even if it repeats the last one
         self._marker = RestartMarker(self.options.state_file)
+        #: wakes the bring-up worker; what it brings up is ``_wanted`` (None: nothing)
         self._models: queue.Queue[BusModel | None] = queue.Queue()
+        self._wanted: BusModel | None = None
+        self._model_gen = 0  # +1 for every model message: a newer one cancels a bring-up
+        #: the current model again, with narrower limits, taken once no motion runs
+        self._deferred: BusModel | None = None
+        self._seq = itertools.count(1)
+        self._stop_seq = 0  # the latch: trajectories numbered below it are cancelled
+        self._alarms: list[str] = []  # from other threads (another master): fault at the cycle
         self._worker = threading.Thread(
             target=bring_up_worker, args=(self,), daemon=True, name="bus-bringup"
         )
@@ -131,56 +153,98 @@ class ActuatorBus:
         self.state, self.reason = state, reason
 
     def _publish(self) -> None:
-        with self._lock:
-            extra = {"refusal": self._refusal} if self._refusal is not None else {}
-            model_id = self.model.model_id if self.model else ""
-            status = Status(self.state, self.reason, model_id, extra=extra)
-            if status == self._published and not self._force:
-                return
-            self._published, self._refusal, self._force = status, None, False
-            if self.state != "executing":
-                self._marker.clear()
-        log.info("status %s: %s", status.state, status.reason)
-        self._publish_status(status)
+        # Never called with the state lock held. The publish lock keeps the statuses on the
+        # wire in the order of the states: a status built by one thread is put before another
+        # thread builds the next (else a stop's "stopping" could overtake "executing").
+        with self._publish_lock:
+            with self._lock:
+                extra = {"refusal": self._refusal} if self._refusal is not None else {}
+                model_id = self.model.model_id if self.model else ""
+                status = Status(self.state, self.reason, model_id, extra=extra)
+                if status == self._published and not self._force:
+                    return
+                self._published, self._refusal, self._force = status, None, False
+                if self.state != "executing":
+                    self._marker.clear()
+            log.info("status %s: %s", status.state, status.reason)
+            self._publish_status(status)
 
     # -- inputs (Zenoh callbacks) -------------------------------------------------------------
+    def next_seq(self) -> int:
+        """The number of a command that just arrived (thread-safe: ``count`` is atomic)."""
+        return next(self._seq)
+
+    @property
+    def stop_seq(self) -> int:
+        """The latch: the number of the last ``bus/stop``; trajectories below it are cancelled."""
+        return self._stop_seq
+
+    @property
+    def model_change_pending(self) -> bool:
+        return self._wanted is not None
+
     def on_model(self, model: BusModel) -> None:
-        """A model arrived: bring its drives up (after stopping), unless it is the current one;
-        then only its claimed limits may narrow the hardware's."""
-        with self._lock:
-            if self._refresh_if_current(model):
-                return
-        self._models.put(model)
+        """A model arrived: what it does to a motion is decided in one place,
+        :func:`~.bringup.on_model` (docs/actuator-bus.md §Bring-up)."""
+        bringup.on_model(self, model)
 
     def _refresh_if_current(self, model: BusModel) -> bool:
-        """With the lock held: if ``model`` is the one already up, take only its claimed
-        limits (they may narrow the hardware's, never widen them) and say so. Discovery's
-        sequence and modelgen's info name the same model one after the other; the second
-        must not bring the drives up again, nor stop a trajectory on them."""
-        current = self.model
-        if current is None or not self._ready or self.state == "fault":
-            return False
-        if model.model_id != current.model_id:
-            return False
-        try:
-            self.model = verified_model(model, self._detected, None)
-        except ChainMismatch as exc:
-            log.warning("ignored model %s: %s", model.model_id, exc)
-        return True
+        return bringup.refresh_if_current(self, model)
 
-    def execute(self, trajectory: Trajectory) -> None:
+    def _take_deferred(self) -> None:
+        bringup.take_deferred(self)
+
+    def refuse(self, exc: TrajectoryRefused) -> None:
+        """Answer a trajectory with a refusal on ``bus/status`` (the state is unchanged)."""
+        with self._lock:
+            self.reason = str(exc) if str(exc).startswith("refused") else f"refused: {exc}"
+            self._refusal = exc.detail or None
+            self._force = True  # every refusal is an answer, even one like the last
+        self._publish()
+
+    def note(self, reason: str) -> None:
+        """Say ``reason`` on ``bus/status`` (state unchanged): e.g. a refused model/info."""
+        with self._lock:
+            self.reason = reason
+            self._force = True
+        self._publish()
+
+    def alarm(self, reason: str) -> None:
+        """From any thread: a fault of the whole bus (another master), applied at the next
+        cycle: a smooth stop, then ``fault`` until ``bus/stop``."""
+        with self._lock:
+            self._alarms.append(reason)
+
+    def _admissible(self, seq: int) -> None:
+        """With the lock held: refuse unless a trajectory numbered ``seq`` may start now."""
+        if seq < self._stop_seq:
+            raise TrajectoryRefused(
+                "refused: cancelled by a bus/stop that came after it; send it again"
+            )
+        if self.model is None or not self._ready:
+            raise TrajectoryRefused("refused: no model is ready on the bus yet")
+        if self.state == "fault":
+            raise TrajectoryRefused(f"refused: in fault ({self.reason})")
+        if self._wanted is not None:
+            raise TrajectoryRefused(
+                f"refused: model {self._wanted.model_id} ({self._wanted.sequence}) is coming "
+                f"up; re-plan once it is ready"
+            )
+        if self.state != "idle" or not isinstance(self._motion, Hold):
+            raise TrajectoryRefused(f"refused: busy ({self.state}); stop first")
+
+    def execute(self, trajectory: Trajectory | TrajectoryArrays, seq: int | None = None) -> float:
         """Check ``trajectory`` and start it, or raise TrajectoryRefused (also put on
-        ``bus/status``). The check runs in the caller's thread without the lock, so that the
-        timing loop never waits for it."""
+        ``bus/status``); returns the duration of the motion (s). ``seq``: its number on arrival
+        (None: it arrives now). The check runs in the caller's thread without the lock, so that
+        the timing loop never waits for it. The path starts from the bus's own held setpoint."""
+        seq = self.next_seq() if seq is None else seq
         try:
             with self._lock:
-                model = self.model
-                if model is None or not self._ready:
-                    raise TrajectoryRefused("refused: no model is ready on the bus yet")
-                if self.state == "fault":
-                    raise TrajectoryRefused(f"refused: in fault ({self.reason})")
-                if self.state != "idle":
-                    raise TrajectoryRefused(f"refused: busy ({self.state}); stop first")
+                self._admissible(seq)
+                self._take_deferred()
+                model, hold = self.model, self._motion
+                assert model is not None and isinstance(hold, Hold)
                 measured = self.drives.feedback.position.copy()
             path = check_trajectory(
                 model,
@@ -188,43 +252,63 @@ class ActuatorBus:
                 measured,
                 self.options.period_s,
                 self.options.start_tolerance_rad,
+                q_held=hold.q,
             )
             with self._lock:
-                if self.model is not model or not self._ready or self.state != "idle":
+                self._admissible(seq)
+                if self.model is not model or self._motion is not hold:
                     raise TrajectoryRefused(
                         f"refused: the bus changed while the trajectory was checked "
                         f"({self.state}: {self.reason})"
                     )
                 motion = PathMotion(path)
-                what = f"trajectory of {len(trajectory.points)} points, {motion.duration_s:.2f} s"
+                what = f"trajectory of {points_of(trajectory)} points, {motion.duration_s:.2f} s"
                 self._marker.mark(f"{what}, model {model.model_id}")
                 self._start(motion)
                 self._set("executing", what)
                 self._force = True
         except TrajectoryRefused as exc:
-            with self._lock:
-                reason = str(exc) if str(exc).startswith("refused") else f"refused: {exc}"
-                self.reason = reason
-                self._refusal = exc.detail or None
-                self._force = True  # every refusal is an answer, even one like the last
-            self._publish()
+            self.refuse(exc)
             raise
         self._publish()
+        return motion.duration_s
 
-    def stop(self, reason: str = "") -> None:
-        """Bring the arm to rest; in fault, also bring the drives up again: a fault that no
-        longer holds clears (a lost module that is really gone fails that, and says so)."""
+    def stop(self, reason: str = "", seq: int | None = None) -> float:
+        """Bring the arm to rest and latch (see the module docstring); in fault, also bring the
+        drives up again: a fault that no longer holds clears (a lost module that is really gone
+        fails that, and says so). Returns the time until the setpoints are at rest (s)."""
+        seq = self.next_seq() if seq is None else seq
         with self._lock:
+            self._stop_seq = max(self._stop_seq, seq)
             why = f"stop requested{': ' + reason if reason else ''}"
             if self.state == "executing":
                 self._stop_motion("stopping", why)
+            elif self.state in ("idle", "stopping") and self._ready:
+                # at rest or on its way: said, and latched (see the module docstring)
+                self.reason = f"{why}; latched" if self.state == "idle" else self.reason
             elif self.state == "fault" and self.model is not None:
                 if not self._motion_at_rest():
                     # a fault's stop is under way: the bring-up below waits for it
                     self._set("fault", f"{self.reason}; {why}: clearing once at rest")
+                # the operator's word: bring up what the bus drives (discovery names a newer
+                # chain again when it changes), not a pending model that failed
+                self._wanted = self.model
+                self._model_gen += 1
                 self._models.put(self.model)
             self._force = True
+            rest_s = self.time_to_rest_s()
         self._publish()
+        return rest_s
+
+    def time_to_rest_s(self) -> float:
+        """Until the current motion's setpoints are at rest (0 when holding), plus the two
+        periods the drives follow behind the setpoints."""
+        with self._lock:
+            motion = self._motion
+            if motion is None or isinstance(motion, Hold):
+                return 0.0
+            elapsed = (self._k - self._motion_k0) * self.options.period_s
+            return max(0.0, motion.duration_s - elapsed) + 2 * self.options.period_s
 
     # -- motions ------------------------------------------------------------------------------
     def _start(self, motion: Motion) -> None:
@@ -241,11 +325,27 @@ class ActuatorBus:
         )
 
     def _stop_motion(self, state: str, reason: str) -> None:
+        """With the lock held: a stop from the current setpoint, under the hardware's limits
+        (:func:`~.motion.safe_stop`); when no stop can be planned, CiA 402 quick stop."""
         assert self.model is not None
-        if self._setpoint is not None:
-            q, v, a = self._setpoint
-            self._start(StopMotion(q, v, a, self.model.limits))
+        if self._setpoint is not None:  # from a hold too: it ends at once, "at rest"
+            stop = safe_stop(*self._setpoint, self.model.hardware or self.model.limits)
+            if stop is None:
+                self._quick_stop()
+                state, reason = "fault", f"{reason}; no stop could be planned: quick stop"
+            else:
+                self._start(stop)
         self._set(state, reason)
+
+    def _quick_stop(self) -> None:
+        """With the lock held: controlword Quick stop (RPDO2) to every enabled drive, and no
+        more targets: each drive brings itself to rest and holds (CiA 402 state 11)."""
+        assert self.model is not None
+        word = struct.pack("<H", int(Controlword.QUICK_STOP))
+        for j, node_id in enumerate(self.model.node_ids):
+            if j < len(self._enabled) and self._enabled[j]:
+                self.drives.network.send_message(COB_RPDO2 + node_id, word)
+        self._motion = self._pending = None
 
     # -- the cycle (timing thread) ------------------------------------------------------------
     def _on_cycle(self, deadline_k: int) -> None:
@@ -286,13 +386,12 @@ class ActuatorBus:
         sp = self._setpoint
         moving = sp is not None and not isinstance(self._motion, Hold)
         if self._failed_cycles == 1 and moving and sp is not None and self.model is not None:
-            try:
-                if not all(np.isfinite(x).all() for x in sp):
-                    raise ValueError(f"the last setpoint is not finite: {sp}")
-                self._start(StopMotion(*sp, self.model.limits))
-                return
-            except Exception:
-                log.exception("no stop from the last setpoint; holding")
+            if all(np.isfinite(x).all() for x in sp):
+                stop = safe_stop(*sp, self.model.hardware or self.model.limits)
+                if stop is not None:
+                    self._start(stop)
+                    return
+            log.error("no stop from the last setpoint %s; holding", sp)
         q = None if sp is None else sp[0]
         if q is None or not np.isfinite(q).all():
             q = self.drives.feedback.position.copy()
@@ -314,8 +413,8 @@ class ActuatorBus:
             # Motion time counts the cycles that ran, not the deadlines: after a missed cycle the
             # motion is one period late rather than one period jumped (the drives interpolate
             # over one period, so a jump would be a velocity spike).
-            self._k += 1
-            k = self._k
+            # Faults first: a stop they start begins at the setpoint last sent, and its first
+            # sample goes out in this cycle (after the count, it would repeat that setpoint).
             if self._ready:
                 self.drives.check_watchdogs(
                     time.monotonic_ns(), self._tpdo_timeout_ns, self.loop.period_ns
@@ -323,6 +422,10 @@ class ActuatorBus:
                 faults = self.drives.take_faults()
                 if faults:
                     self._on_faults(faults)
+            if self._alarms:
+                self._on_alarms()
+            self._k += 1
+            k = self._k
             motion = self._motion
             if motion is not None:
                 # Sent at the next deadline, latched at that SYNC, reached linearly one period
@@ -350,6 +453,21 @@ class ActuatorBus:
             self._set("idle", f"stopped ({self.reason})")
         elif self.state == "fault":
             self._set("fault", f"{'; '.join(self._fault_reasons)}; the other joints are at rest")
+        self._take_deferred()
+
+    def _on_alarms(self) -> None:
+        """With the lock held: faults of the whole bus (another master): stop, say why."""
+        alarms, self._alarms = self._alarms, []
+        new = [r for r in dict.fromkeys(alarms) if r not in self._fault_reasons]
+        if not new:
+            return
+        self._fault_reasons.extend(new)
+        for reason in new:
+            log.error("fault: %s", reason)
+        if self.model is None:
+            self._set("fault", "; ".join(self._fault_reasons))
+            return
+        self._stop_motion("fault", f"{'; '.join(self._fault_reasons)}; stopping")
 
     def _on_faults(self, faults: list[DriveFault]) -> None:
         for fault in sorted(faults, key=lambda f: f.joint):

@@ -9,7 +9,10 @@ reads every node's identity (0x1018) and module descriptor (0x2000) over its own
 - derives each joint's limits from the drive's identity: product code -> the catalogue's
   actuator -> position (±``position_limit_deg``), velocity (rated speed), acceleration and
   jerk (the rules of :mod:`common.model.limits`) and torque (peak). ``model/info`` may narrow
-  them, never widen them.
+  them, never widen them, and never below :data:`LIMIT_FLOOR` of the hardware's: a value that
+  is zero, negative, not finite or under that floor refuses the whole message
+  (:class:`LimitsRefused`). ``BusModel.hardware`` keeps the unnarrowed limits: the stop uses
+  them, never a number from the wire.
 """
 
 from __future__ import annotations
@@ -29,11 +32,13 @@ from common.model.sequence import Sequence as UnitSequence
 from common.model.sequence import Unit, format_sequence, format_unit, parse_sequence
 
 __all__ = [
+    "LIMIT_FLOOR",
     "TWIST_TOLERANCE_DEG",
     "BusModel",
     "ChainMismatch",
     "DetectedDrive",
     "JointLimits",
+    "LimitsRefused",
     "bus_model",
     "hardware_limits",
     "verified_model",
@@ -43,8 +48,19 @@ __all__ = [
 TWIST_TOLERANCE_DEG = 0.01
 
 
+#: a limit from the wire may narrow the hardware's down to this fraction of it, no further:
+#: below it a "limit" is a typo or an attack (a stop under 1e-3 rad/s² lasts minutes), and the
+#: whole message is refused. For positions: the span upper - lower, of the hardware's span.
+LIMIT_FLOOR = 0.01
+
+
 class ChainMismatch(MoirsError):
     """The model's sequence is not the chain on the bus; the message names the node."""
+
+
+class LimitsRefused(MoirsError):
+    """A ``model/info`` limit the bus will not take (zero, negative, not finite, under the
+    floor, not a number); the whole message is refused and the limits stay what they were."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,6 +104,9 @@ class BusModel:
     kinds: tuple[str, ...]
     limits: tuple[JointLimits, ...]
     verified: bool = False
+    #: the catalogue's limits of each joint's kind (of the drive's identity once verified),
+    #: never narrowed by the wire: what the stop plans with
+    hardware: tuple[JointLimits, ...] = ()
 
     @property
     def dof(self) -> int:
@@ -112,25 +131,63 @@ def hardware_limits(actuator: Actuator) -> JointLimits:
     )
 
 
-def _claimed(given: Mapping[str, Any], hw: JointLimits) -> JointLimits:
-    """``hw`` narrowed by a model/info limits entry (a wider or malformed value is ignored)."""
+_MAGNITUDES = (
+    ("velocity", "velocity_rad_s", "rad/s"),
+    ("acceleration", "acceleration_rad_s2", "rad/s²"),
+    ("jerk", "jerk_rad_s3", "rad/s³"),
+    ("effort", "effort_nm", "N·m"),
+)
 
-    def value(key: str, default: float) -> float:
+
+def _claimed(given: Mapping[str, Any], hw: JointLimits, joint: str = "") -> JointLimits:
+    """``hw`` narrowed by a model/info limits entry; a wider value leaves the hardware's. Raises
+    :class:`LimitsRefused` for a value that is no finite number, zero, negative, or under
+    :data:`LIMIT_FLOOR` of the hardware's."""
+    where = f"{joint} " if joint else ""
+
+    def value(key: str) -> float | None:
         raw = given.get(key)
-        if isinstance(raw, int | float) and not isinstance(raw, bool) and math.isfinite(raw):
-            return float(raw)
-        return default
+        if raw is None:
+            return None
+        if not isinstance(raw, int | float) or isinstance(raw, bool) or not math.isfinite(raw):
+            raise LimitsRefused(f"{where}{key} limit {raw!r} is not a finite number")
+        return float(raw)
 
-    return JointLimits(
-        lower_rad=max(hw.lower_rad, value("lower", hw.lower_rad)),
-        upper_rad=min(hw.upper_rad, value("upper", hw.upper_rad)),
-        velocity_rad_s=min(hw.velocity_rad_s, abs(value("velocity", hw.velocity_rad_s))),
-        effort_nm=min(hw.effort_nm, abs(value("effort", hw.effort_nm))),
-        acceleration_rad_s2=min(
-            hw.acceleration_rad_s2, abs(value("acceleration", hw.acceleration_rad_s2))
-        ),
-        jerk_rad_s3=min(hw.jerk_rad_s3, abs(value("jerk", hw.jerk_rad_s3))),
-    )
+    out: dict[str, float] = {}
+    for key, field, unit in _MAGNITUDES:
+        hw_value = getattr(hw, field)
+        claim = value(key)
+        if claim is None or claim >= hw_value:
+            out[field] = hw_value
+            continue
+        floor = LIMIT_FLOOR * hw_value
+        if not claim >= floor:
+            raise LimitsRefused(
+                f"{where}{key} limit {claim:g} {unit} is under the floor {floor:.4g} {unit} "
+                f"({LIMIT_FLOOR:.0%} of the hardware's {hw_value:.4g} {unit})"
+            )
+        out[field] = claim
+    lower, upper = value("lower"), value("upper")
+    lo = hw.lower_rad if lower is None else max(hw.lower_rad, lower)
+    hi = hw.upper_rad if upper is None else min(hw.upper_rad, upper)
+    span_floor = LIMIT_FLOOR * (hw.upper_rad - hw.lower_rad)
+    if not hi - lo >= span_floor:
+        raise LimitsRefused(
+            f"{where}position limits [{lo:g}, {hi:g}] rad span {hi - lo:g} rad, under the floor "
+            f"{span_floor:.4g} rad ({LIMIT_FLOOR:.0%} of the hardware's span)"
+        )
+    return JointLimits(lower_rad=lo, upper_rad=hi, **out)
+
+
+def _as_claim(lim: JointLimits) -> dict[str, float]:
+    return {
+        "lower": lim.lower_rad,
+        "upper": lim.upper_rad,
+        "velocity": lim.velocity_rad_s,
+        "effort": lim.effort_nm,
+        "acceleration": lim.acceleration_rad_s2,
+        "jerk": lim.jerk_rad_s3,
+    }
 
 
 def bus_model(
@@ -139,7 +196,8 @@ def bus_model(
     info: ModelInfo | None = None,
     catalogue: Catalogue | None = None,
 ) -> BusModel:
-    """The model a message claims: the catalogue's limits of its kinds, narrowed by ``info``."""
+    """The model a message claims: the catalogue's limits of its kinds, narrowed by ``info``;
+    raises :class:`LimitsRefused` for a limit the bus will not take."""
     seq = parse_sequence(sequence) if isinstance(sequence, str) else sequence
     cat = catalogue or default_catalogue()
     n = len(seq.units)
@@ -148,13 +206,19 @@ def bus_model(
     )
     if len(names) != n:
         raise MoirsError(f"model {model_id}: {len(names)} joint names for {n} modules")
-    limits = []
+    limits, hardware = [], []
     for i, unit in enumerate(seq.units):
         if unit.kind not in cat.actuators:
             raise MoirsError(f"model {model_id}: unit {i + 1} has unknown kind {unit.kind!r}")
         hw = hardware_limits(cat.actuators[unit.kind])
         given = info.limits[i] if info is not None and info.limits and i < len(info.limits) else {}
-        limits.append(_claimed(dict(given) if isinstance(given, Mapping) else {}, hw))
+        if not isinstance(given, Mapping):
+            raise LimitsRefused(f"model {model_id}: limits of {names[i]} {given!r} are no object")
+        try:
+            limits.append(_claimed(given, hw, names[i]))
+        except LimitsRefused as exc:
+            raise LimitsRefused(f"model/info {model_id}: {exc}") from None
+        hardware.append(hw)
     return BusModel(
         model_id,
         format_sequence(seq),
@@ -162,6 +226,7 @@ def bus_model(
         tuple(range(1, n + 1)),
         tuple(u.kind for u in seq.units),
         tuple(limits),
+        hardware=tuple(hardware),
     )
 
 
@@ -199,7 +264,7 @@ def verified_model(
     cat = catalogue or default_catalogue()
     claimed = parse_sequence(model.sequence, cat).units
     where = f"model {model.model_id} ({model.sequence}) is not the chain on the bus"
-    limits = []
+    limits, hardware = [], []
     for j, (drive, unit) in enumerate(zip(drives, claimed, strict=True)):
         actuator = _actuator_of(drive, cat)
         if actuator.kind != drive.descriptor.kind:
@@ -216,21 +281,10 @@ def verified_model(
         hw = hardware_limits(actuator)
         lim = model.limits[j]
         # the claimed limits were built from the catalogue too; keep the narrower of both
-        limits.append(
-            _claimed(
-                {
-                    "lower": lim.lower_rad,
-                    "upper": lim.upper_rad,
-                    "velocity": lim.velocity_rad_s,
-                    "effort": lim.effort_nm,
-                    "acceleration": lim.acceleration_rad_s2,
-                    "jerk": lim.jerk_rad_s3,
-                },
-                hw,
-            )
-        )
+        limits.append(_claimed(_as_claim(lim), hw, model.joint_names[j]))
+        hardware.append(hw)
     if extra_node is not None:
         raise ChainMismatch(
             f"{where}: node {extra_node} answers too, the model has only {model.dof} modules"
         )
-    return dataclasses.replace(model, limits=tuple(limits), verified=True)
+    return dataclasses.replace(model, limits=tuple(limits), verified=True, hardware=tuple(hardware))

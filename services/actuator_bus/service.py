@@ -1,32 +1,39 @@
 """``moirs actuator-bus``: the Zenoh side of the actuator bus (docs/actuator-bus.md).
 
 Listens to ``model/info`` and ``discovery/sequence`` (each new model brings the drives up),
-``bus/trajectory`` (execute, or refuse with the reason on ``bus/status``) and ``bus/stop``.
+``bus/trajectory`` (execute, or refuse with the reason on ``bus/status``; as a query, an
+``Ack``) and ``bus/stop`` (:mod:`.intake`: the stop first, trajectories decoded off the GIL).
 Puts ``bus/joint_states`` every cycle from the TPDOs and ``bus/status`` on change (and answers
-queries on it with the latest).
+queries on it with the latest); reports on ``status/actuator_bus`` (``StatusReporter``), with
+the cycle timing in its details; watches for another master on the CAN bus (:mod:`.intruder`).
 """
 
 from __future__ import annotations
 
 import argparse
-import queue
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 import can
+import numpy as np
 import zenoh
 
 from common.canbus.args import add_can_arguments, open_can_bus
 from common.fabric import keys
 from common.fabric.cli_types import number
 from common.fabric.exceptions import MessageError, MoirsError
-from common.fabric.messages import JSON_ENCODING, ModelInfo, Sequence, Status, Stop, Trajectory
+from common.fabric.lifecycle import StatusReporter
+from common.fabric.messages import JSON_ENCODING, ModelInfo, Sequence, Status
 from common.fabric.service import ReplyError, Service, put, request
-from services.actuator_bus.check import DEFAULT_START_TOLERANCE_RAD, TrajectoryRefused
+from services.actuator_bus.check import DEFAULT_START_TOLERANCE_RAD
+from services.actuator_bus.decoder import DecoderProcess
 from services.actuator_bus.drives import interpolation_period
 from services.actuator_bus.executor import ActuatorBus, BusOptions
-from services.actuator_bus.limits import bus_model
+from services.actuator_bus.intake import CommandIntake
+from services.actuator_bus.intruder import IntruderWatch
+from services.actuator_bus.limits import BusModel, LimitsRefused, bus_model
 from services.actuator_bus.restart import default_state_file
 
 __all__ = ["EXIT_UNRECOVERABLE", "BusService", "add_arguments", "main"]
@@ -47,6 +54,7 @@ class BusService:
         *,
         can_bus: can.BusABC,
         options: BusOptions | None = None,
+        decode_in_process: bool = True,
     ) -> None:
         self.service = service
         robot = service.robot
@@ -69,28 +77,36 @@ class BusService:
         self._lock = threading.Lock()
         #: why the bus asked to exit, once it did
         self.fatal: str | None = None
-        # Trajectories are checked on their own thread, in order: neither the Zenoh callbacks
-        # (bus/stop must get through) nor the timing loop wait for a long check.
-        self._trajectories: queue.Queue[Trajectory | None] = queue.Queue()
-        self._checker = threading.Thread(target=self._check_loop, daemon=True, name="bus-check")
+        self.report = StatusReporter(service)
+        self._closed = threading.Event()
+        self._ready_at = (0, 0)  # cycles, missed when the drives last came up
         self.bus = ActuatorBus(
             can_bus, self._put_status, self._joint_states.put, options, on_fatal=self._on_fatal
         )
+        # Neither the Zenoh callbacks (bus/stop must get through) nor the timing loop wait for
+        # a trajectory to be decoded or checked (intake.py).
+        self.decoder = DecoderProcess() if decode_in_process else None
+        self.intake = CommandIntake(service, self.bus, self.decoder)
+        self.intruders = IntruderWatch(self.bus)
         service.subscribe(keys.model_info(robot), self._on_info, ModelInfo)
         service.subscribe(keys.discovery_sequence(robot), self._on_sequence, Sequence)
-        service.subscribe(keys.bus_trajectory(robot), self._on_trajectory, Trajectory)
-        service.subscribe(keys.bus_stop(robot), self._on_stop, Stop)
 
     def start(self) -> BusService:
+        if self.decoder is not None:
+            threading.Thread(target=self.decoder.start, daemon=True, name="bus-decoder").start()
         self.bus.start()
-        self._checker.start()
+        self.intake.start()
         threading.Thread(target=self._fetch_latest, daemon=True, name="bus-fetch").start()
+        threading.Thread(target=self._refresh_loop, daemon=True, name="bus-report").start()
         return self
 
     def close(self) -> None:
-        self._trajectories.put(None)
+        self._closed.set()
+        self.intruders.close()
+        self.intake.close()
         self.bus.close()
-        self._checker.join(timeout=2.0)
+        if self.decoder is not None:
+            self.decoder.close()
 
     def _on_fatal(self, reason: str) -> None:
         if self.fatal is None:
@@ -98,20 +114,64 @@ class BusService:
             self.service.log.critical("the actuator bus cannot recover: %s; exiting", reason)
             self.service.stop()
 
-    def _check_loop(self) -> None:
-        while (trajectory := self._trajectories.get()) is not None:
-            try:
-                self.bus.execute(trajectory)
-            except TrajectoryRefused as exc:
-                self.service.log.warning("%s", exc)
-            except Exception:  # a bug in the check: refuse, never die
-                self.service.log.exception("checking a trajectory failed")
-
     def _put_status(self, status: Status) -> None:
         # The bus decides what to put (every refusal is an answer, even one like the last);
         # LatestValues puts only changes, so a repeat goes out directly.
         if not self._status.publish({self._status_key: status}):
             put(self.service.session, self._status_key, status)
+        self._report(status)
+
+    def _report(self, status: Status) -> None:
+        """The bus's state as a service: waiting (no model), loading (a model coming up),
+        ready (drives enabled on the current model), fault."""
+        bus = getattr(self, "bus", None)
+        if bus is None:  # the bus's first word, from its constructor
+            self.report.report(
+                "fault" if status.state == "fault" else "waiting", None, status.reason
+            )
+            return
+        model_id = status.model_id or None
+        if bus.model_change_pending or status.reason.startswith("bringing up the drives"):
+            wanted = bus._wanted
+            state, model_id = "loading", wanted.model_id if wanted is not None else model_id
+        elif status.state == "fault":
+            state = "fault"
+        elif bus._ready and model_id is not None:
+            state = "ready"
+            if status.reason.startswith("ready"):
+                self._ready_at = (bus.loop.stats.cycles, bus.loop.stats.missed)
+        else:
+            state = "waiting"
+        reason = status.reason if state != "ready" else f"driving {status.model_id}"
+        self.report.report(state, model_id, reason, **self.timing())
+
+    def timing(self) -> dict[str, Any]:
+        """Cycle timing since the drives last came up: cycles, missed, lateness p50/p99."""
+        if getattr(self, "bus", None) is None:
+            return {}
+        stats = self.bus.loop.stats
+        cycles0, missed0 = self._ready_at
+        late = stats.lateness_us()
+        since = late[-min(len(late), max(stats.cycles - cycles0, 0)) :] if len(late) else late
+        out: dict[str, Any] = {
+            "cycle_hz": self.bus.options.cycle_hz,
+            "cycles": int(stats.cycles - cycles0),
+            "missed_cycles": int(stats.missed - missed0),
+        }
+        if len(since):
+            p50, p99 = np.percentile(since, [50, 99])
+            out.update(lateness_p50_us=round(float(p50), 1), lateness_p99_us=round(float(p99), 1))
+        return out
+
+    def _refresh_loop(self) -> None:
+        while not self._closed.wait(StatusReporter.REFRESH_PERIOD_S):
+            # A pending model change can end with no new bus status (the same model came
+            # back after a chain flap): say the state again from the last status too.
+            published = getattr(self.bus, "_published", None)
+            if published is not None:
+                self._report(published)
+            else:
+                self.report.refresh(**self.timing())
 
     def _fetch_latest(self) -> None:
         """A late start: ask discovery and modelgen for what they already published."""
@@ -128,13 +188,26 @@ class BusService:
                 self.service.log.warning("%s: %s", key, exc)
 
     # -- callbacks ----------------------------------------------------------------------------
+    def _model(self, model_id: str, sequence: str, info: ModelInfo | None) -> BusModel | None:
+        """The model a message claims, or None (said on bus/status) if its limits are refused."""
+        try:
+            return bus_model(model_id, sequence, info)
+        except LimitsRefused as exc:
+            self.service.log.warning("%s", exc)
+            self.bus.note(f"{exc}; the whole message is refused, the limits are unchanged")
+            return None
+
     def _on_sequence(self, message: Sequence, sample: zenoh.Sample | None) -> None:
         with self._lock:
             self._sequences[message.model_id] = message.sequence
             info = self._info if self._info and self._info.model_id == message.model_id else None
         if not message.sequence:
             return  # an empty chain: nothing to drive
-        self.bus.on_model(bus_model(message.model_id, message.sequence, info))
+        model = self._model(message.model_id, message.sequence, info)
+        if model is None and info is not None:  # the chain without modelgen's refused claim
+            model = self._model(message.model_id, message.sequence, None)
+        if model is not None:
+            self.bus.on_model(model)
 
     def _on_info(self, message: ModelInfo, sample: zenoh.Sample | None) -> None:
         with self._lock:
@@ -146,13 +219,13 @@ class BusService:
                 message.model_id,
             )
             return
-        self.bus.on_model(bus_model(message.model_id, sequence, message))
-
-    def _on_trajectory(self, message: Trajectory, sample: zenoh.Sample) -> None:
-        self._trajectories.put(message)
-
-    def _on_stop(self, message: Stop, sample: zenoh.Sample) -> None:
-        self.bus.stop(message.reason or "")
+        model = self._model(message.model_id, sequence, message)
+        if model is None:
+            with self._lock:  # a refused claim is no claim: discovery's sequence stands alone
+                if self._info is message:
+                    self._info = None
+            return
+        self.bus.on_model(model)
 
 
 _positive_hz = number("cycle rate", "Hz", minimum=0, exclusive_minimum=True)
@@ -220,7 +293,7 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
         or default_state_file(args.robot, repr((args.connect, args.listen, args.config))),
     )
     with zenoh.open(conf) as session, Service(session, args.robot, SERVICE_NAME) as svc:
-        can_bus = open_can_bus(args, session)
+        can_bus = open_can_bus(args, session, functions=("nmt", "emcy", "pdo", "sdo"))
         bus_service = BusService(svc, can_bus=can_bus, options=options).start()
         stats = bus_service.bus.loop.stats
         try:

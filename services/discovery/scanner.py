@@ -75,12 +75,27 @@ class ChainScanner:
     PING_TRIES = 3
     #: an SDO answer this recent counts as proof that a module still has its id
     CONFIRMED_NS = 20_000_000
+    #: after an activation of node id n, seconds during which n counts as taken even if the
+    #: module has not answered yet (a starved path); its id is not given to anyone else
+    ACTIVATION_PATIENCE_S = 1.0
+    #: the same after an id that no module confirmed and that we took back: only a lost
+    #: take-back frame can have activated it, and its heartbeat would come within a period
+    RELEASED_PATIENCE_S = 0.25
+    #: a module heard within this many heartbeat periods still has its id
+    HEARD_PERIODS = 3
+    #: each SDO retry of reading a module just addressed waits this much longer, up to the cap
+    SDO_BACKOFF = 2.0
+    MAX_SDO_TIMEOUT = 0.16
+    #: more rounds of those tries for a field of a module whose heartbeat is still heard
+    ALIVE_READ_ROUNDS = 3
 
     def __init__(self, network: canopen.Network, lss: LssMaster | None = None) -> None:
         self.network = network
         self.lss = lss or LssMaster(network)
         self.modules: list[DetectedModule] = []
         self.malformed = 0
+        #: why :meth:`lost_position` last found a module gone, in words
+        self.last_loss = ""
         self._od = build_object_dictionary()
         self._nodes: dict[int, canopen.RemoteNode] = {}
         self._heard: dict[int, int] = {}  # node id -> monotonic ns of its last heartbeat
@@ -90,6 +105,8 @@ class ChainScanner:
         self._newest_ts = 0.0
         self._newest_ns = 0
         self._since: dict[int, int] = {}  # node id -> monotonic ns it was detected or pinged
+        # node id -> monotonic ns until which our last activation counts as taken
+        self._activated: dict[int, int] = {}
         self._heard_lock = threading.Lock()
         self._addressed_scan = True  # until an SDO probe fails, expect already-addressed ids
         for node_id in range(1, 128):
@@ -119,6 +136,33 @@ class ChainScanner:
             last = self._heard.get(node_id)
         return last is not None and time.monotonic_ns() - last < within_ns
 
+    def may_exist(self, node_id: int) -> bool:
+        """Might a module have ``node_id`` already? Then no other module may be given it.
+
+        Yes if its heartbeat (or boot-up) came within :attr:`HEARD_PERIODS`, or we activated
+        the id less than :attr:`ACTIVATION_PATIENCE_S` ago: its module may just be slow to
+        answer. Asked after a probe's answer, this is exact on an ordered bus: a module that
+        took the id sent its boot-up before the module behind it could be reached at all.
+        """
+        if self.heard_recently(node_id, self._heard_window_ns):
+            return True
+        return time.monotonic_ns() < self._activated.get(node_id, 0)
+
+    @property
+    def _heard_window_ns(self) -> int:
+        return self.HEARD_PERIODS * DEFAULT_HEARTBEAT_MS * 1_000_000
+
+    def unknown_alive(self) -> list[int]:
+        """Node ids that may be held by a module not in :attr:`modules` (heard or activated
+        recently). While there is one, the module answering an LSS probe is behind it, not
+        after the last detected module: no id may be given."""
+        now = time.monotonic_ns()
+        known = {m.node_id for m in self.modules}
+        with self._heard_lock:
+            heard = {n for n, t in self._heard.items() if now - t < self._heard_window_ns}
+        pending = {n for n, until in self._activated.items() if now < until}
+        return sorted((heard | pending) - known)
+
     # -- SDO ------------------------------------------------------------------------------------
     def _remote(self, node_id: int) -> canopen.RemoteNode:
         node = self._nodes.get(node_id)
@@ -137,11 +181,17 @@ class ChainScanner:
         sub: int | None,
         tries: int,
         before_retry: Callable[[], None] | None = None,
+        backoff: bool = False,
     ) -> int | None:
         node = self._remote(node_id)
         for attempt in range(tries):
             if attempt and before_retry is not None:
                 before_retry()
+            node.sdo.RESPONSE_TIMEOUT = (
+                min(self.SDO_TIMEOUT * self.SDO_BACKOFF**attempt, self.MAX_SDO_TIMEOUT)
+                if backoff
+                else self.SDO_TIMEOUT
+            )
             try:
                 var = node.sdo[index] if sub is None else node.sdo[index][sub]
                 return int(var.raw)
@@ -162,9 +212,15 @@ class ChainScanner:
         node_id: int,
         tries: int,
         before_retry: Callable[[], None] | None = None,
+        *,
+        backoff: bool = False,
     ) -> DetectedModule | None:
-        """Identity and descriptor of ``node_id``; None if it does not answer ``tries`` times."""
-        vendor = self._read(node_id, IDENTITY, IDENTITY_VENDOR_ID, tries, before_retry)
+        """Identity and descriptor of ``node_id``; None if it does not answer ``tries`` times.
+
+        ``backoff``: the module is known to be there (we just gave it its id), so each retry
+        waits longer rather than concluding it is gone.
+        """
+        vendor = self._read(node_id, IDENTITY, IDENTITY_VENDOR_ID, tries, before_retry, backoff)
         if vendor is None:
             return None
         if vendor != VENDOR_ID:
@@ -184,7 +240,13 @@ class ChainScanner:
             ("link", DESCRIPTOR, DESCRIPTOR_LINK_TYPE),
             ("heartbeat", PRODUCER_HEARTBEAT_TIME, None),
         ):
-            value = self._read(node_id, index, sub, self.SDO_TRIES)
+            # It answered once: it is there, so a slow answer is waited for, not given up on,
+            # as long as its heartbeat says it is alive (a starved simulator, a busy master).
+            value = self._read(node_id, index, sub, self.SDO_TRIES, backoff=True)
+            for _ in range(self.ALIVE_READ_ROUNDS):
+                if value is not None or not self.heard_recently(node_id, self._heard_window_ns):
+                    break
+                value = self._read(node_id, index, sub, self.SDO_TRIES, backoff=True)
             if value is None:
                 log.warning("node %d stopped answering while its %s was read", node_id, name)
                 return None
@@ -217,26 +279,44 @@ class ChainScanner:
             return None
         module = None
         unconfigured: bool | None = None
-        hb_window = 3 * DEFAULT_HEARTBEAT_MS * 1_000_000
-        if self._addressed_scan or self.heard_recently(node_id, hb_window):
+        taken = self.may_exist(node_id)
+        if self._addressed_scan or taken:
             # An unconfigured module answering the probe makes an addressed one unlikely.
-            unconfigured = self.lss.probe_unconfigured(tries=1)
-            module = self.read_module(position, node_id, 2 if unconfigured else self.SDO_TRIES)
+            unconfigured = not taken and self.lss.probe_unconfigured(tries=1)
+            activated = time.monotonic_ns() < self._activated.get(node_id, 0)
+            module = self.read_module(
+                position,
+                node_id,
+                2 if unconfigured or (taken and not activated) else self.SDO_TRIES,
+                backoff=activated,
+            )
             if module is None:
                 self._addressed_scan = False
         if module is None:
             if not unconfigured and not self.lss.probe_unconfigured(tries=lss_tries):
                 return None
+            # Asked after the probe's answer: a boot-up of node_id sent before it has been
+            # heard by now. If the id is (or may be) taken, the module that answered is the
+            # one *behind* its holder; giving it the id would skip a module.
+            unknown = self.unknown_alive()
+            if unknown:
+                log.info(
+                    "node(s) %s alive but not read yet: not addressing the module behind them",
+                    ", ".join(map(str, unknown)),
+                )
+                return None
             if not self._last_still_addressed():
                 return None
             if not self.lss.assign_node_id(node_id, tries=self.SDO_TRIES):
+                self._taken(node_id, self.RELEASED_PATIENCE_S)
                 log.warning("an unconfigured module answered the probe but not node id %d", node_id)
                 return None
+            self._taken(node_id, self.ACTIVATION_PATIENCE_S)
             module = self.read_module(
-                position, node_id, self.SDO_TRIES, before_retry=self.lss.activate
+                position, node_id, self.SDO_TRIES, before_retry=self.lss.activate, backoff=True
             )
             if module is None:
-                log.warning("node %d took its id but does not answer SDO", node_id)
+                log.warning("node %d took its id but does not answer SDO (yet)", node_id)
                 return None
         self.modules.append(module)
         log.info(
@@ -247,6 +327,9 @@ class ChainScanner:
             module.identity.serial,
         )
         return module
+
+    def _taken(self, node_id: int, patience_s: float) -> None:
+        self._activated[node_id] = time.monotonic_ns() + int(patience_s * 1e9)
 
     def _last_still_addressed(self) -> bool:
         """Does the last detected module still answer? Only then is the unconfigured one next.
@@ -281,13 +364,25 @@ class ChainScanner:
             last_ts = self._heard_ts.get(node_id)
             return last_ts is None or (self._newest_ts - last_ts) * 1e9 > period_ns
 
+    def silence_s(self, node_id: int) -> float:
+        """Seconds since ``node_id``'s last heartbeat (or its detection, if none came)."""
+        with self._heard_lock:
+            last = max(self._heard.get(node_id, 0), self._since.get(node_id, 0))
+        return (time.monotonic_ns() - last) / 1e9
+
     def lost_position(self) -> int | None:
         """The first position whose module went quiet and does not answer a ping, if any."""
         now = time.monotonic_ns()
         for module in self.modules:
             if not self._quiet(module, now):
                 continue
+            silence_s = self.silence_s(module.node_id)
             if self._read(module.node_id, IDENTITY, IDENTITY_VENDOR_ID, self.PING_TRIES) is None:
+                if not self._quiet(module, time.monotonic_ns()):
+                    # Its heartbeat came while we pinged: this process was slow, not the module.
+                    log.warning("node %d: heartbeat late, ping unanswered; kept", module.node_id)
+                    continue
+                self.last_loss = f"no heartbeat for {silence_s:.2f} s, no SDO answer"
                 return module.position
             log.warning("node %d answers SDO but its heartbeat is silent", module.node_id)
             self._since[module.node_id] = time.monotonic_ns()
@@ -297,6 +392,10 @@ class ChainScanner:
         """Forget the modules from ``position`` on; returns them."""
         removed = self.modules[position - 1 :]
         del self.modules[position - 1 :]
+        # Their heartbeats are kept: a module cut by mistake (a starved ping) still holds its
+        # id, and :meth:`unknown_alive` keeps LSS away until it is read again or goes quiet.
+        for module in removed:
+            self._activated.pop(module.node_id, None)
         for module in removed:
             log.info("module %d (node %d) is gone", module.position, module.node_id)
         return removed

@@ -6,11 +6,17 @@ and on any change it publishes. Publishing: a put of the
 :class:`~common.fabric.messages.Sequence` on
 ``moirs/{robot}/discovery/sequence`` (a delete when the chain becomes empty), a queryable for
 the latest, and one liveliness token per module on ``moirs/{robot}/modules/{position}``.
+
+Each sequence says why the chain changed (its ``changes``: "module 4 L1 plugged", "module 2
+H2 lost: no heartbeat for 0.31 s, no SDO answer"), and discovery reports on
+``moirs/{robot}/status/discovery``: ``ready`` on the chain's model id, ``waiting`` with the
+reason while the chain is empty, ``fault`` while the CAN bus is not active.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import threading
 import time
@@ -24,6 +30,7 @@ from common.canbus.args import add_can_arguments, open_can_bus
 from common.fabric import keys
 from common.fabric.closing import Closing
 from common.fabric.exceptions import CanProtocolError, ChainEmptyError
+from common.fabric.lifecycle import StatusReporter
 from common.fabric.messages import JSON_ENCODING, Module
 from common.fabric.messages import Sequence as SequenceMessage
 from common.fabric.service import Service
@@ -35,7 +42,9 @@ __all__ = ["Discovery", "add_arguments", "main", "sequence_message"]
 log = logging.getLogger("moirs.discovery")
 
 
-def sequence_message(modules: list[DetectedModule]) -> SequenceMessage | None:
+def sequence_message(
+    modules: list[DetectedModule], changes: tuple[str, ...] = ()
+) -> SequenceMessage | None:
     """The published form of a chain; None for an empty chain (the schema needs a sequence)."""
     if not modules:
         return None
@@ -43,6 +52,7 @@ def sequence_message(modules: list[DetectedModule]) -> SequenceMessage | None:
     return SequenceMessage(
         sequence=format_sequence(seq),
         model_id=model_id(seq),
+        changes=changes,
         modules=tuple(
             Module(
                 position=m.position,
@@ -84,8 +94,14 @@ class Discovery(Closing):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._bus_state = can.BusState.ACTIVE
+        self._changes: list[str] = []  # since the last publication, in words
+        self._found: list[DetectedModule] = []  # found since the last publication
+        self._empty_reason = "no module found yet"
+        self.status: StatusReporter | None = None
         if service is not None:
             service.serve(keys.discovery_sequence(service.robot), self._on_query)
+            self.status = StatusReporter(service)
+            self.status.report("waiting", None, self._empty_reason)
 
     # -- lifetime ---------------------------------------------------------------------------
     def start(self) -> Discovery:
@@ -120,7 +136,10 @@ class Discovery(Closing):
                 if now >= next_probe:
                     # While modules keep turning up, chase the chain's end with full retries.
                     enumerating = self.latest is None or changed
-                    while self.scanner.extend(lss_tries=None if enumerating else 1) is not None:
+                    while (
+                        module := self.scanner.extend(lss_tries=None if enumerating else 1)
+                    ) is not None:
+                        self._found.append(module)
                         changed = enumerating = True
                     next_probe = time.monotonic() + self.PROBE_PERIOD
                 if changed:
@@ -142,9 +161,26 @@ class Discovery(Closing):
         position = self.scanner.lost_position()
         if position is None:
             return False
-        self.scanner.cut(position)
-        log.info("chain cut at position %d", position)
+        removed = self.scanner.cut(position)
+        self._note_found()
+        first = removed[0] if removed else None
+        text = f"module {position} {first.unit if first else ''} lost: {self.scanner.last_loss}"
+        if len(removed) == 2:
+            text += f" (module {position + 1} went with it)"
+        elif len(removed) > 2:
+            text += f" (modules {position + 1}-{position + len(removed) - 1} went with it)"
+        self._changes.append(text)
+        log.info("chain cut: %s", text)
         return True
+
+    def _note_found(self) -> None:
+        """Put the modules found since the last publication into words."""
+        found, self._found = self._found, []
+        found = [m for m in found if m in self.scanner.modules]
+        if len(found) == 1:
+            self._changes.append(f"module {found[0].position} {found[0].unit} plugged")
+        elif found:
+            self._changes.append(f"modules {found[0].position}-{found[-1].position} plugged")
 
     def _check_bus_state(self) -> None:
         try:
@@ -155,16 +191,39 @@ class Discovery(Closing):
         if state != self._bus_state:
             log.warning("CAN bus state %s -> %s", self._bus_state.name, state.name)
             self._bus_state = state
+            self._report()
+
+    def _report(self) -> None:
+        if self.status is None:
+            return
+        if self._bus_state != can.BusState.ACTIVE:
+            self.status.report("fault", None, f"CAN bus state {self._bus_state.name}")
+        elif self.latest is None:
+            self.status.report("waiting", None, f"chain empty: {self._empty_reason}")
+        else:
+            reason = "; ".join(self.latest.changes)
+            self.status.report(
+                "ready", self.latest.model_id, reason, modules=len(self.latest.modules)
+            )
 
     # -- publishing -------------------------------------------------------------------------
     def _publish(self) -> None:
-        message = sequence_message(self.scanner.modules)
+        self._note_found()
+        changes, self._changes = tuple(self._changes), []
+        message = sequence_message(self.scanner.modules, changes)
         serials = tuple(m.serial for m in message.modules) if message else ()
-        if message == self.latest and serials == self._published_serials:
+        if _same_chain(message, self.latest) and serials == self._published_serials:
             return
         self.latest = message
         self._published_serials = serials
-        log.info("sequence: %s", message.sequence if message else "(empty)")
+        if message is None:
+            self._empty_reason = "; ".join(changes) or "no module"
+        log.info(
+            "sequence: %s%s",
+            message.sequence if message else "(empty)",
+            f" ({'; '.join(changes)})" if changes else "",
+        )
+        self._report()
         if self.service is not None:
             session, key = self.service.session, keys.discovery_sequence(self.service.robot)
             if message is None:
@@ -194,13 +253,20 @@ class Discovery(Closing):
         return self.latest
 
 
+def _same_chain(a: SequenceMessage | None, b: SequenceMessage | None) -> bool:
+    """The same chain, whatever words came with it."""
+    if a is None or b is None:
+        return a is b
+    return dataclasses.replace(a, changes=()) == dataclasses.replace(b, changes=())
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_can_arguments(parser)
 
 
 def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
     with zenoh.open(conf) as session, Service(session, args.robot, "discovery") as svc:
-        bus = open_can_bus(args, session)
+        bus = open_can_bus(args, session, functions=("nmt", "emcy", "sdo", "lss"))
         discovery = Discovery(bus, svc).start()
         try:
             svc.wait()

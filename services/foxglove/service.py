@@ -10,6 +10,10 @@ Connect Foxglove to ``ws://127.0.0.1:8765`` (the default ``--host``/``--port``) 
 - ``moirs/{robot}/bus/joint_states`` and ``.../bus/status``: the moirs messages as they are,
   with moirs' JSON Schemas (for plots and the raw message panel).
 
+Clients connect through :class:`~services.foxglove.shim.SubprotocolRelay`, which accepts the
+subprotocols ``foxglove.sdk.v1`` and ``foxglove.websocket.v1`` (the sdk alone refuses the
+latter, which Foxglove's reference client and Lichtblick offer).
+
 A sample that does not translate is logged and counted (``Service.rejected``); the server
 goes on.
 """
@@ -29,6 +33,7 @@ from common.fabric.messages import JointState, Status
 from common.fabric.service import Service
 from common.fabric.validation import schema_bytes as moirs_schema_bytes
 from services.foxglove.messages import FoxgloveMessage, FoxgloveTranslator, schema_bytes
+from services.foxglove.shim import SubprotocolRelay
 
 __all__ = ["DEFAULT_HOST", "DEFAULT_PORT", "FoxgloveServer", "add_arguments", "main"]
 
@@ -54,10 +59,17 @@ class FoxgloveServer:
         self._context = foxglove.Context()
         self._channels: dict[str, foxglove.Channel] = {}
         self._lock = threading.Lock()
+        # The sdk's server listens on loopback only; clients reach it through the relay,
+        # which accepts the subprotocol name Foxglove's reference client and Lichtblick offer.
         self.server = foxglove.start_server(
-            name=f"moirs {robot}", host=host, port=port, context=self._context
+            name=f"moirs {robot}", host="127.0.0.1", port=0, context=self._context
         )
-        self.port = self.server.port
+        try:
+            self.relay = SubprotocolRelay(host, port, self.server.port)
+        except BaseException:
+            self.server.stop()
+            raise
+        self.port = self.relay.port
         # Advertised at once, so a client sees every channel before the first model.
         for topic, schema in (
             (self.translator.transforms_topic, "foxglove.FrameTransforms"),
@@ -99,6 +111,7 @@ class FoxgloveServer:
 
     def close(self) -> None:
         self.service.stop_event.set()
+        self.relay.close()
         self.server.stop()
 
     def _log(self, messages: list[FoxgloveMessage], log_time_ns: int) -> None:

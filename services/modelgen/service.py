@@ -8,6 +8,10 @@ so a query on ``model/*`` never mixes two models, and every payload names its mo
 A sequence that gets no model (an arm refused at assembly because it has no collision-free
 pose, or any other build error) withdraws the current one: ``model/*`` is deleted, so that
 nothing stays stale, and a query on it gets a ``no_model`` error that says why.
+
+modelgen reports on ``status/modelgen`` (:class:`~common.fabric.lifecycle.StatusReporter`):
+``loading`` the model id of a sequence while it builds it, ``ready`` on it once published,
+``fault`` with the reason when the sequence gets no model, ``waiting`` while the chain is empty.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import zenoh
 
 from common.fabric import keys
 from common.fabric.exceptions import MoirsError
+from common.fabric.lifecycle import StatusReporter
 from common.fabric.messages import JSON_ENCODING, ErrorReply, Sequence
 from common.fabric.service import LatestValues, Service, request
 from common.fabric.validation import encode_json, validate
@@ -119,6 +124,7 @@ class Modelgen:
             svc, keys.model_all(robot), empty_message="no model yet: no sequence received"
         )
         self.cache = ModelCache()
+        self.status = StatusReporter(svc)
         self.current: PublishedModel | None = None
         #: why the last sequence got no model (None: it got one)
         self.refusal: str | None = None
@@ -155,13 +161,17 @@ class Modelgen:
 
     def _build_and_publish(self, text: str) -> None:
         if not text.strip():
+            self.status.report("waiting", None, "no model: the chain is empty")
             if self._withdraw("no model: the chain is empty"):
                 self.svc.log.warning("chain is empty: model withdrawn until a module is plugged")
             return
+        wanted: str | None = None
         try:
             seq = parse_sequence(text)
-            model = self.cache.get(model_id(seq))
+            wanted = model_id(seq)
+            model = self.cache.get(wanted)
             if model is None:
+                self.status.report("loading", wanted, f"building {format_sequence(seq)}")
                 model = build_published(seq, self.svc.robot)
                 self.cache.put(model)
                 self.svc.log.info(
@@ -174,12 +184,14 @@ class Modelgen:
             # Never keep the old arm's model for a chain that is no longer that arm.
             why = str(exc) if isinstance(exc, MoirsError) else f"{type(exc).__name__}: {exc}"
             self._withdraw(f"no model for {text!r}: {why}")
+            self.status.report("fault", wanted, f"no model for {text!r}: {why}")
             self.svc.log.error("no model for %r (model withdrawn): %s", text, why)
             if not isinstance(exc, MoirsError):
                 raise  # a bug: the guard logs the traceback
             return
         self.refusal = None
         if self.current is not None and self.current.model_id == model.model_id:
+            self._ready(model)
             return
         self.current = model
         self.latest.publish(
@@ -190,6 +202,12 @@ class Modelgen:
                 self.keys["limits"]: (model.limits_yaml, YAML),
                 self.keys["info"]: (model.info_json, JSON_ENCODING),
             }
+        )
+        self._ready(model)
+
+    def _ready(self, model: PublishedModel) -> None:
+        self.status.report(
+            "ready", model.model_id, f"serving {model.sequence}", build_time_s=model.build_time_s
         )
 
 
@@ -217,4 +235,5 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
                 gen.submit(latest.sequence)
             except MoirsError as exc:
                 svc.log.info("no sequence yet (%s); waiting for discovery", exc)
+                gen.status.report("waiting", None, "no sequence from discovery yet")
         svc.wait()

@@ -20,8 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-from numba import njit
 from numpy.typing import NDArray
+
+from common.model.algorithm.jit import njit
 
 __all__ = ["JointArrays", "joint_arrays", "margin_bounds"]
 

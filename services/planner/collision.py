@@ -270,8 +270,8 @@ class CollisionChecker:
         """Replace small bounds by coal's exact margins (FK at ``q``); the clearance."""
         close = np.flatnonzero(bounds < exact_below_m)
         if close.size:
-            pin.forwardKinematics(self.model, self.data, q)
-            pin.updateGeometryPlacements(self.model, self.data, self.geom, self.gdata)
+            # One binding call (FK inside) instead of two: this runs hundreds of times a plan.
+            pin.updateGeometryPlacements(self.model, self.data, self.geom, self.gdata, q)
             for k in close[np.argsort(bounds[close])]:
                 bounds[k] = self._exact_margin(int(k))
                 if bounds[k] <= 0.0:

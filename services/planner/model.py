@@ -56,7 +56,9 @@ class JointLimits:
 
     def within_all(self, qs: NDArray[np.float64], tol_rad: float = 1e-9) -> bool:
         """Whether every row of ``qs`` (N, nq) is within the limits."""
-        return self.within(np.min(qs, axis=0), tol_rad) and self.within(np.max(qs, axis=0), tol_rad)
+        return bool(
+            (qs >= self.lower_rad - tol_rad).all() and (qs <= self.upper_rad + tol_rad).all()
+        )
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,8 @@ class PlanOptions:
     dt_s: float = 0.01
     torque_limit_ratio: float = 1.0
     collision: CollisionOptions = field(default_factory=CollisionOptions)
+    #: how long the service lets a request wait for a model that is loading, s
+    model_wait_s: float = 3.0
     #: try the checker's roadmap before OMPL (not a request option: tests and benchmarks
     #: turn it off to exercise or measure OMPL alone)
     roadmap: bool = True
@@ -68,6 +70,7 @@ _KNOWN = {
     "resolution",
     "dt",
     "torque_limit_ratio",
+    "model_wait",
 }
 
 
@@ -103,6 +106,7 @@ def options_from_request(request: PlanRequest) -> PlanOptions:
         dt_s=_number(raw, "dt", 0.01, 1e-3, 0.5),
         torque_limit_ratio=_number(raw, "torque_limit_ratio", 1.0, 0.05, 1.0),
         collision=collision,
+        model_wait_s=_number(raw, "model_wait", PlanOptions.model_wait_s, 0.0, 60.0),
     )
 
 
@@ -204,9 +208,12 @@ def plan_motion(
         torque_limit_ratio=options.torque_limit_ratio,
         rest_at=(1,) if escaped else (),
     )
+    # One tolist() per array, not per sample: hundreds of samples per plan.
     points = tuple(
-        TrajectoryPoint(t=float(t), q=tuple(q.tolist()), v=tuple(v.tolist()), a=tuple(a.tolist()))
-        for t, q, v, a in zip(timed.t_s, timed.q, timed.v, timed.a, strict=True)
+        TrajectoryPoint(t=t, q=tuple(q), v=tuple(v), a=tuple(a))
+        for t, q, v, a in zip(
+            timed.t_s.tolist(), timed.q.tolist(), timed.v.tolist(), timed.a.tolist(), strict=True
+        )
     )
     stats = {
         "planner": path.planner,

@@ -25,7 +25,7 @@ from collections import OrderedDict
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import csr_matrix
+from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from services.planner.collision import CollisionChecker
@@ -73,17 +73,16 @@ class Roadmap:
         self.hubs = np.array(hubs[:HUBS]).reshape(-1, checker.pm.nq)
         k = len(self.hubs)
         dist = np.linalg.norm(self.hubs[:, None] - self.hubs[None], axis=2)
-        self._neighbours: list[set[int]] = [set() for _ in range(k)]
+        pairs: set[tuple[int, int]] = set()
         for i in range(k):
             for j in np.argsort(dist[i])[1 : NEIGHBOURS + 1]:
-                self._neighbours[i].add(int(j))
-                self._neighbours[int(j)].add(i)
-        # Edge lengths as a dense matrix (0: no edge), for scipy's Dijkstra; a blocked edge is
-        # zeroed when found.
-        self._weights = np.zeros((k, k))
-        for i in range(k):
-            for j in self._neighbours[i]:
-                self._weights[i, j] = dist[i, j]
+                pairs.add((min(i, int(j)), max(i, int(j))))
+        # The hub graph as CSR arrays, one entry per edge (row < column; Dijkstra runs
+        # undirected): building scipy's matrix from arrays costs microseconds, from a dense
+        # matrix milliseconds. A blocked edge is removed when found.
+        edges = np.array(sorted(pairs), dtype=np.int32).reshape(-1, 2)
+        self._rows, self._cols = edges[:, 0], edges[:, 1]
+        self._lengths = dist[self._rows, self._cols]
         self._edges: dict[tuple[int, int], bool] = {}
         # Verdicts on the edges from recent starts and goals to hubs, by configuration.
         self._ends: OrderedDict[bytes, dict[int, bool]] = OrderedDict()
@@ -96,6 +95,14 @@ class Roadmap:
             self._ends.popitem(last=False)
         return edges
 
+    def _block(self, hub_a: int, hub_b: int) -> None:
+        keep = ~((self._rows == hub_a) & (self._cols == hub_b))
+        self._rows, self._cols, self._lengths = (
+            self._rows[keep],
+            self._cols[keep],
+            self._lengths[keep],
+        )
+
     def path(self, checker: CollisionChecker, q_start: _Array, q_goal: _Array) -> _Array | None:
         """The shortest collision-free roadmap path start -> hubs -> goal, or None."""
         k = len(self.hubs)
@@ -104,16 +111,18 @@ class Roadmap:
         start, goal = k, k + 1
         nodes = np.vstack([self.hubs, q_start, q_goal])
         ends = {start: self._end_edges(q_start), goal: self._end_edges(q_goal)}
-        weights = np.zeros((k + 2, k + 2))
-        weights[:k, :k] = self._weights
+        # The edges from start and goal to their nearest hubs not known to be blocked.
+        links: dict[int, dict[int, float]] = {}
         for end in (start, goal):
             gaps = np.linalg.norm(self.hubs - nodes[end], axis=1)
-            for j in np.argsort(gaps)[:END_NEIGHBOURS]:
-                if ends[end].get(int(j)) is not False:
-                    weights[int(j), end] = max(float(gaps[j]), 1e-12)
+            links[end] = {
+                int(j): max(float(gaps[j]), 1e-12)
+                for j in np.argsort(gaps)[:END_NEIGHBOURS]
+                if ends[end].get(int(j)) is not False
+            }
         longest = DETOUR * float(np.linalg.norm(q_goal - q_start))
         while True:
-            route = _shortest(weights, start, goal, longest)
+            route = self._shortest(links, start, goal, longest)
             if route is None:
                 return None
             for a, b in itertools.pairwise(route):
@@ -126,30 +135,44 @@ class Roadmap:
                     if end < k:
                         self._edges[(hub, end)] = known
                         if not known:
-                            self._weights[hub, end] = self._weights[end, hub] = 0.0
+                            self._block(hub, end)
                     else:
                         ends[end][hub] = known
                 if not known:
-                    weights[hub, end] = weights[end, hub] = 0.0
+                    if end >= k:
+                        links[end].pop(hub, None)
                     break
             else:
                 return nodes[route]
 
-
-def _shortest(weights: _Array, start: int, goal: int, longest: float) -> list[int] | None:
-    """Dijkstra (scipy) over the edges not known to be blocked, up to length ``longest``.
-
-    On a CSR matrix: with the dense one scipy takes 3 ms per call, with CSR 0.15 ms (plus
-    0.2 ms to convert)."""
-    dist, previous = dijkstra(
-        csr_matrix(weights), directed=False, indices=start, return_predecessors=True, limit=longest
-    )
-    if not math.isfinite(dist[goal]):
-        return None
-    route = [goal]
-    while route[-1] != start:
-        route.append(int(previous[route[-1]]))
-    return route[::-1]
+    def _shortest(
+        self, links: dict[int, dict[int, float]], start: int, goal: int, longest: float
+    ) -> list[int] | None:
+        """Dijkstra (scipy, on CSR) over the hub edges not known to be blocked and the end
+        ``links``, up to length ``longest``."""
+        k = len(self.hubs)
+        end_rows = [hub for end in (start, goal) for hub in links[end]]
+        end_cols = [end for end in (start, goal) for _ in links[end]]
+        end_lengths = [length for end in (start, goal) for length in links[end].values()]
+        graph = coo_matrix(
+            (
+                np.concatenate([self._lengths, end_lengths]),
+                (
+                    np.concatenate([self._rows, np.array(end_rows, dtype=np.int32)]),
+                    np.concatenate([self._cols, np.array(end_cols, dtype=np.int32)]),
+                ),
+            ),
+            shape=(k + 2, k + 2),
+        ).tocsr()
+        dist, previous = dijkstra(
+            graph, directed=False, indices=start, return_predecessors=True, limit=longest
+        )
+        if not math.isfinite(dist[goal]):
+            return None
+        route = [goal]
+        while route[-1] != start:
+            route.append(int(previous[route[-1]]))
+        return route[::-1]
 
 
 _ROADMAPS: weakref.WeakKeyDictionary[CollisionChecker, Roadmap] = weakref.WeakKeyDictionary()

@@ -17,7 +17,7 @@ def run(args: argparse.Namespace) -> int:
         from services.recorder.recover import recover
 
         source, target = args.recover
-        stats = recover(source, target)
+        stats = recover(source, target, force=args.force)
         state = (
             f"input was cut off ({stats.truncated})" if stats.truncated else "input was complete"
         )

@@ -13,10 +13,16 @@ raw CAN frames, unknown bytes) keeps its Zenoh encoding's MIME type as the messa
 with no schema (id 0), since MCAP has no well-known encoding for them. A liveliness change is
 a ``moirs.LivelinessChange`` JSON message on the token's own key. Times are integer
 nanoseconds since the UNIX epoch.
+
+A delete (say, ``discovery/sequence`` when the chain becomes empty) is a ``moirs.Delete``
+JSON message ``{"key": KEY}`` on a channel of its own (``zenoh_kind`` = ``delete``), never a
+0-byte message on the key's JSON channel, which every JSON reader rejects (issue 25).
+Recordings from before this wrote the 0-byte form; replay reads both, by ``zenoh_kind``.
 """
 
 from __future__ import annotations
 
+import json
 from typing import IO
 
 from mcap.writer import CompressionType, Writer
@@ -25,7 +31,15 @@ from common.fabric.closing import Closing
 from common.fabric.messages import JSON_ENCODING, LivelinessChange, Message, message_type_for_key
 from common.fabric.validation import schema_bytes
 
-__all__ = ["KIND_DELETE", "KIND_LIVELINESS", "KIND_PUT", "McapLog", "message_encoding_for"]
+__all__ = [
+    "DELETE_SCHEMA",
+    "KIND_DELETE",
+    "KIND_LIVELINESS",
+    "KIND_PUT",
+    "McapLog",
+    "delete_body",
+    "message_encoding_for",
+]
 
 KIND_PUT = "put"
 KIND_DELETE = "delete"
@@ -33,6 +47,22 @@ KIND_LIVELINESS = "liveliness"
 PROFILE = "moirs"
 LIBRARY = "moirs-recorder"
 _JSON_MIMES = frozenset({JSON_ENCODING, "text/json", "application/json5"})
+DELETE_SCHEMA_NAME = "moirs.Delete"
+#: the JSON Schema of a delete record's body
+DELETE_SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": DELETE_SCHEMA_NAME,
+    "description": "A Zenoh delete of KEY, as the recorder logs it (replayed as a delete).",
+    "type": "object",
+    "required": ["key"],
+    "properties": {"key": {"type": "string", "minLength": 1}},
+    "additionalProperties": False,
+}
+
+
+def delete_body(key: str) -> bytes:
+    """The body of a delete record of ``key``."""
+    return json.dumps({"key": key}, separators=(",", ":")).encode()
 
 
 def _mime(zenoh_encoding: str) -> str:
@@ -94,11 +124,14 @@ class McapLog(Closing):
         if channel_id is not None:
             return channel_id
         message_type: type[Message] | None
-        if kind == KIND_LIVELINESS:
-            encoding, message_type = "json", LivelinessChange
+        if kind == KIND_DELETE:
+            encoding, schema_id = "json", self._delete_schema()
         else:
-            encoding, message_type = message_encoding_for(key, zenoh_encoding)
-        schema_id = self.register_schema(message_type) if message_type is not None else 0
+            if kind == KIND_LIVELINESS:
+                encoding, message_type = "json", LivelinessChange
+            else:
+                encoding, message_type = message_encoding_for(key, zenoh_encoding)
+            schema_id = self.register_schema(message_type) if message_type is not None else 0
         channel_id = self._writer.register_channel(
             topic=key,
             message_encoding=encoding,
@@ -107,6 +140,24 @@ class McapLog(Closing):
         )
         self._channels[ident] = channel_id
         return channel_id
+
+    def _delete_schema(self) -> int:
+        schema_id = self._schemas.get(DELETE_SCHEMA_NAME)
+        if schema_id is None:
+            schema_id = self._writer.register_schema(
+                name=DELETE_SCHEMA_NAME,
+                encoding="jsonschema",
+                data=json.dumps(DELETE_SCHEMA).encode(),
+            )
+            self._schemas[DELETE_SCHEMA_NAME] = schema_id
+        return schema_id
+
+    def write_delete(
+        self, key: str, zenoh_encoding: str, log_time_ns: int, publish_time_ns: int
+    ) -> None:
+        """Log a delete of ``key`` on its own channel, with a JSON body naming the key."""
+        channel_id = self.register_channel(key, zenoh_encoding, KIND_DELETE)
+        self.write(channel_id, delete_body(key), log_time_ns, publish_time_ns)
 
     def write(self, channel_id: int, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         sequence = self._sequence.get(channel_id, 0)

@@ -8,6 +8,12 @@ Crash safety: the writer ends its chunk every ``flush_interval_s`` (default 0.5 
 SIGKILL loses at most that much plus what sat in the FIFO; ``moirs record --recover`` turns
 the truncated file into a valid indexed one. A file is never overwritten: a recorder
 restarted on the same ``-o NAME.mcap`` writes ``NAME.1.mcap`` and so on (:mod:`.files`).
+Such a restarted recorder first catches up on what its predecessor missed: everything after
+the newest message in the previous part, from the cache ``moirs up`` keeps (:mod:`.cache`).
+
+Lag: the recorder reports on ``status/recorder`` (``ready``), with ``lag_s`` (wall clock minus
+the Zenoh timestamp of the last sample written) and ``caught_up`` in its details. It never
+sheds: a full FIFO holds Zenoh back instead.
 """
 
 from __future__ import annotations
@@ -24,10 +30,12 @@ import zenoh
 
 from common.fabric import keys
 from common.fabric.cli_types import number
+from common.fabric.lifecycle import StatusReporter
 from common.fabric.service import Service
+from services.recorder.cache import CachedSample, catch_up, last_log_time_ns
 from services.recorder.files import claim, is_complete, run_files
 from services.recorder.foxglove import FoxgloveRecording
-from services.recorder.mcap_log import KIND_DELETE, KIND_PUT, McapLog
+from services.recorder.mcap_log import KIND_PUT, McapLog
 
 __all__ = ["Recorder", "RecorderOptions", "add_arguments", "default_output", "main"]
 
@@ -81,8 +89,18 @@ class Recorder:
         self._samples: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
         self._tokens: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
         self.error: BaseException | None = None
+        #: samples written from the cache at start (a restart after a crash), and their span
+        self.caught_up = 0
+        self.caught_up_s = 0.0
+        #: wall-clock minus Zenoh timestamp of the last sample written, s
+        self.lag_s = 0.0
+        self._subscribed_ns = 0
+        # issue 15: Foxglove channels derived from the recorded samples
         # issue 15: Foxglove channels derived from the recorded samples
         self.foxglove = FoxgloveRecording() if options.foxglove else None
+        # the current state and the catch-up, once fetched; written by the writer thread
+        self._early: tuple[list[zenoh.Sample], list[CachedSample]] | None = None
+        self._early_done = False
 
     @property
     def message_count(self) -> int:
@@ -96,31 +114,102 @@ class Recorder:
         self._tokens = self._session.liveliness().declare_subscriber(
             self.options.key_expr, zenoh.handlers.FifoChannel(1024), history=True
         )
-        self._record_current_state()
+        self._subscribed_ns = time.time_ns()
+        threading.Thread(target=self._fetch_early, name="recorder-early", daemon=True).start()
         self._thread.start()
         return self
 
-    def _record_current_state(self) -> None:
-        """Write the latest value of every state queryable once, before the first sample.
+    def _root(self) -> str | None:
+        if not self.options.key_expr.endswith("/**"):
+            return None  # a custom selection: no state keys to derive from it
+        root = self.options.key_expr.removesuffix("/**")
+        return f"{keys.ROOT}/*" if root == keys.ROOT else root
+
+    def _fetch_catch_up(self, subscribed_ns: int) -> list[CachedSample]:
+        """After a crash, what the cache holds from the predecessor's last message on.
+
+        Only samples the cache received before this recorder subscribed: later ones come
+        live. One that was on its way right then may be written twice (milliseconds)."""
+        parts = run_files(self.options.output)
+        index = parts.index(self.output) if self.output in parts else 0
+        root = self._root()
+        if index == 0 or root is None:
+            return []
+        # The newest part before this one that holds a message (one killed before its first
+        # flush holds none).
+        since_ns = next(
+            (t for p in reversed(parts[:index]) if (t := last_log_time_ns(p)) is not None), None
+        )
+        if since_ns is None:
+            return []
+        try:
+            entries = [
+                e
+                for e in catch_up(self._session, root, since_ns)
+                if e.log_time_ns < subscribed_ns and not self._is_excluded(e.key)
+            ]
+        except zenoh.ZError as exc:
+            log.warning("could not catch up from the cache: %s", exc)
+            entries = []
+        self.caught_up_s = (subscribed_ns - since_ns) / 1e9
+        log.info(
+            "caught up %d samples from the cache: the %.2f s since the last message of %s",
+            len(entries),
+            self.caught_up_s,
+            ", ".join(str(p) for p in parts[:index]),
+        )
+        return entries
+
+    def _fetch_early(self) -> None:
+        """Off the writer's thread (each query may wait seconds): the current state, then
+        the catch-up; the writer writes them when they are here."""
+        state: list[zenoh.Sample] = []
+        entries: list[CachedSample] = []
+        try:
+            state = self._current_state()
+            entries = self._fetch_catch_up(self._subscribed_ns)
+        except Exception:  # the writer waits for this: it must always end
+            log.exception("could not fetch the current state or the catch-up")
+        finally:
+            self._early = (state, entries)
+
+    def _write_early(self) -> None:
+        early, self._early = self._early, None
+        if early is None:
+            return
+        state, entries = early
+        self._early_done = True
+        for sample in state:
+            self._write_sample(sample)
+        for entry in entries:
+            if entry.delete:
+                self._log.write_delete(
+                    entry.key, entry.encoding, entry.log_time_ns, entry.publish_time_ns
+                )
+            else:
+                channel = self._log.register_channel(entry.key, entry.encoding, KIND_PUT)
+                self._log.write(channel, entry.payload, entry.log_time_ns, entry.publish_time_ns)
+            self.caught_up += 1
+
+    def _current_state(self) -> list[zenoh.Sample]:
+        """The latest value of every state queryable, written once near the start.
 
         State is put on change only, so a recorder that starts after it was put (a restart
         into ``NAME.1.mcap``, or a slow start under ``moirs up``) would otherwise hold joint
-        states with no model or sequence to read them by. Runs before the writer thread.
+        states with no model or sequence to read them by.
         """
-        if not self.options.key_expr.endswith("/**"):
-            return  # a custom selection: no state keys to derive from it
-        root = self.options.key_expr.removesuffix("/**")
-        if root == keys.ROOT:
-            root = f"{keys.ROOT}/*"
+        root = self._root()
+        if root is None:
+            return []
+        out: list[zenoh.Sample] = []
         for suffix in _STATE_QUERIES:
             try:
                 replies = list(self._session.get(f"{root}/{suffix}", timeout=_STATE_TIMEOUT_S))
             except zenoh.ZError as exc:
                 log.warning("could not ask for %s/%s: %s", root, suffix, exc)
                 continue
-            for reply in replies:
-                if reply.ok is not None:
-                    self._write_sample(reply.ok)
+            out.extend(reply.ok for reply in replies if reply.ok is not None)
+        return out
 
     def stop(self) -> None:
         self._stop.set()
@@ -149,13 +238,17 @@ class Recorder:
         if self._is_excluded(key):
             return
         log_time_ns = time.time_ns()
-        kind = KIND_PUT if sample.kind == zenoh.SampleKind.PUT else KIND_DELETE
-        channel_id = self._log.register_channel(key, str(sample.encoding), kind)
         stamp = sample.timestamp
         publish_time_ns = stamp.get_time_as_ntp64().as_nanos() if stamp else log_time_ns
+        if sample.kind != zenoh.SampleKind.PUT:
+            self._log.write_delete(key, str(sample.encoding), log_time_ns, publish_time_ns)
+            return
+        channel_id = self._log.register_channel(key, str(sample.encoding), KIND_PUT)
         data = sample.payload.to_bytes()
         self._log.write(channel_id, data, log_time_ns, publish_time_ns)
-        if self.foxglove is not None and kind == KIND_PUT:  # issue 15
+        if stamp is not None:
+            self.lag_s = (log_time_ns - publish_time_ns) / 1e9
+        if self.foxglove is not None:  # issue 15
             self.foxglove.on_sample(self._log, key, data, log_time_ns)
 
     def _drain(self, limit: int) -> int:
@@ -173,7 +266,9 @@ class Recorder:
     def _run(self) -> None:
         next_flush = time.monotonic() + self.options.flush_interval_s
         try:
-            while not self._stop.is_set():
+            self._log.flush()  # the header: a file killed at once is still an MCAP file
+            while not self._stop.is_set() or not self._early_done:
+                self._write_early()
                 written = self._drain(_BATCH)
                 now = time.monotonic()
                 if now >= next_flush:
@@ -222,7 +317,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--recover",
         nargs=2,
         metavar=("IN", "OUT"),
-        help="do not record: turn a truncated recording IN into a valid, indexed OUT",
+        help="do not record: turn a truncated recording IN into a valid, indexed OUT "
+        "(a new file: an existing OUT is refused unless --force)",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="with --recover: replace an existing OUT (never IN itself, nor a link to it)",
     )
 
 
@@ -244,6 +345,15 @@ def _log_earlier_parts(name: str, current: object) -> None:
         log.info("earlier part of this recording: %s (%s)", path, state)
 
 
+def _figures(recorder: Recorder) -> dict[str, object]:
+    return {
+        "lag_s": round(recorder.lag_s, 3),
+        "messages": recorder.message_count,
+        "caught_up": recorder.caught_up,
+        "caught_up_s": round(recorder.caught_up_s, 3),
+    }
+
+
 def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
     options = options_from_args(args)
     with (
@@ -253,7 +363,11 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> None:
     ):
         log.info("recording %s to %s", options.key_expr, recorder.output)
         _log_earlier_parts(options.output, recorder.output)
+        status = StatusReporter(service)
+        status.report("ready", None, f"recording to {recorder.output}", **_figures(recorder))
         while not service.wait(1.0):
             if recorder.error is not None:
+                status.report("fault", None, f"writer failed: {recorder.error}")
                 break
+            status.refresh(**_figures(recorder))
     log.info("wrote %d messages to %s", recorder.message_count, recorder.output)

@@ -38,7 +38,15 @@ from zenoh_ros2_sdk.utils import ros2_to_dds_type
 
 from services.ros2_bridge import interfaces
 
-__all__ = ["CDR_ENCODING", "RosNode", "RosPublisher", "RosSubscriber", "check_domain"]
+__all__ = [
+    "CDR_ENCODING",
+    "RosNode",
+    "RosPublisher",
+    "RosResponder",
+    "RosServiceServer",
+    "RosSubscriber",
+    "check_domain",
+]
 
 CDR_ENCODING = "application/cdr"
 #: ROS 2's default QoS (reliable, volatile, keep last 10) and the latched one
@@ -128,6 +136,83 @@ class RosSubscriber:
             self._token.undeclare()
 
 
+class RosResponder:
+    """The reply to one service request; :meth:`send` may be called later, from any thread.
+
+    The reply carries rmw_zenoh's attachment with the request's sequence number and the
+    client's GID (how a client matches replies to requests) and a new timestamp.
+    """
+
+    def __init__(self, server: RosServiceServer, query: zenoh.Query, request: Attachment) -> None:
+        self._server = server
+        self._query = query
+        self._request = request
+        self._lock = threading.Lock()
+        self.sent = False
+
+    def send(self, response: Any) -> None:
+        with self._lock:
+            if self.sent:
+                return
+            self.sent = True
+            attachment = Attachment(self._request.sequence_id, time.time_ns(), self._request.gid)
+            data = interfaces.serialize(response, f"{self._server.srvtype}_Response")
+            with contextlib.suppress(zenoh.ZError):  # the client gave up: nothing to tell
+                self._query.reply(
+                    self._server.key,
+                    data,
+                    encoding=zenoh.Encoding(CDR_ENCODING),
+                    attachment=attachment.to_bytes(),
+                )
+            self._query.drop()
+
+
+class RosServiceServer:
+    """Serves one ROS 2 service: ``handler(request, responder)`` for each request.
+
+    A queryable on ``<domain>/<service>/<dds type>/<hash>`` (rmw_zenoh's service key, with
+    the service type's hash) and an ``SS`` liveliness token. A request without rmw_zenoh's
+    attachment, or whose payload does not decode, gets an error reply.
+    """
+
+    def __init__(
+        self,
+        node: RosNode,
+        name: str,
+        srvtype: str,
+        handler: Callable[[Any, RosResponder], None],
+    ) -> None:
+        self.name = name
+        self.srvtype = srvtype
+        self.key = topic_keyexpr(
+            node.domain, name, ros2_to_dds_type(srvtype), interfaces.type_hash(srvtype)
+        )
+        self._token = node.declare_endpoint(
+            EntityKind.SERVICE, name, srvtype, VOLATILE, uuid.uuid4().bytes
+        )
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                if query.attachment is None or query.payload is None:
+                    raise ValueError("a request needs a CDR payload and rmw_zenoh's attachment")
+                attachment = Attachment.from_bytes(query.attachment.to_bytes())
+                request = interfaces.deserialize(query.payload.to_bytes(), f"{srvtype}_Request")
+            except Exception as exc:
+                query.reply_err(f"{name}: bad request: {exc}".encode())
+                query.drop()
+                raise
+            handler(request, RosResponder(self, query, attachment))
+
+        self._queryable = node.session.declare_queryable(
+            self.key, node.guard(on_query), complete=True
+        )
+
+    def undeclare(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._queryable.undeclare()
+            self._token.undeclare()
+
+
 class RosNode:
     """One ROS 2 node (``/<namespace>/<name>``) on a Zenoh session, with its graph tokens.
 
@@ -159,7 +244,7 @@ class RosNode:
         )
         self._liveliness = session.liveliness()
         self._token = self._liveliness.declare_token(node_liveliness_keyexpr(self.entity))
-        self._endpoints: list[RosPublisher | RosSubscriber] = []
+        self._endpoints: list[RosPublisher | RosSubscriber | RosServiceServer] = []
 
     def declare_endpoint(
         self, kind: EntityKind, topic: str, msgtype: str, qos: QosProfile, gid: bytes
@@ -187,6 +272,13 @@ class RosNode:
         sub = RosSubscriber(self, topic, msgtype, callback)
         self._endpoints.append(sub)
         return sub
+
+    def service(
+        self, name: str, srvtype: str, handler: Callable[[Any, RosResponder], None]
+    ) -> RosServiceServer:
+        server = RosServiceServer(self, name, srvtype, handler)
+        self._endpoints.append(server)
+        return server
 
     def close(self) -> None:
         for endpoint in reversed(self._endpoints):

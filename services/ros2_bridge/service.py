@@ -14,6 +14,9 @@ In: ``/moirs/joint_trajectory`` (``trajectory_msgs/msg/JointTrajectory``) become
 ``moirs.Trajectory`` put on ``bus/trajectory``, so the actuator bus applies exactly the checks
 it applies to any trajectory there (model id, joint names, limits, start tolerance) and
 reports a refusal on ``bus/status``, which reaches ``/moirs/status``.
+
+Action: ``/moirs/follow_joint_trajectory`` (``control_msgs/action/FollowJointTrajectory``,
+what MoveIt 2 executes with; :mod:`services.ros2_bridge.action`).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from common.fabric.exceptions import MessageError
 from common.fabric.messages import ModelInfo, Status
 from common.fabric.service import Service, put
 from services.ros2_bridge import convert, interfaces
+from services.ros2_bridge.action import ACTION_NAME, FollowJointTrajectoryServer
 from services.ros2_bridge.frames import LinkTree, joint_transforms, link_tree, static_transforms
 from services.ros2_bridge.rmw import LATCHED, MAX_DOMAIN, RosNode
 
@@ -43,7 +47,14 @@ NODE_NAME = "moirs_bridge"
 class Ros2Bridge:
     """The bridge's publishers, subscribers and latest model, on a running :class:`Service`."""
 
-    def __init__(self, service: Service, *, domain: int = 0, node_name: str = NODE_NAME) -> None:
+    def __init__(
+        self,
+        service: Service,
+        *,
+        domain: int = 0,
+        node_name: str = NODE_NAME,
+        action_name: str = ACTION_NAME,
+    ) -> None:
         self.service = service
         robot = service.robot
         self.node = RosNode(
@@ -63,6 +74,7 @@ class Ros2Bridge:
         self.node.subscriber(
             "/moirs/joint_trajectory", interfaces.JOINT_TRAJECTORY, self._on_ros_trajectory
         )
+        self.action = FollowJointTrajectoryServer(service, self.node, self._model, action_name)
         # decoded by convert.decode_joint_state: the schema pass would double the latency
         service.subscribe(keys.bus_joint_states(robot), self._on_joint_state)
         service.subscribe(keys.model_urdf(robot), self._on_urdf)
@@ -74,17 +86,27 @@ class Ros2Bridge:
     def fetch_latest(self) -> None:
         """Ask modelgen and the bus for what they published before the bridge started."""
         robot = self.service.robot
-        for key, handler in (
-            (keys.model_urdf(robot), self._on_urdf),
-            (keys.model_info(robot), self._on_info_sample),
-            (keys.bus_status(robot), self._on_status),
-        ):
-            for reply in self.service.session.get(key, timeout=2.0):
-                if reply.ok is not None:
-                    self.service.guard(f"latest {key}", handler)(reply.ok)
+        handlers = {
+            keys.model_urdf(robot): self._on_urdf,
+            keys.model_info(robot): self._on_info_sample,
+            keys.bus_status(robot): self._on_status,
+        }
+        # the model in one query (modelgen answers model/* from one snapshot), then the bus
+        for query in (keys.model_all(robot), keys.bus_status(robot)):
+            for reply in self.service.session.get(query, timeout=2.0):
+                if reply.ok is None:
+                    continue
+                key = str(reply.ok.key_expr)
+                if key in handlers:
+                    self.service.guard(f"latest {key}", handlers[key])(reply.ok)
 
     def close(self) -> None:
+        self.action.close()
         self.node.close()
+
+    def _model(self) -> ModelInfo | None:
+        with self._lock:
+            return self._info
 
     # -- moirs -> ROS 2 -------------------------------------------------------------------------
     def _on_joint_state(self, sample: zenoh.Sample) -> None:
@@ -94,6 +116,7 @@ class Ros2Bridge:
         # /joint_states first: it is the latency-critical one.
         self.joint_states.publish(convert.joint_state(message))
         self.forwarded += 1
+        self.action.on_joint_state(message)
         tree = self._tree
         if tree is not None:
             positions = dict(zip(message.name, message.position, strict=True))
@@ -121,8 +144,9 @@ class Ros2Bridge:
         if sample.kind != zenoh.SampleKind.PUT:
             return
         text = sample.payload.to_bytes().decode()
-        Status.from_json(text)  # forward only what the bus contract allows
+        status = Status.from_json(text)  # forward only what the bus contract allows
         self.status.publish(convert.string(text))
+        self.action.on_bus_status(status)
 
     # -- ROS 2 -> moirs -------------------------------------------------------------------------
     def _on_ros_trajectory(self, message: Any, _sample: zenoh.Sample) -> None:

@@ -145,6 +145,9 @@ def arm_dynamics(robot: Robot, gravity_m_s2: ArrayLike = GRAVITY_M_S2) -> ArmDyn
 
 # Robot -> {(thread, gravity): ArmDynamics}, dropped with the robot.
 _CACHE: dict[int, dict[tuple[int, _Gravity], ArmDynamics]] = {}
+# Per thread: (weak reference to the Robot gravity_torque was called with last, its
+# upright ArmDynamics): one lookup instead of two dictionaries and a thread id.
+_LAST = threading.local()
 
 
 def dynamics_of(arm: ArmDynamics | Robot, gravity_m_s2: ArrayLike | None = None) -> ArmDynamics:
@@ -217,10 +220,19 @@ def gravity_torque(
     gravity_m_s2: ArrayLike | None = None,
 ) -> _Array:
     """Holding torque g(q) per joint, N m (what the actuators must supply at rest)."""
-    # The hot path (a built ArmDynamics, no gravity override, a float64 q) is inlined: a
-    # call here is meant to cost the pinocchio algorithm plus a few hundred nanoseconds.
+    # The hot paths (a built ArmDynamics, or the Robot this thread asked for last; no gravity
+    # override; a float64 q) are inlined: a call here is meant to cost the pinocchio
+    # algorithm plus a few hundred nanoseconds, with what build_robot gave as with an
+    # ArmDynamics (issue 23).
     if gravity_m_s2 is None and type(arm) is ArmDynamics:
         dyn = arm
+    elif gravity_m_s2 is None:
+        last = _LAST.__dict__.get("robot")
+        if last is not None and last[0]() is arm:
+            dyn = last[1]
+        else:
+            dyn = dynamics_of(arm, None)
+            _LAST.robot = (weakref.ref(arm), dyn)
     else:
         dyn = dynamics_of(arm, gravity_m_s2)
     model, data = (dyn.model, dyn.data) if payload_kg == 0.0 else dyn.with_payload(payload_kg)

@@ -1,0 +1,221 @@
+"""``bus/trajectory`` and ``bus/stop``, as puts and as queries, with the stop first in line.
+
+Both keys are served by raw subscribers and queryables whose callbacks do no decoding:
+
+- every command gets its number on arrival (:meth:`~.executor.ActuatorBus.next_seq`), in
+  the Zenoh receive callback; samples of one client session arrive in the order it sent them
+  (one link, one priority), so a trajectory put before a stop has a lower number;
+- ``bus/stop`` (at most 4 KiB) is decoded and applied at once, in the callback: the latch is
+  set and the stop motion started before the callback returns. Any sample on ``bus/stop``
+  stops, even a malformed one (the reason says so): a stop button never asks for a valid form;
+- ``bus/trajectory`` hands its payload, undecoded, to the ``bus-check`` thread, at most
+  :data:`MAX_WAITING` at a time (more are refused at once, undecoded). That thread skips those
+  a stop has cancelled, has the :class:`~.decoder.DecoderProcess` decode the rest off this
+  process's GIL, and checks and starts them (:meth:`~.executor.ActuatorBus.execute`).
+
+A query gets an :class:`~common.fabric.messages.Ack`: a trajectory's ``accepted`` (with
+``duration_s``) or ``refused`` and why (with ``refusal``); a stop's ``accepted`` once the arm
+is stopping, with ``time_to_rest_s``. A put is answered on ``bus/status``, as before.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from common.fabric import keys
+from common.fabric.exceptions import MessageError, MoirsError
+from common.fabric.messages import JSON_ENCODING, Ack, ErrorReply, Stop, Trajectory
+from common.fabric.service import Service
+from services.actuator_bus.check import TrajectoryRefused
+from services.actuator_bus.decoder import DecoderProcess, decode_arrays
+from services.actuator_bus.executor import ActuatorBus
+
+__all__ = ["MAX_WAITING", "CommandIntake"]
+
+log = logging.getLogger("moirs.actuator_bus")
+
+#: trajectories waiting to be decoded and checked; one more is refused at once. The bus runs
+#: one trajectory at a time and refuses one while busy, so a longer queue only holds memory
+MAX_WAITING = 4
+
+
+@dataclass(slots=True)
+class _Waiting:
+    seq: int
+    payload: zenoh.ZBytes
+    query: zenoh.Query | None
+
+
+class CommandIntake:
+    """Serves ``bus/trajectory`` and ``bus/stop`` of ``service``'s robot for ``bus``."""
+
+    def __init__(
+        self, service: Service, bus: ActuatorBus, decoder: DecoderProcess | None = None
+    ) -> None:
+        self.service, self.bus, self.decoder = service, bus, decoder
+        robot = service.robot
+        self._trajectory_key = keys.bus_trajectory(robot)
+        self._stop_key = keys.bus_stop(robot)
+        self._waiting: collections.deque[_Waiting] = collections.deque()
+        self._cond = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, daemon=True, name="bus-check")
+        session = service.session
+        for key, on_sample, on_query in (
+            (self._stop_key, self._on_stop_sample, self._on_stop_query),
+            (self._trajectory_key, self._on_trajectory_sample, self._on_trajectory_query),
+        ):
+            service.track(
+                session.declare_subscriber(key, service.guard(f"sample on {key}", on_sample))
+            )
+            service.track(
+                session.declare_queryable(key, service.guard(f"query on {key}", on_query))
+            )
+
+    def start(self) -> CommandIntake:
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        self._thread.join(timeout=2.0)
+
+    # -- bus/stop: in the callback -------------------------------------------------------------
+    def _stop(self, payload: zenoh.ZBytes | None) -> tuple[float, str]:
+        """Stop (whatever the payload); returns time to rest and what was wrong with it."""
+        seq = self.bus.next_seq()
+        reason, bad = "", ""
+        if payload is not None and len(payload):
+            try:
+                reason = Stop.from_json(payload.to_bytes()).reason or ""
+            except MessageError as exc:
+                bad = str(exc)
+                reason = "a malformed stop"
+        return self.bus.stop(reason, seq), bad
+
+    def _on_stop_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        _, bad = self._stop(sample.payload)
+        if bad:
+            self.service._reject(f"sample on {self._stop_key}", MessageError(bad))
+
+    def _on_stop_query(self, query: zenoh.Query) -> None:
+        rest_s, bad = self._stop(query.payload)
+        if bad:
+            self._reply_error(query, f"{bad}; stopped all the same")
+            return
+        self._reply(
+            query,
+            Ack("accepted", "stopping", {"time_to_rest_s": rest_s, "state": self.bus.state}),
+        )
+
+    # -- bus/trajectory: handed over undecoded ---------------------------------------------------
+    def _on_trajectory_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._take(self.bus.next_seq(), sample.payload, None)
+
+    def _on_trajectory_query(self, query: zenoh.Query) -> None:
+        seq = self.bus.next_seq()
+        if query.payload is None:
+            self._reply_error(query, f"a query on {self._trajectory_key} needs a Trajectory")
+            return
+        self._take(seq, query.payload, query)
+
+    def _take(self, seq: int, payload: zenoh.ZBytes, query: zenoh.Query | None) -> None:
+        try:
+            Trajectory.check_size(len(payload))
+        except MessageError as exc:
+            self._refuse(query, TrajectoryRefused(f"refused: {exc}"))
+            return
+        with self._cond:
+            if len(self._waiting) >= MAX_WAITING:
+                full = True
+            else:
+                full = False
+                self._waiting.append(_Waiting(seq, payload, query))
+                self._cond.notify()
+        if full:
+            self._refuse(
+                query,
+                TrajectoryRefused(
+                    f"refused: {MAX_WAITING} trajectories are already waiting to be checked"
+                ),
+            )
+
+    # -- the bus-check thread --------------------------------------------------------------------
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._waiting or self._closed)
+                if self._closed:
+                    return
+                item = self._waiting.popleft()
+            try:
+                self._handle(item)
+            except Exception as exc:  # a bug in the check: refuse, never die
+                log.exception("checking a trajectory failed")
+                self._refuse(item.query, TrajectoryRefused(f"refused: internal error: {exc!r}"))
+
+    def _handle(self, item: _Waiting) -> None:
+        if item.seq < self.bus.stop_seq:  # cancelled: not even decoded
+            self._refuse(
+                item.query,
+                TrajectoryRefused("refused: cancelled by a bus/stop that came after it"),
+            )
+            return
+        payload = item.payload.to_bytes()
+        try:
+            decode = decode_arrays if self.decoder is None else self.decoder.decode
+            arrays = decode(payload)
+        except MoirsError as exc:
+            self.service._reject(f"sample on {self._trajectory_key}", exc)
+            if item.query is not None and isinstance(exc, MessageError):
+                self._reply_error(item.query, str(exc))
+                return
+            self._refuse(item.query, TrajectoryRefused(f"refused: {exc}"))
+            return
+        try:
+            duration_s = self.bus.execute(arrays, item.seq)
+        except TrajectoryRefused as exc:  # put on bus/status by execute
+            log.warning("%s", exc)
+            if item.query is not None:
+                self._reply(item.query, _refusal_ack(exc))
+            return
+        if item.query is not None:
+            self._reply(item.query, Ack("accepted", self.bus.reason, {"duration_s": duration_s}))
+
+    # -- answers ---------------------------------------------------------------------------------
+    def _refuse(self, query: zenoh.Query | None, exc: TrajectoryRefused) -> None:
+        self.bus.refuse(exc)
+        if query is not None:
+            self._reply(query, _refusal_ack(exc))
+
+    def _reply(self, query: zenoh.Query, ack: Ack) -> None:
+        try:
+            query.reply(query.key_expr, ack.to_json(), encoding=zenoh.Encoding(JSON_ENCODING))
+        finally:
+            query.drop()
+
+    def _reply_error(self, query: zenoh.Query, message: str) -> None:
+        try:
+            query.reply_err(
+                ErrorReply("bad_request", message).to_json(),
+                encoding=zenoh.Encoding(JSON_ENCODING),
+            )
+        finally:
+            query.drop()
+
+
+def _refusal_ack(exc: TrajectoryRefused) -> Ack:
+    reason = str(exc) if str(exc).startswith("refused") else f"refused: {exc}"
+    details: dict[str, Any] = {"refusal": exc.detail} if exc.detail else {}
+    return Ack("refused", reason, details)

@@ -1,0 +1,2 @@
+unique_identifier_msgs/msg/UUID goal_id
+control_msgs/action/FollowJointTrajectory_Feedback feedback
