@@ -366,6 +366,8 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
     def one(data: bytes) -> None:
         nonlocal sent, bad
         is_bad = _rejected_locally(message_type, data)
+        if suffix == "bus/stop" and not data:
+            is_bad = False  # an empty stop is a stop, by design (issue 20): nothing to reject
         bad += is_bad
         publisher.put(data)
         sent += 1

@@ -112,11 +112,23 @@ def test_the_replay_clock_only_moves_when_told(
         first = replay.messages[0]
         sent = replay.advance_to(first.t_s)
         assert sent and sent[0] == first and replay.now_s == first.t_s
-        wait_until(lambda: len(log.samples) >= len(sent), 10, "the first messages")
+
+        # only samples come back to the log: not "@..." keys, nor liveliness tokens
+        # (alive/, modules/), which the replay declares as tokens rather than puts
+        def samples_in(messages: Any) -> int:
+            return sum(
+                m.key.startswith("moirs/replay/") and not re.search(r"/(alive|modules)/", m.key)
+                for m in messages
+            )
+
+        wait_until(lambda: len(log.samples) >= samples_in(sent), 30, "the first messages")
         with pytest.raises(ValueError, match="forward"):
             replay.advance_to(first.t_s - 1)
         rest = replay.to_end()
         assert replay.done and len(sent) + len(rest) == len(replay.messages)
+        total = samples_in(replay.messages)
+        assert total > 0
+        wait_until(lambda: len(log.samples) >= total, 30, "every replayed sample")
         with pytest.raises(LookupError):
             replay.until_key("moirs/replay/model/info")
 
