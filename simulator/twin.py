@@ -2,7 +2,8 @@
 
 :class:`ArmTwin` integrates the whole arm (:mod:`simulator.dynamics`) at 1 kHz, locked to the
 monotonic clock, from the model of what is physically plugged on the :class:`SimChain`
-(rebuilt on plug and unplug; the joints that stay keep their state). Each module that gets a
+(rebuilt on plug and unplug, off the dynamics thread, which goes on integrating the old arm
+meanwhile; the joints that stay keep their position, velocity and demand). Each module that gets a
 node id gets a :class:`simulator.drive402.Drive402` on the joint with that number (the
 actuator address is the joint number, design.md §4)::
 
@@ -35,6 +36,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import canopen
@@ -62,6 +64,15 @@ _STILL_STEPS = 200  # steps without motion before the arm counts as at rest
 _STILL_DQ_RAD = 1e-12
 _STILL_V_RAD_S = 1e-9
 _STILL_WAKE_STEPS = 5  # at rest, wake every 5 steps
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A model built for a chain, and the pose its joints take (rad), ready to install."""
+
+    sequence: Sequence
+    arm: ArmModel | None
+    q_rad: np.ndarray
 
 
 class _TwinAxis:
@@ -120,6 +131,9 @@ class ArmTwin(Closing):
         self._settled_s = 0.0  # twin time when every demand segment has ended
         #: steps skipped because the arm was at rest
         self.skipped_steps = 0
+        self._prepared: _Prepared | None = None  # built by the builder, installed by _run
+        self._builder: threading.Thread | None = None
+        self._failed: Sequence | None = None  # a sequence whose model could not be built
 
     # -- wiring -------------------------------------------------------------------------------
     def bind(self, chain: SimChain) -> None:
@@ -150,7 +164,14 @@ class ArmTwin(Closing):
 
     # -- the model ----------------------------------------------------------------------------
     def _rebuild(self, sequence: Sequence) -> None:
-        old_q = self.state.q.copy() if self.state is not None else self._empty
+        self._install(self._prepare(sequence))
+
+    def _prepare(self, sequence: Sequence) -> _Prepared:
+        """The model of ``sequence`` and a pose for it, built off the dynamics thread (a build
+        takes 0.1-0.5 s, and an arm in motion must go on moving meanwhile: issue 20's new
+        model mid-motion stopped the sim for that long and ended in a following error)."""
+        with self._lock:
+            old_q = self.state.q.copy() if self.state is not None else self._empty
         if sequence.units:
             robot = build_robot(sequence, catalogue=self.catalogue, geometry=False)
             arm = arm_model(robot, catalogue=self.catalogue)
@@ -163,16 +184,56 @@ class ArmTwin(Closing):
         keep = min(n, len(old_q))
         q[:keep] = old_q[:keep]
         if n > keep:  # a power-up, or modules plugged: where can they physically be?
-            q = self._power_up_pose(sequence, q)
+            pose = self._power_up_pose(sequence, q)
+            # plugging a module moves no joint that was there: only the new ones take a pose
+            q[keep:] = pose[keep:]
+            if keep == 0:
+                q = pose
             self.power_ups.append((format_sequence(sequence), tuple(float(v) for v in q)))
+        return _Prepared(sequence, arm, q)
+
+    def _install(self, prepared: _Prepared) -> None:
+        """Swap in a prepared model; the joints that stay keep their position, velocity and
+        demand as they are now (not as they were when the build began)."""
+        sequence, arm, q = prepared.sequence, prepared.arm, prepared.q_rad.copy()
+        n = len(q)
         with self._lock:
-            self.arm = arm
-            self.state = ArmState.at_rest(arm, q) if arm is not None else None
-            self.sequence = sequence
-            self._seg_q0, self._seg_q1 = q.copy(), q.copy()
-            self._seg_t0, self._seg_T = np.zeros(n), np.ones(n)
+            old = self.state
+            keep = min(n, len(old.q)) if old is not None else 0
+            state = ArmState.at_rest(arm, q) if arm is not None else None
+            seg_q0, seg_q1 = q.copy(), q.copy()
+            seg_t0, seg_T = np.zeros(n), np.ones(n)
+            if state is not None and old is not None and keep:
+                state.q[:keep], state.v[:keep], state.t_s = old.q[:keep], old.v[:keep], old.t_s
+                seg_q0[:keep], seg_q1[:keep] = self._seg_q0[:keep], self._seg_q1[:keep]
+                seg_t0[:keep], seg_T[:keep] = self._seg_t0[:keep], self._seg_T[:keep]
+            self.arm, self.state, self.sequence = arm, state, sequence
+            self._seg_q0, self._seg_q1, self._seg_t0, self._seg_T = seg_q0, seg_q1, seg_t0, seg_T
             self._still = 0
         log.info("twin: arm %s with %d joint(s)", format_sequence(sequence) or "(empty)", n)
+
+    def _follow_chain(self) -> None:
+        """On the dynamics thread: install a model built for the chain, or start building one
+        when the chain changed (one build at a time; a failed one is not tried again)."""
+        assert self.chain is not None
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None:
+            self._install(prepared)
+        sequence = self.chain.sequence
+        if sequence == self.sequence or sequence == self._failed:
+            return
+        if self._builder is not None and self._builder.is_alive():
+            return
+
+        def build() -> None:
+            try:
+                self._prepared = self._prepare(sequence)
+            except Exception:  # a bug in the model: keep simulating the old arm, say why
+                log.exception("twin: cannot build %s", format_sequence(sequence))
+                self._failed = sequence
+
+        self._builder = threading.Thread(target=build, daemon=True, name="sim-rebuild")
+        self._builder.start()
 
     def _power_up_pose(self, sequence: Sequence, q: np.ndarray) -> np.ndarray:
         if self.start_q is not None:
@@ -263,9 +324,7 @@ class ArmTwin(Closing):
                 done += 1
                 next_ns += dt_ns
                 if self.chain is not None and self.steps % _SEQUENCE_CHECK_STEPS == 0:
-                    sequence = self.chain.sequence
-                    if sequence != self.sequence:
-                        self._rebuild(sequence)
+                    self._follow_chain()
             if next_ns <= now:
                 self.dropped_steps += (now - next_ns) // dt_ns + 1
                 next_ns = now + dt_ns

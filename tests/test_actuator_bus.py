@@ -157,14 +157,10 @@ def test_stop_decelerates_within_the_jerk_limit(rig: Rig) -> None:
         assert np.max(np.abs(jerk)) <= jerk_limit * 1.05 + quantisation
 
 
-@pytest.mark.xfail(
-    reason="open (2026-12-17): the smooth stop on a new model now plans under the hardware's "
-    "limits, and the simulated L drive sometimes reports a following error (EMCY 0x8611) during "
-    "it, so the bus ends in fault instead of stopping; the stop must stay within what the "
-    "drive can follow",
-    strict=False,
-)
 def test_a_new_model_while_executing_stops_then_brings_it_up(rig: Rig) -> None:
+    """A module plugged mid-motion: the smooth stop, then the new model. It used to end in a
+    following error: the simulator rebuilt its dynamics on its own thread (0.1-0.5 s without
+    a step) and zeroed the moving joints' velocities; now it builds beside the motion."""
     status = rig.status()
     q0 = rig.joint_state()["position"]
     trajectory, _ = ruckig_trajectory(status.model_id, q0, [0.5, 0.5, 0.5], v_max=0.5)

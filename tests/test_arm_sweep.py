@@ -8,7 +8,7 @@ collision checker and ``plan_motion``. From the power-up pose, each arm must rea
 assembly with a reason that names its parts. Nothing may fail later than assembly.
 
 The same path through processes (discovery, modelgen, planner and bus, with the simulator)
-is ``tests/test_arm_sweep_system.py``, on 12 arms.
+is ``tests/test_arm_sweep_system.py``, on 6 arms.
 """
 
 from __future__ import annotations

@@ -37,8 +37,9 @@ ARMS = [
     "H4(port=30)-H1(pivot=-45)-H1(pivot=60)-L1(pivot=60)-L3(pivot=90,port=90)",  # 37 mm at 0
     "H1-H4(pivot=90)-L4(port=30)",  # inside the padding at 0
     format_sequence(random_sequence(_rng, (5, 6))),
-    # 12 arms through every process (about 4 s each); 60 more in process (test_arm_sweep.py)
-    *(format_sequence(random_sequence(_rng, (2, 6))) for _ in range(9)),
+    # 6 arms through every process (4 s each on a quiet machine, 10 s in CI); 60 more in
+    # process (test_arm_sweep.py). It was 12: CI's 20 minutes are shared with everything else
+    *(format_sequence(random_sequence(_rng, (2, 6))) for _ in range(3)),
 ]
 
 

@@ -91,25 +91,35 @@ def test_both_commands_answer_a_query_with_an_ack(rig: Rig) -> None:
 
 
 def test_a_trajectory_put_just_before_a_stop_never_starts_after_it(rig: Rig) -> None:
-    """Issue 20 row 3: it started 11, 53 and 449 ms after the stop. Now it is cancelled
-    (refused without being decoded) or, if it was checked before the stop arrived, the stop
-    stops it; nothing starts after the stop."""
+    """Issue 20 row 3: it started 11, 53 and 449 ms after the stop; in CI once 8 ms after it,
+    because zenoh-python ran each key's callback on a thread of its own and the stop took the
+    lower number. Now it is cancelled (refused without being decoded) or, if it was checked
+    before the stop arrived, the stop stops it; nothing starts after the stop. No sleep: each
+    round waits for the trajectory's own outcome (cancelled, or stopped while executing)."""
     cancelled = 0
-    for _ in range(5):
+    for _ in range(12):
         trajectory, _ = _move(rig, 0.3)
         t0 = rig.send(trajectory)
         rig.put(keys.bus_stop(ROBOT), Stop("right after"))
         t_stop, _ = rig.wait_status(
             lambda s: "right after" in s.reason or "cancelled" in s.reason, 10.0, t0
         )
-        rig.wait_status(lambda s: s.state == "idle", 5.0, t_stop)
-        time.sleep(0.3)
-        with rig.lock:
-            later = [s for t, s in rig.statuses if t > t_stop and s.state == "executing"]
-            cancelled += any("cancelled" in s.reason for t, s in rig.statuses if t >= t0)
+        t_end, outcome = rig.wait_status(
+            lambda s: (
+                "cancelled" in s.reason
+                or s.state in ("stopping", "fault")
+                or s.reason.startswith("stopped")
+            ),  # a stop within a cycle or two says no "stopping"
+            10.0,
+            t0,
+        )
+        rig.wait_status(lambda s: s.state == "idle", 5.0, max(t_stop, t_end))
         with rig.lock:
             seen = [(round(t - t0, 3), s.state, s.reason[:60]) for t, s in rig.statuses if t >= t0]
-        assert not later, seen
+            started = [t for t, s in rig.statuses if t >= t0 and s.state == "executing"]
+        assert outcome.state != "fault", seen
+        assert all(t < t_stop for t in started), seen  # executing only before the stop's word
+        cancelled += "cancelled" in outcome.reason
         assert rig.status().state == "idle"
     assert cancelled >= 1  # at least once it never even started
 

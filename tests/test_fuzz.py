@@ -356,7 +356,11 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
     message_type, base = _base(suffix, system)
     decoders = [system.services[name] for name in SUBSCRIBED[suffix]]
     before = {id(s): (s.rejected, s.failed) for s in decoders}
-    publisher = system.rig.client.declare_publisher(key)
+    # Blocking, as every moirs client puts commands (common.fabric.service.put): the test is
+    # that each bad payload is rejected, not that a congested link drops some of them first
+    publisher = system.rig.client.declare_publisher(
+        key, congestion_control=zenoh.CongestionControl.BLOCK
+    )
     sent = bad = 0
     started = time.monotonic()
     handled0 = system.sim_control.handled

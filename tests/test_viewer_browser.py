@@ -252,13 +252,20 @@ def test_the_panel_shows_the_joint_sliders(page: str, browser: Browser, tmp_path
     )
     sliders = browser.evaluate("document.querySelectorAll('.mantine-Slider-root').length")
     assert sliders == 3, f"{sliders} sliders in the page"
-    shot = browser.screenshot(tmp_path / "panel.png")
-    pixels = np.asarray(Image.open(shot).convert("RGB")).astype(int)
-    assert pixels.shape == (WINDOW_PX[1], WINDOW_PX[0], 3)
-    # The panel (top right) holds the sliders' blue tracks and handles.
-    panel = pixels[120:300, 660:990]
-    r, g, b = panel[..., 0], panel[..., 1], panel[..., 2]
-    slider_blue = int(((b > 180) & (b - r > 90) & (g > 100)).sum())
+    # The panel fades in: on a busy machine the first frames after the text is in the page
+    # are still pale (0 blue px once in CI). Wait for the drawing, as for the text.
+    deadline = time.monotonic() + 60.0
+    while True:
+        shot = browser.screenshot(tmp_path / "panel.png")
+        pixels = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+        assert pixels.shape == (WINDOW_PX[1], WINDOW_PX[0], 3)
+        # The panel (top right) holds the sliders' blue tracks and handles.
+        panel = pixels[120:300, 660:990]
+        r, g, b = panel[..., 0], panel[..., 1], panel[..., 2]
+        slider_blue = int(((b > 180) & (b - r > 90) & (g > 100)).sum())
+        if slider_blue > 200 or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
     assert slider_blue > 200, f"no slider drawn in the panel of {shot} ({slider_blue} px)"
 
 
@@ -288,7 +295,7 @@ def _screenshot(url: str, out: Path, user_data: Path) -> subprocess.CompletedPro
                 f"--user-data-dir={user_data}",
                 f"--screenshot={out}",
                 f"--window-size={WINDOW_PX[0]},{WINDOW_PX[1]}",
-                "--virtual-time-budget=15000",
+                "--virtual-time-budget=60000",
                 url,
             ],
             capture_output=True,
@@ -302,12 +309,13 @@ def _screenshot(url: str, out: Path, user_data: Path) -> subprocess.CompletedPro
 def test_headless_chromium_draws_the_arm(page: str, tmp_path: Path) -> None:
     # --screenshot fires after the virtual-time budget, which does not wait for viser's
     # websocket to deliver the scene; on a loaded machine the first shot can precede it.
-    # So up to three shots: a page that never draws the arm fails all three.
+    # So up to four shots: a page that never draws the arm fails all four. (A shot taken
+    # while the arm is still fading in shows it pale: no "actuator dark"; seen at load 0.3.)
     attempts: list[tuple[int, dict[str, int]]] = []
-    for attempt in range(3):
+    for attempt in range(4):
         shot = tmp_path / f"page{attempt}.png"
         result = _screenshot(page, shot, tmp_path / f"chromium{attempt}")
-        if not shot.exists() and attempt < 2:
+        if not shot.exists() and attempt < 3:
             attempts.append((0, {"no screenshot": result.returncode}))
             continue
         assert shot.exists(), f"no screenshot; chromium said:\n{result.stderr[-3000:]}"

@@ -38,6 +38,7 @@ import zenoh
 from common.fabric import keys
 from common.fabric.exceptions import MessageError, MoirsError
 from common.fabric.messages import JSON_ENCODING, Ack, ErrorReply, Message
+from common.fabric.ordering import in_order
 from common.fabric.rejections import RejectionLog
 from common.fabric.session import RouterUnreachable, open_client, server_of, service_cli
 
@@ -319,12 +320,16 @@ class Service:
         key: str,
         callback: Callable[..., None],
         message_type: type[Message] | None = None,
+        *,
+        ordered: bool = False,
     ) -> zenoh.Subscriber[None]:
         """Subscribe ``callback(sample)``, or ``callback(message, sample)`` with a type.
 
         With ``message_type`` the payload is validated first, and a bad one is rejected
         (logged, counted) without calling ``callback``; one over ``message_type.MAX_BYTES``
-        is not even copied out of Zenoh.
+        is not even copied out of Zenoh. ``ordered``: run on Zenoh's receiving thread, in
+        arrival order with the session's other ordered callbacks
+        (:func:`~common.fabric.ordering.in_order`; for quick callbacks only).
         """
         if message_type is None:
             handler = callback
@@ -336,8 +341,9 @@ class Service:
                 message_type.check_size(len(sample.payload))
                 callback(message_type.from_json(sample.payload.to_bytes()), sample)
 
+        guarded = self.guard(f"sample on {key}", handler)
         return self.track(
-            self.session.declare_subscriber(key, self.guard(f"sample on {key}", handler))
+            self.session.declare_subscriber(key, in_order(guarded) if ordered else guarded)
         )
 
     def serve(
@@ -347,21 +353,23 @@ class Service:
         request_type: type[Message] | None = None,
         *,
         complete: bool = True,
+        ordered: bool = False,
     ) -> zenoh.Queryable[None]:
         """Answer queries on ``key`` with ``handler(query)``, or ``handler(request, query)``.
 
         The handler returns what to reply (``None``: no reply). A bad request payload or a
         :class:`MessageError` becomes an ``ErrorReply`` of kind ``bad_request``; an exception
         with a ``kind`` attribute among the error kinds keeps its kind; anything else is
-        ``internal``. The service always goes on.
+        ``internal``. The service always goes on. ``ordered``: as for :meth:`subscribe`.
         """
 
         def on_query(query: zenoh.Query) -> None:
             self.answer(query, key, handler, request_type)
 
+        guarded = self.guard(f"query on {key}", on_query)
         return self.track(
             self.session.declare_queryable(
-                key, self.guard(f"query on {key}", on_query), complete=complete
+                key, in_order(guarded) if ordered else guarded, complete=complete
             )
         )
 
@@ -402,6 +410,7 @@ class Service:
         message_type: type[Message],
         *,
         current: Callable[[], Outgoing] | None = None,
+        ordered: bool = False,
     ) -> None:
         """Serve a command key in both forms with one ``handler(message) -> Ack``.
 
@@ -409,7 +418,9 @@ class Service:
         :class:`Ack`. A :class:`MoirsError` raised by the handler is a refusal naming it; a
         bad payload is an ``ErrorReply`` of kind ``bad_request`` to a query, a logged
         rejection for a put. A key that is also state (``scene``) passes ``current``: a query
-        with no payload is answered with ``current()``, the value now in force.
+        with no payload is answered with ``current()``, the value now in force. ``ordered``:
+        both forms in arrival order with the session's other ordered callbacks (a quick
+        ``handler`` only; see :meth:`subscribe`).
         """
 
         def on_put(message: Message, _sample: zenoh.Sample) -> None:
@@ -423,8 +434,8 @@ class Service:
             message_type.check_size(len(query.payload))
             return acknowledge(handler, message_type.from_json(query.payload.to_bytes()))
 
-        self.subscribe(key, on_put, message_type)
-        self.serve(key, on_query)
+        self.subscribe(key, on_put, message_type, ordered=ordered)
+        self.serve(key, on_query, ordered=ordered)
 
     def run_put(self, key: str, handler: Callable[[Any], Ack], message: Message) -> Ack:
         """Run a command that came as a put: there is nobody to answer, so a refusal is logged."""

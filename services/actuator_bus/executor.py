@@ -4,10 +4,11 @@ States (``bus/status``): ``idle`` (drives enabled, holding), ``executing`` (stre
 trajectory), ``stopping`` (a ruckig stop after ``bus/stop`` or a new model), ``fault`` (a
 module failed: the others are stopped with ruckig and held; a new model clears it).
 
-Every command gets a sequence number on arrival (:meth:`ActuatorBus.next_seq`, taken in the
-Zenoh receive callback, before any decoding). ``bus/stop`` is latched: it cancels the running
-motion and every trajectory whose number is lower (sent before it, still being decoded or
-checked); only a trajectory with a higher number starts again. What a new model does to a
+Every command gets an order number on arrival (:meth:`ActuatorBus.next_seq`, or the router's
+timestamp of the sample, :func:`~.order.order_of`), before any decoding: NTP64 time, so both
+kinds compare. ``bus/stop`` is latched: it cancels the running motion and every trajectory
+whose number is lower (sent before it, still being decoded or checked); only a trajectory with
+a higher number starts again. What a new model does to a
 motion is decided in :meth:`ActuatorBus.on_model` and the bring-up worker (:mod:`.bringup`).
 
 Threads: the timing loop (:class:`CycleLoop`) samples the current motion, streams RPDOs and the
@@ -17,7 +18,6 @@ up over SDO; Zenoh callbacks only check and hand over. One lock guards the share
 
 from __future__ import annotations
 
-import itertools
 import json
 import logging
 import queue
@@ -47,6 +47,7 @@ from services.actuator_bus.check import (
 from services.actuator_bus.drives import DriveBus, DriveFault, Feedback
 from services.actuator_bus.limits import BusModel, DetectedDrive
 from services.actuator_bus.motion import Hold, Motion, PathMotion, safe_stop
+from services.actuator_bus.order import ntp64_now
 from services.actuator_bus.restart import RestartMarker
 from services.actuator_bus.streamer import CycleLoop
 
@@ -91,7 +92,8 @@ class ActuatorBus:
         self._publish_status = publish_status
         self._publish_joint_state = publish_joint_state
         self._lock = threading.RLock()
-        self._publish_lock = threading.Lock()
+        # reentrant: stop() and refuse() hold it across their change and its publish
+        self._publish_lock = threading.RLock()
         self.drives = DriveBus(bus, on_feedback=self._on_feedback)
         self.model: BusModel | None = None
         self.state, self.reason = "idle", "no model yet"
@@ -118,7 +120,8 @@ class ActuatorBus:
         self._model_gen = 0  # +1 for every model message: a newer one cancels a bring-up
         #: the current model again, with narrower limits, taken once no motion runs
         self._deferred: BusModel | None = None
-        self._seq = itertools.count(1)
+        self._seq_lock = threading.Lock()
+        self._last_seq = 0
         self._stop_seq = 0  # the latch: trajectories numbered below it are cancelled
         self._alarms: list[str] = []  # from other threads (another master): fault at the cycle
         self._worker = threading.Thread(
@@ -171,8 +174,18 @@ class ActuatorBus:
 
     # -- inputs (Zenoh callbacks) -------------------------------------------------------------
     def next_seq(self) -> int:
-        """The number of a command that just arrived (thread-safe: ``count`` is atomic)."""
-        return next(self._seq)
+        """The number of a command that arrives now: the clock as NTP64, the scale of Zenoh's
+        timestamps (:mod:`.order`), and above every number given or seen so far."""
+        with self._seq_lock:
+            self._last_seq = max(self._last_seq + 1, ntp64_now())
+            return self._last_seq
+
+    def observe_seq(self, seq: int) -> int:
+        """``seq``, a router's timestamp of a command: every later :meth:`next_seq` is above it
+        (a router whose clock runs ahead must not make a later query look older)."""
+        with self._seq_lock:
+            self._last_seq = max(self._last_seq, seq)
+        return seq
 
     @property
     def stop_seq(self) -> int:
@@ -196,18 +209,20 @@ class ActuatorBus:
 
     def refuse(self, exc: TrajectoryRefused) -> None:
         """Answer a trajectory with a refusal on ``bus/status`` (the state is unchanged)."""
-        with self._lock:
-            self.reason = str(exc) if str(exc).startswith("refused") else f"refused: {exc}"
-            self._refusal = exc.detail or None
-            self._force = True  # every refusal is an answer, even one like the last
-        self._publish()
+        with self._publish_lock:
+            with self._lock:
+                self.reason = str(exc) if str(exc).startswith("refused") else f"refused: {exc}"
+                self._refusal = exc.detail or None
+                self._force = True  # every refusal is an answer, even one like the last
+            self._publish()
 
     def note(self, reason: str) -> None:
         """Say ``reason`` on ``bus/status`` (state unchanged): e.g. a refused model/info."""
-        with self._lock:
-            self.reason = reason
-            self._force = True
-        self._publish()
+        with self._publish_lock:
+            with self._lock:
+                self.reason = reason
+                self._force = True
+            self._publish()
 
     def alarm(self, reason: str) -> None:
         """From any thread: a fault of the whole bus (another master), applied at the next
@@ -278,6 +293,14 @@ class ActuatorBus:
         drives up again: a fault that no longer holds clears (a lost module that is really gone
         fails that, and says so). Returns the time until the setpoints are at rest (s)."""
         seq = self.next_seq() if seq is None else seq
+        # The publish lock across the change and its publish: no other status (a refusal of a
+        # trajectory this stop cancelled) is built in between and put in place of the stop's
+        with self._publish_lock:
+            rest_s = self._stop_latched(reason, seq)
+            self._publish()
+        return rest_s
+
+    def _stop_latched(self, reason: str, seq: int) -> float:
         with self._lock:
             self._stop_seq = max(self._stop_seq, seq)
             why = f"stop requested{': ' + reason if reason else ''}"
@@ -296,9 +319,7 @@ class ActuatorBus:
                 self._model_gen += 1
                 self._models.put(self.model)
             self._force = True
-            rest_s = self.time_to_rest_s()
-        self._publish()
-        return rest_s
+            return self.time_to_rest_s()
 
     def time_to_rest_s(self) -> float:
         """Until the current motion's setpoints are at rest (0 when holding), plus the two

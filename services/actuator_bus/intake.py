@@ -2,9 +2,11 @@
 
 Both keys are served by raw subscribers and queryables whose callbacks do no decoding:
 
-- every command gets its number on arrival (:meth:`~.executor.ActuatorBus.next_seq`), in
-  the Zenoh receive callback; samples of one client session arrive in the order it sent them
-  (one link, one priority), so a trajectory put before a stop has a lower number;
+- every command gets its number on arrival, before any decoding: the router's timestamp of
+  the sample, which is the order the commands reached the router in, or the bus's clock for
+  a query (:mod:`.order`; zenoh-python runs each key's callback on its own thread, so the
+  order the callbacks run in is not the order of arrival). A trajectory put before a stop by
+  the same client has a lower number;
 - ``bus/stop`` (at most 4 KiB) is decoded and applied at once, in the callback: the latch is
   set and the stop motion started before the callback returns. Any sample on ``bus/stop``
   stops, even a malformed one (the reason says so): a stop button never asks for a valid form;
@@ -35,6 +37,7 @@ from common.fabric.service import Service
 from services.actuator_bus.check import TrajectoryRefused
 from services.actuator_bus.decoder import DecoderProcess, decode_arrays
 from services.actuator_bus.executor import ActuatorBus
+from services.actuator_bus.order import order_of
 
 __all__ = ["MAX_WAITING", "CommandIntake"]
 
@@ -89,9 +92,12 @@ class CommandIntake:
         self._thread.join(timeout=2.0)
 
     # -- bus/stop: in the callback -------------------------------------------------------------
-    def _stop(self, payload: zenoh.ZBytes | None) -> tuple[float, str]:
+    def _seq(self, timestamp: zenoh.Timestamp | None) -> int:
+        stamp = order_of(timestamp)
+        return self.bus.next_seq() if stamp is None else self.bus.observe_seq(stamp)
+
+    def _stop(self, payload: zenoh.ZBytes | None, seq: int) -> tuple[float, str]:
         """Stop (whatever the payload); returns time to rest and what was wrong with it."""
-        seq = self.bus.next_seq()
         reason, bad = "", ""
         if payload is not None and len(payload):
             try:
@@ -104,12 +110,12 @@ class CommandIntake:
     def _on_stop_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
             return
-        _, bad = self._stop(sample.payload)
+        _, bad = self._stop(sample.payload, self._seq(sample.timestamp))
         if bad:
             self.service._reject(f"sample on {self._stop_key}", MessageError(bad))
 
     def _on_stop_query(self, query: zenoh.Query) -> None:
-        rest_s, bad = self._stop(query.payload)
+        rest_s, bad = self._stop(query.payload, self.bus.next_seq())
         if bad:
             self._reply_error(query, f"{bad}; stopped all the same")
             return
@@ -121,7 +127,7 @@ class CommandIntake:
     # -- bus/trajectory: handed over undecoded ---------------------------------------------------
     def _on_trajectory_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
-            self._take(self.bus.next_seq(), sample.payload, None)
+            self._take(self._seq(sample.timestamp), sample.payload, None)
 
     def _on_trajectory_query(self, query: zenoh.Query) -> None:
         seq = self.bus.next_seq()

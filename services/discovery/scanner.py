@@ -343,7 +343,9 @@ class ChainScanner:
         last = self.modules[-1].node_id
         if time.monotonic_ns() - self._since.get(last, 0) < self.CONFIRMED_NS:
             return True
-        if self._read(last, IDENTITY, IDENTITY_VENDOR_ID, self.PING_TRIES) is None:
+        # With backoff (20, 40, 80 ms): a chain busy with a motion answers SDO late, and
+        # without it a module plugged mid-motion waited 1.5-6 s for three 20 ms tries to pass.
+        if self._read(last, IDENTITY, IDENTITY_VENDOR_ID, self.PING_TRIES, backoff=True) is None:
             log.info("node %d does not answer: not addressing the module after it", last)
             return False
         self._since[last] = time.monotonic_ns()

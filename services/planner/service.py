@@ -44,6 +44,7 @@ from common.fabric.messages import (
     Scene,
     Trajectory,
 )
+from common.fabric.ordering import in_order
 from common.fabric.service import Service
 from services.actuator_bus.client import execute_on_bus
 from services.planner.collision import CollisionChecker, CollisionOptions
@@ -92,11 +93,18 @@ class Planner:
         self.svc.subscribe(f"{keys.prefix(robot)}/model/**", self.on_model_sample)
         self.svc.subscribe(keys.bus_joint_states(robot), self.on_joint_state, JointState)
         # a put or a query (answered with an Ack); a query with no payload gets the scene
-        self.svc.command(keys.scene(robot), self.take_scene, Scene, current=lambda: self.scene)
+        # Ordered: a scene put right before a plan query is in force for that plan (both run
+        # on Zenoh's receiving thread, in arrival order, and both are quick: the plan is only
+        # queued there).
+        self.svc.command(
+            keys.scene(robot), self.take_scene, Scene, current=lambda: self.scene, ordered=True
+        )
         plan_key = keys.planner_plan(robot)
         self.svc.track(
             self.svc.session.declare_queryable(
-                plan_key, self.svc.guard(f"query on {plan_key}", self._enqueue), complete=True
+                plan_key,
+                in_order(self.svc.guard(f"query on {plan_key}", self._enqueue)),
+                complete=True,
             )
         )
         self._reload.set()  # query the model once at start
