@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup system-deps test lint up bench clean test312
+.PHONY: setup system-deps test lint up bench clean test312 setup312
 
 # System packages the tests need and pip cannot install: Debian's chromium, for the viewer's
 # headless browser test. Installed with apt-get when we are root and it is missing; otherwise
@@ -60,6 +60,8 @@ $(VENV312)/.installed: pyproject.toml
 	$(VENV312)/bin/pip install -q --upgrade pip
 	$(VENV312)/bin/pip install -q -e '.[dev]'
 	touch $@
+
+setup312: $(VENV312)/.installed
 
 test312: $(VENV312)/.installed
 	$(VENV312)/bin/python --version

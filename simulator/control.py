@@ -13,7 +13,9 @@ ones starved the chain for 19 s). Their samples and queries go into bounded ring
 (:data:`SimControl.RING`, the oldest dropped first; a dropped query gets no reply), so no
 Python runs on Zenoh's receive path for them, and one worker thread, apart from the chain's
 receive thread, takes them out at most :data:`SimControl.MAX_RATE_HZ` times a second: the size
-check, then the decoding, then the chain.
+check, then the decoding, then the chain. Of the items at the heads of the rings, the one the
+router stamped first goes first (:func:`~common.fabric.ordering.order_of`): a plug put right
+before an unplug is applied first.
 
 The simulator reports its state on ``status/sim``: ``ready`` on the model id of the chain it
 simulates (what is physically plugged), ``waiting`` while no module is plugged. A system is
@@ -34,6 +36,7 @@ from common.fabric.closing import Closing
 from common.fabric.exceptions import MessageError, SequenceError
 from common.fabric.lifecycle import StatusReporter
 from common.fabric.messages import Ack, Message, Plug, Unplug
+from common.fabric.ordering import ntp64_now, order_of
 from common.fabric.service import Service
 from common.model.sequence import format_sequence, model_id
 from simulator.chain import SimChain
@@ -94,29 +97,42 @@ class SimControl(Closing):
         self, key: str, message_type: type[Message], apply: Callable[[Any], Ack]
     ) -> Callable[[zenoh.Query], None]:
         def handle(query: zenoh.Query) -> None:
-            self.service.answer(
-                query, key, lambda message, _q: _acknowledged(apply, message), message_type
-            )
+            try:
+                self.service.answer(
+                    query, key, lambda message, _q: _acknowledged(apply, message), message_type
+                )
+            finally:
+                query.drop()  # the reply is final now, not when Python collects the query
 
         return handle
 
     def _run(self) -> None:
         gap_s = 1.0 / self.MAX_RATE_HZ
+        # One item looked at per ring; the oldest of them by the router's stamp goes first, so
+        # that a plug put right before an unplug is applied first (each key has its own ring)
+        ahead: list[tuple[int, Any] | None] = [None] * len(self._inputs)
         while not self._stop.is_set() and not self.service.stop_event.is_set():
-            idle = True
-            for source, handler in self._inputs:
+            for k, (source, _handler) in enumerate(self._inputs):
+                if ahead[k] is not None:
+                    continue
                 try:
                     item = source.try_recv()
                 except (zenoh.ZError, RuntimeError):  # undeclared as the service exits
                     return
-                if item is None:
-                    continue
-                idle = False
-                self.handled += 1
-                handler(item)
-                time.sleep(gap_s)  # bounds the work a flood can cause, and yields the GIL
-            if idle:
+                if item is not None:
+                    stamp = order_of(getattr(item, "timestamp", None))  # a query has none
+                    ahead[k] = (ntp64_now() if stamp is None else stamp, item)
+            waiting = [(entry[0], k) for k, entry in enumerate(ahead) if entry is not None]
+            if not waiting:
                 self._stop.wait(self.POLL_S)
+                continue
+            _, k = min(waiting)
+            entry, ahead[k] = ahead[k], None
+            assert entry is not None
+            self.handled += 1
+            self._inputs[k][1](entry[1])
+            del entry  # holds no sample or query until the next one
+            time.sleep(gap_s)  # bounds the work a flood can cause, and yields the GIL
 
     def close(self) -> None:
         self._stop.set()

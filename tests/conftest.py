@@ -74,11 +74,13 @@ def subprocess_env() -> dict[str, str]:
     return env
 
 
-def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0, what: str = "") -> None:
-    """Poll ``predicate`` until true, else fail the test naming ``what``."""
+def wait_for(
+    predicate: Callable[[], bool], timeout_s: float = 5.0, what: str = "", poll_s: float = 0.01
+) -> None:
+    """Poll ``predicate`` every ``poll_s`` until true, else fail the test naming ``what``."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if predicate():
             return
-        time.sleep(0.01)
+        time.sleep(poll_s)
     pytest.fail(f"timed out after {timeout_s} s waiting for {what or predicate}")

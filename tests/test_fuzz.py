@@ -378,7 +378,7 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
         if suffix.startswith("sim/") and sent % SimControl.RING == 0:
             # the simulator's ring holds RING commands: let it drain, or Zenoh drops them
             target = handled0 + sent
-            wait_for(lambda: system.sim_control.handled >= target, timeout_s=30)
+            wait_for(lambda: system.sim_control.handled >= target, timeout_s=30, poll_s=0.001)
         if suffix in ("bus/trajectory", "bus/stop") and is_bad:
             # every stop, even a malformed one, stops and latches (issue 20) and says so on
             # bus/status; a client waits for that answer before the next one, as for a
@@ -386,7 +386,7 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
             # the bus checks MAX_WAITING trajectories at a time and refuses more at once,
             # undecoded (on bus/status): a client waits for its answer before the next one
             svc, target = decoders[0], before[id(decoders[0])][0] + bad
-            wait_for(lambda: svc.rejected >= target, timeout_s=30)
+            wait_for(lambda: svc.rejected >= target, timeout_s=30, poll_s=0.001)
 
     try:
         one()

@@ -225,3 +225,19 @@ def test_moirs_plan_cli(system, zenoh_router, capsys):
     # (an error reply is "refused by the system": moirs.exits, issue 24)
     assert code == ExitCode.REFUSED and len(errors) == 1
     assert "unreachable" in errors[0] and "mm away" in errors[0]
+
+
+def test_a_scene_put_right_before_a_plan_is_in_force_for_that_plan(system):
+    """The scene's callback and the plan's ran on threads of their own: a plan sent right
+    after a scene put could be planned with the scene before it. Now both are taken in arrival
+    order (common/fabric/ordering.py): each plan names the version of the scene just put."""
+    planner, latest, client = system
+    model = _publish_model(latest, DEFAULT_ARM)
+    _plan(client, _first_plan(model), 40.0)
+    far = {"shape": "box", "size": [0.05, 0.05, 0.05], "pose": {"position": [3.0, 3.0, 0.0]}}
+    for k in range(10):
+        version = planner.scene_version
+        put(client, keys.scene(ROBOT), Scene.from_dict({"obstacles": [{"name": f"b{k}", **far}]}))
+        goal = [0.1 * (k % 3), 0.0, 0.0]  # the first a goal at the start: a path of length 0
+        reply = _plan(client, {"goal": {"joints": goal}, "start": [0.0] * 3})
+        assert reply.stats["scene_version"] == version + 1, (k, reply.stats["scene_version"])

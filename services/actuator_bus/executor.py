@@ -4,9 +4,9 @@ States (``bus/status``): ``idle`` (drives enabled, holding), ``executing`` (stre
 trajectory), ``stopping`` (a ruckig stop after ``bus/stop`` or a new model), ``fault`` (a
 module failed: the others are stopped with ruckig and held; a new model clears it).
 
-Every command gets an order number on arrival (:meth:`ActuatorBus.next_seq`, or the router's
-timestamp of the sample, :func:`~.order.order_of`), before any decoding: NTP64 time, so both
-kinds compare. ``bus/stop`` is latched: it cancels the running motion and every trajectory
+Every command gets an order number on arrival, before any decoding: the router's timestamp
+of the sample (:func:`~common.fabric.ordering.order_of`) or :meth:`ActuatorBus.next_seq`,
+NTP64 times both. ``bus/stop`` is latched: it cancels the running motion and every trajectory
 whose number is lower (sent before it, still being decoded or checked); only a trajectory with
 a higher number starts again. What a new model does to a
 motion is decided in :meth:`ActuatorBus.on_model` and the bring-up worker (:mod:`.bringup`).
@@ -35,6 +35,7 @@ import numpy as np
 from common.canbus.cia402 import Controlword
 from common.canbus.objects import COB_RPDO2
 from common.fabric.messages import Status, Trajectory
+from common.fabric.ordering import ntp64_now
 from services.actuator_bus import bringup
 from services.actuator_bus.bringup import bring_up_worker
 from services.actuator_bus.check import (
@@ -47,7 +48,6 @@ from services.actuator_bus.check import (
 from services.actuator_bus.drives import DriveBus, DriveFault, Feedback
 from services.actuator_bus.limits import BusModel, DetectedDrive
 from services.actuator_bus.motion import Hold, Motion, PathMotion, safe_stop
-from services.actuator_bus.order import ntp64_now
 from services.actuator_bus.restart import RestartMarker
 from services.actuator_bus.streamer import CycleLoop
 
@@ -175,7 +175,7 @@ class ActuatorBus:
     # -- inputs (Zenoh callbacks) -------------------------------------------------------------
     def next_seq(self) -> int:
         """The number of a command that arrives now: the clock as NTP64, the scale of Zenoh's
-        timestamps (:mod:`.order`), and above every number given or seen so far."""
+        timestamps (:mod:`common.fabric.ordering`), and above every number given or seen so far."""
         with self._seq_lock:
             self._last_seq = max(self._last_seq + 1, ntp64_now())
             return self._last_seq

@@ -4,9 +4,9 @@ Both keys are served by raw subscribers and queryables whose callbacks do no dec
 
 - every command gets its number on arrival, before any decoding: the router's timestamp of
   the sample, which is the order the commands reached the router in, or the bus's clock for
-  a query (:mod:`.order`; zenoh-python runs each key's callback on its own thread, so the
-  order the callbacks run in is not the order of arrival). A trajectory put before a stop by
-  the same client has a lower number;
+  a query (:mod:`common.fabric.ordering`: zenoh-python runs each key's callback on a thread
+  of its own, so the order the callbacks run in is not the order of arrival). A trajectory
+  put before a stop by the same client has a lower number;
 - ``bus/stop`` (at most 4 KiB) is decoded and applied at once, in the callback: the latch is
   set and the stop motion started before the callback returns. Any sample on ``bus/stop``
   stops, even a malformed one (the reason says so): a stop button never asks for a valid form;
@@ -33,11 +33,11 @@ import zenoh
 from common.fabric import keys
 from common.fabric.exceptions import MessageError, MoirsError
 from common.fabric.messages import JSON_ENCODING, Ack, ErrorReply, Stop, Trajectory
+from common.fabric.ordering import order_of
 from common.fabric.service import Service
 from services.actuator_bus.check import TrajectoryRefused
 from services.actuator_bus.decoder import DecoderProcess, decode_arrays
 from services.actuator_bus.executor import ActuatorBus
-from services.actuator_bus.order import order_of
 
 __all__ = ["MAX_WAITING", "CommandIntake"]
 

@@ -216,8 +216,9 @@ def _sample(
 ) -> tuple[_Array, _Array, _Array, _Array]:
     ends = np.cumsum([s.duration for s in segments])
     total = float(ends[-1]) * scale
-    t_s = np.arange(0.0, total, dt_s)
-    t_s = np.append(t_s, total) if total - t_s[-1] > 1e-9 else t_s
+    # a goal at the start is a path of length 0: one point at t = 0, then the end
+    t_s = np.arange(0.0, total, dt_s) if total > 0.0 else np.zeros(1)
+    t_s = np.append(t_s, max(total, dt_s)) if max(total, dt_s) - t_s[-1] > 1e-9 else t_s
     u = np.minimum(t_s / scale, float(ends[-1]))
     which = np.minimum(np.searchsorted(ends, u), len(segments) - 1)
     local = u - np.concatenate([[0.0], ends])[which]
