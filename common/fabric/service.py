@@ -113,10 +113,19 @@ def put(session: zenoh.Session, key: str, payload: Outgoing, **options: Any) -> 
 
     Command keys are put with blocking congestion control: Zenoh's default drops a sample
     for a congested link, which would turn a trajectory or a stop into a best-effort one.
+    They carry the time they were sent (a Zenoh timestamp), which orders them at their owner;
+    a stop goes at real-time priority, past trajectories still in the queues.
     """
     data, encoding = encode_payload(payload)
     if _is_command(key):
         options.setdefault("congestion_control", zenoh.CongestionControl.BLOCK)
+        # Stamped when sent: the owner applies a client's commands in the order it sent them
+        # (common/fabric/ordering.py), whatever the path or priority each took
+        options.setdefault("timestamp", session.new_timestamp())
+        if key.endswith("/bus/stop"):
+            # ahead of any trajectory still on its way: the stamp keeps it after them
+            options.setdefault("priority", zenoh.Priority.REAL_TIME)
+            options.setdefault("express", True)
     session.put(key, data, encoding=zenoh.Encoding(encoding), **options)
 
 
@@ -452,9 +461,12 @@ class Service:
         *,
         empty_kind: str = "no_model",
         empty_message: str = "nothing published yet",
+        priority: zenoh.Priority | None = None,
     ) -> LatestValues:
         """A :class:`LatestValues` that answers queries on ``query_key``."""
-        return LatestValues(self, query_key, empty_kind=empty_kind, empty_message=empty_message)
+        return LatestValues(
+            self, query_key, empty_kind=empty_kind, empty_message=empty_message, priority=priority
+        )
 
 
 class LatestValues:
@@ -473,8 +485,14 @@ class LatestValues:
         *,
         empty_kind: str = "no_model",
         empty_message: str = "nothing published yet",
+        priority: zenoh.Priority | None = None,
     ) -> None:
         self._service = service
+        #: put options: a ``priority`` above the data's lets a state overtake a flood of data
+        #: (the bus's status during a flood of trajectories), and goes out unbatched
+        self.put_options: dict[str, Any] = (
+            {} if priority is None else {"priority": priority, "express": True}
+        )
         self._query_key = zenoh.KeyExpr(query_key)
         self._empty = ErrorReply(empty_kind, empty_message)
         self._lock = threading.Lock()
@@ -504,9 +522,7 @@ class LatestValues:
                 # (a status on a bad sample), where blocking stalled a flooded service's
                 # receive path (tests/test_fuzz.py); a late subscriber queries for the latest.
                 self._service.session.put(
-                    key,
-                    data,
-                    encoding=zenoh.Encoding(encoding),
+                    key, data, encoding=zenoh.Encoding(encoding), **self.put_options
                 )
         return changed
 

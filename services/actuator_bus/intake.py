@@ -110,7 +110,14 @@ class CommandIntake:
     def _on_stop_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
             return
-        _, bad = self._stop(sample.payload, self._seq(sample.timestamp))
+        # Not the stamp alone: the later of its stamp and now. A stop stamped when it was sent
+        # goes at real-time priority and may overtake a trajectory sent before it, which the
+        # router stamps on arrival, after the stop's stamp: such a one that reached the
+        # router before now is cancelled all the same.
+        stamp = order_of(sample.timestamp)
+        if stamp is not None:
+            self.bus.observe_seq(stamp)
+        _, bad = self._stop(sample.payload, self.bus.next_seq())
         if bad:
             self.service._reject(f"sample on {self._stop_key}", MessageError(bad))
 

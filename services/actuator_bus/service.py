@@ -70,6 +70,9 @@ class BusService:
             keys.bus_status(robot),
             empty_kind="no_model",
             empty_message="the actuator bus has not started",
+            # above the commands' priority: the stop's word is not queued behind a flood of
+            # trajectories on the router (a status is a state: order across keys is moot)
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
         )
         self._status_key = keys.bus_status(robot)
         self._info: ModelInfo | None = None
@@ -118,7 +121,7 @@ class BusService:
         # The bus decides what to put (every refusal is an answer, even one like the last);
         # LatestValues puts only changes, so a repeat goes out directly.
         if not self._status.publish({self._status_key: status}):
-            put(self.service.session, self._status_key, status)
+            put(self.service.session, self._status_key, status, **self._status.put_options)
         self._report(status)
 
     def _report(self, status: Status) -> None:
