@@ -39,7 +39,7 @@ lint: $(STAMP)
 	$(BIN)/mypy common services simulator moirs viewer design
 
 test: system-deps lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q --durations=25
 
 up: $(STAMP)
 	$(BIN)/moirs up

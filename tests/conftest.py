@@ -7,6 +7,7 @@ never send off the machine and never see another test run's traffic.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -26,6 +27,14 @@ REPO = Path(__file__).resolve().parents[1]
 # The suite runs from a plain checkout too, without an installed package.
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
+
+# A shell without job control starts its background commands with SIGINT ignored, and that
+# is inherited down to every child: then the tests' Ctrl-C of a moirs child (tests/
+# interrupting.py, the viewer's and the tour's processes) is ignored, and they run to their
+# end (seen in a clean-clone run started in the background). A handled signal is reset to
+# the default at exec, so the children start as from a terminal.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 #: the argv prefix of a ``moirs`` child process, as a user runs it
 MOIRS = [sys.executable, "-m", "moirs"]
