@@ -36,6 +36,8 @@ class ExitCode(enum.IntEnum):
     STOPPED = 5
     #: an executed motion ended in a fault
     FAULT = 6
+    #: ``moirs status --wait``: the system was reached but was not ready in time
+    NOT_READY = 7
     #: Ctrl-C (128 + SIGINT, as a shell reports it)
     INTERRUPTED = 130
 
@@ -57,6 +59,11 @@ EXIT_TABLE: tuple[tuple[int, str], ...] = (
     (4, "no solution: `moirs design` found no feasible arm"),
     (5, "stopped: an executed motion was stopped before its end"),
     (6, "fault: an executed motion ended in a fault"),
+    (
+        7,
+        "not ready: `moirs status --wait S` reached the system, which was not ready on the "
+        "current model within S s",
+    ),
     (130, "interrupted (Ctrl-C): one line `interrupted`, every worker gone"),
 )
 

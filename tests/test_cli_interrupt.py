@@ -57,3 +57,25 @@ def test_replay(zenoh_router, subprocess_env: dict[str, str]) -> None:
     result = interrupt(argv, "moirs replay: replaying", subprocess_env)
     assert_clean(result, progress=r"moirs replay: \d+ of 33 messages$")
     assert "(33 messages) at 0.01x" in result.before
+
+
+def test_export_leaves_no_half_bag(tmp_path: Path, subprocess_env: dict[str, str]) -> None:
+    from common.fabric import keys
+    from common.fabric.messages import JointState
+    from common.fabric.service import encode_payload
+    from services.recorder.mcap_log import McapLog
+
+    recording, bag = tmp_path / "long.mcap", tmp_path / "bag"
+    # 40,000 joint states: seconds of export; the Ctrl-C comes at its first progress line
+    data, encoding = encode_payload(JointState(0, ("joint_1", "joint_2"), (0.1, 0.2), (), ()))
+    with McapLog(str(recording)) as log:
+        channel = log.register_channel(keys.bus_joint_states(), str(encoding))
+        for i in range(40_000):
+            log.write(channel, data, 1_700_000_000_000_000_000 + i * 10_000_000, 0)
+    result = interrupt(["export", "--ros2", str(recording), str(bag)], " MB", subprocess_env)
+    assert_clean(
+        result,
+        f"moirs export: removed the unfinished {bag}",
+        progress=r"moirs export: [\d.]+ of [\d.]+ MB",
+    )
+    assert not bag.exists(), "a Ctrl-C left a half bag that would pass for a whole one"

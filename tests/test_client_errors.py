@@ -104,3 +104,14 @@ def test_a_bad_argument_still_exits_2(subprocess_env) -> None:
     )
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "'x,y'" in result.stderr
+
+
+def test_status_wait_on_a_system_that_is_not_ready_exits_7_not_1(
+    zenoh_router, subprocess_env
+) -> None:
+    # a router and no service: reached, so not 1 ("no router"), but never ready
+    result = run_moirs(
+        "status", "--wait", "0.3", "--connect", zenoh_router.endpoint, env=subprocess_env
+    )
+    assert result.returncode == 7, result.stderr
+    assert "moirs status: not ready within 0.3 s: there is no model" in result.stderr

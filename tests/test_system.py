@@ -162,9 +162,11 @@ def test_ctrl_c_leaves_no_orphans_and_a_valid_mcap(system: tuple[UpProcess, Path
     children = _descendants(up.process.pid)
     assert len(children) >= 4, children
     returncode, output = up.stop()
-    assert returncode == 0, output
+    # Ctrl-C ends `moirs up` as it ends every command: 130, after the story of the stop
+    assert returncode == 130, output
     assert "model ready:" in output and "stopped" in output
     lines = output.splitlines()
+    assert lines[-1] == "interrupted", output
     # the story: a chain line before each model ready line, which says what it followed
     ready = [i for i, line in enumerate(lines) if line.startswith("model ready:")]
     assert ready and all(" s after " in lines[i] for i in ready), output

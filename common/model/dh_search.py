@@ -19,6 +19,7 @@ from common.model.dh import DHRow, DHTable, dh_axes, dh_rows_from_axes, flip_joi
 
 __all__ = [
     "ANGLE_WEIGHT_M_PER_RAD",
+    "GRID_SNAP_TOL_DEG",
     "OUT_OF_SLOT_PENALTY_M",
     "TOOL_REVERSED_PENALTY_M",
     "Plan",
@@ -30,6 +31,10 @@ __all__ = [
 
 ANGLE_WEIGHT_M_PER_RAD = 0.1
 OUT_OF_SLOT_PENALTY_M = 1.0  # continuous mode: a pivot outside the slot needs a custom unit
+#: continuous mode: an angle this close to a whole degree is that degree (1.5708 rad is pi/2,
+#: 0.7854 is pi/4, and 90.0002 deg must not count as outside a slot that ends at 90); far
+#: below what a custom twist unit is machined to
+GRID_SNAP_TOL_DEG = 0.05
 TOOL_REVERSED_PENALTY_M = 1e-3  # only breaks ties: which way the tool faces is the tool's
 _A_TOL_M = 1e-6
 _ALPHA_TOL_RAD = 1e-6
@@ -37,6 +42,12 @@ _ALPHA_TOL_RAD = 1e-6
 
 def _snap(value_deg: float, step: float, lo: float, hi: float) -> float:
     return float(min(max(round(value_deg / step) * step, lo), hi))
+
+
+def _near_whole(value_deg: float) -> float:
+    """``value_deg`` as a whole degree when within :data:`GRID_SNAP_TOL_DEG` of one."""
+    whole = float(round(value_deg))
+    return whole if abs(whole - value_deg) <= GRID_SNAP_TOL_DEG else value_deg
 
 
 def _wrap_deg(value: float) -> float:
@@ -68,7 +79,11 @@ def plan_of(target: DHTable, continuous: bool, cat: Catalogue) -> Plan:
         last = i == n - 1
         link.append(has_a)
         if has_a:
-            value = alpha_deg if continuous else _snap(alpha_deg, grid.port_step_deg, -180, 180)
+            value = (
+                _near_whole(alpha_deg)
+                if continuous
+                else _snap(alpha_deg, grid.port_step_deg, -180, 180)
+            )
             port.append(_wrap_deg(value) if twist else 0.0)
             rules.append(
                 "1+3: a != 0 -> link, alpha as port twist" if twist else "1: a != 0 -> link"
@@ -93,6 +108,8 @@ def plan_of(target: DHTable, continuous: bool, cat: Catalogue) -> Plan:
                     )
                 continue
             mag = abs(alpha_deg)
+            if continuous:
+                mag = _near_whole(mag)
             if not twist:
                 pivots.append((0.0,))
             elif continuous:

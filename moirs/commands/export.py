@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _ros2(args: argparse.Namespace) -> int:
-    from services.ros2_bridge.export import export_rosbag2
+    from services.ros2_bridge.export import ExportStats, export_rosbag2
 
     if args.recording is None or args.output is None or args.sequence is not None:
         print(
@@ -55,9 +55,22 @@ def _ros2(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    from moirs.progress import Progress
+
+    size_mb = Path(args.recording).stat().st_size / 1e6 if Path(args.recording).is_file() else None
     # a long recording takes a minute: say what is going on (issue 24)
-    print(f"moirs export: {args.recording} -> {args.output} ...", file=sys.stderr, flush=True)
-    stats = export_rosbag2(args.recording, args.output, args.robot)
+    with Progress("moirs export", "MB", size_mb) as bar:
+        bar.line(f"{args.recording} -> {args.output}")
+
+        def progress(read: int, stats: ExportStats) -> None:
+            bar.update(round(read / 1e6, 1), f"{stats.total} messages written")
+
+        try:
+            stats = export_rosbag2(args.recording, args.output, args.robot, on_progress=progress)
+        except KeyboardInterrupt:
+            bar.close()
+            print(f"moirs export: removed the unfinished {args.output}", file=sys.stderr)
+            raise
     topics = ", ".join(f"{topic} {n}" for topic, n in sorted(stats.messages.items()))
     skipped = f"; skipped {stats.skipped} undecodable samples" if stats.skipped else ""
     print(f"wrote {stats.total} messages to {args.output}: {topics or 'none'}{skipped}")

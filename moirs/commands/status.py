@@ -5,7 +5,7 @@ discovery's sequence and modelgen's ``model/info`` (:class:`common.fabric.readin
 and prints one line per service: its state, the model it is on, since when and why. The
 system is *ready* when every running service is ``ready`` on the model of the chain
 (docs/architecture.md). ``--wait S`` waits up to S seconds for that; a system that is not
-ready then exits 1.
+ready then exits 7 (``ExitCode.NOT_READY``; 1 stays "no router").
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         metavar="S",
         help="wait up to S seconds for every running service to be ready on the current "
-        "model; exit 1 if it is not (default: 0, print what is now)",
+        "model; exit 7 if it is not (default: 0, print what is now)",
     )
     add_zenoh_arguments(parser)
 
@@ -120,5 +120,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write(status_text(doc))
     if not_ready:
         print(f"moirs status: {not_ready}", file=sys.stderr)
-        return 1  # as for a reply that did not come in time (moirs.exits)
+        from moirs.exits import ExitCode
+
+        return ExitCode.NOT_READY  # not 1, which is "no router": a script can tell them apart
     return 0

@@ -390,10 +390,13 @@ def run(args: argparse.Namespace) -> int:
         return 2
     supervisor = Supervisor(_children(args, endpoint, set(COMMANDS)))
     stop = threading.Event()
+    interrupted = threading.Event()  # a Ctrl-C, not a SIGTERM: exit 130, as every command
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         if supervisor.stopping.is_set():
             supervisor.force.set()  # a second Ctrl-C: do not wait for anyone
+        if signum == signal.SIGINT:
+            interrupted.set()
         stop.set()
 
     for signum in (signal.SIGINT, signal.SIGTERM):
@@ -444,4 +447,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_record:
         _print_recordings(Path(args.record))
     print("moirs up: stopped", flush=True)
+    if interrupted.is_set():
+        # after the story of the stop: a Ctrl-C ends as it does for every command (cli.md)
+        print("interrupted", file=sys.stderr, flush=True)
+        from moirs.exits import ExitCode
+
+        return ExitCode.INTERRUPTED
     return 0

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -58,6 +59,8 @@ from services.ros2_bridge.frames import (
 __all__ = ["ExportError", "ExportStats", "export_rosbag2"]
 
 log = logging.getLogger("moirs.export")
+
+_PROGRESS_EVERY = 4096  # records between two on_progress calls (a few ms of work)
 
 _NS = 1_000_000_000
 #: joint states rendered together (one numpy pass per batch)
@@ -251,7 +254,9 @@ class _TfLayout:
         return self.layout.render(floats, np.tile(stamp_ints, (1, len(self.joints))))
 
 
-def _records(path: Path) -> Iterator[tuple[Channel, Message]]:
+def _records(
+    path: Path, on_progress: Callable[[int], None] | None = None
+) -> Iterator[tuple[Channel, Message]]:
     """The recording's messages in file order, which is the recorder's write order.
 
     Streamed (no index, no log-time sort: the writer thread wrote them in order), so a
@@ -260,7 +265,9 @@ def _records(path: Path) -> Iterator[tuple[Channel, Message]]:
     channels: dict[int, Channel] = {}
     with path.open("rb") as stream:
         try:
-            for record in StreamReader(stream, skip_magic=False).records:
+            for count, record in enumerate(StreamReader(stream, skip_magic=False).records):
+                if on_progress is not None and count % _PROGRESS_EVERY == 0:
+                    on_progress(stream.tell())
                 if isinstance(record, Channel):
                     channels[record.id] = record
                 elif isinstance(record, Message) and record.channel_id in channels:
@@ -270,9 +277,18 @@ def _records(path: Path) -> Iterator[tuple[Channel, Message]]:
 
 
 def export_rosbag2(
-    recording: str | Path, output: str | Path, robot: str = keys.DEFAULT_ROBOT
+    recording: str | Path,
+    output: str | Path,
+    robot: str = keys.DEFAULT_ROBOT,
+    *,
+    on_progress: Callable[[int, ExportStats], None] | None = None,
 ) -> ExportStats:
-    """Write ``output`` (a new directory) as a rosbag2 of ``robot``'s topics in ``recording``."""
+    """Write ``output`` (a new directory) as a rosbag2 of ``robot``'s topics in ``recording``.
+
+    ``on_progress(bytes_read, stats)`` is called every few thousand records (a long
+    recording takes a minute). An exception on the way, a Ctrl-C included, leaves no
+    ``output``: it was new, so removing it loses nothing, and a half bag would pass for whole.
+    """
     output = Path(output)
     if not Path(recording).is_file():
         raise ExportError(f"recording {str(recording)!r} does not exist")
@@ -290,9 +306,11 @@ def export_rosbag2(
         writer.open()
     except (WriterError, OSError) as exc:
         raise ExportError(f"cannot write {str(output)!r}: {exc}") from None
+    done = False
     try:
         bag = _Bag(writer, stats)
-        for channel, message in _records(Path(recording)):
+        progress = None if on_progress is None else (lambda read: on_progress(read, stats))
+        for channel, message in _records(Path(recording), progress):
             handler = handlers.get(channel.topic)
             if handler is None or channel.metadata.get("zenoh_kind", "put") != "put":
                 continue
@@ -304,6 +322,9 @@ def export_rosbag2(
                     "skipped a sample on %s at %d: %s", channel.topic, message.log_time, exc
                 )
         bag.flush()
+        done = True
     finally:
         writer.close()
+        if not done:
+            shutil.rmtree(output, ignore_errors=True)
     return stats
