@@ -38,7 +38,12 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy common services simulator moirs viewer design
 
-test: system-deps lint
+# pyzeros's codecs compile (25-40 s in a new venv) on the core the linters leave idle
+test: system-deps $(STAMP)
+	@$(BIN)/python -m tests.warm_codecs & warm=$$!; \
+	$(MAKE) --no-print-directory lint; lint=$$?; \
+	wait $$warm || echo "warning: pyzeros's codecs did not compile ahead; the first ROS 2 action test will"; \
+	exit $$lint
 	$(BIN)/pytest -q --durations=25
 
 up: $(STAMP)

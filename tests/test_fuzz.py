@@ -412,33 +412,51 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
     _still(system, started)
 
 
+#: queries in flight at once: the round trips overlap (the simulator's command ring holds 8)
+QUERY_WINDOW = 4
+_query_payloads: list[bytes] = []
+
+
+def _hostile_requests(system: System) -> list[bytes]:
+    """The hostile query payloads, made once: every queryable gets the same derandomized
+    1,000 (they are all plan requests), so hypothesis draws them once, not once per key."""
+    if not _query_payloads:
+        _, base = _base("planner/plan", system)  # what a query payload may carry
+
+        @FUZZ
+        @given(hostile_payloads(base, keep=("model_id", "options")))
+        def draw(data: bytes) -> None:
+            _query_payloads.append(data)
+
+        draw()
+    return _query_payloads
+
+
 @pytest.mark.parametrize("suffix", QUERYABLES)
 def test_fuzz_queryable(system: System, suffix: str) -> None:
     key = f"{keys.prefix(ROBOT)}/{suffix}"
-    message_type, base = _base("planner/plan", system)  # what a query payload may carry
+    message_type, _ = _base("planner/plan", system)
+    payloads = _hostile_requests(system)
     kinds: dict[str, int] = {}
     sent = 0
     started = time.monotonic()
-
-    @FUZZ
-    @given(hostile_payloads(base, keep=("model_id", "options")))
-    def one(data: bytes) -> None:
-        nonlocal sent
-        bad = _rejected_locally(message_type, data)
-        replies = list(system.rig.client.get(key, payload=data, timeout=10.0))
-        assert replies, f"no answer on {key}"
-        for reply in replies:
-            if reply.err is not None:
-                error = json.loads(reply.err.payload.to_bytes())["error"]
-                kinds[error["kind"]] = kinds.get(error["kind"], 0) + 1
-                assert error["kind"] != "internal", error
-                if suffix == "planner/plan" and bad:
-                    assert error["kind"] == "bad_request", (data[:80], error)
-            else:
-                assert suffix != "planner/plan", "a hostile plan request was planned"
-        sent += 1
-
-    one()
+    for first in range(0, len(payloads), QUERY_WINDOW):
+        window = payloads[first : first + QUERY_WINDOW]
+        pending = [system.rig.client.get(key, payload=data, timeout=10.0) for data in window]
+        for data, replies_of in zip(window, pending, strict=True):
+            bad = _rejected_locally(message_type, data)
+            replies = list(replies_of)
+            assert replies, f"no answer on {key} to {data[:80]!r}"
+            for reply in replies:
+                if reply.err is not None:
+                    error = json.loads(reply.err.payload.to_bytes())["error"]
+                    kinds[error["kind"]] = kinds.get(error["kind"], 0) + 1
+                    assert error["kind"] != "internal", error
+                    if suffix == "planner/plan" and bad:
+                        assert error["kind"] == "bad_request", (data[:80], error)
+                else:
+                    assert suffix != "planner/plan", "a hostile plan request was planned"
+            sent += 1
     assert sent >= EXAMPLES
     if suffix == "planner/plan":
         assert kinds.get("bad_request", 0) > 0

@@ -18,9 +18,11 @@ from typing import Any, TypeVar
 import numpy as np
 import pytest
 
+from tests.warm_codecs import CACHE_DIR as CYDR_CACHE_DIR
+
 # pyzeros's CDR library (cydr) compiles its codecs on first use and caches them in the working
 # directory unless told otherwise: once per machine, not once per checkout.
-os.environ.setdefault("CYDR_CACHE_DIR", str(Path.home() / ".cache" / "cydr"))
+os.environ.setdefault("CYDR_CACHE_DIR", CYDR_CACHE_DIR)  # tests/warm_codecs.py fills it
 import pyzeros
 import zenoh
 from ros2_pyterfaces.cyclone.builtin_interfaces.msg import Duration
