@@ -207,15 +207,12 @@ def test_yaml_and_json_rows_equal_csv(tmp_path: Path) -> None:
     assert csv_t == yaml_t == json_t
 
 
-def test_four_decimal_angles_are_the_whole_degrees_they_mean() -> None:
-    """π/2 written 1.5708 is 90° (not 90.0002°, just outside the pivot slot, which once cost
-    a reversed joint and a 0.116 m d error in --continuous where discrete was exact)."""
+def test_four_decimal_angles_are_read_as_the_whole_degrees_they_mean() -> None:
+    """π/2 written 1.5708 rad is 90.0002°, just outside the pivot slot: read as 90° (it once
+    cost a reversed joint and a 0.116 m d error in --continuous where discrete was exact)."""
     table = load_dh(Path(__file__).parents[1] / "examples" / "my_arm.csv")
     exact = dh_to_sequence(table, continuous=True)
-    assert str(exact.sequence) == "H1-H3(pivot=90,port=45)-L1"
-    assert max(max(r.error_a_m, r.error_alpha_rad, r.error_d_m) for r in exact.rows) < 1e-4
-    # 0.05° off a whole degree is the degree; 0.2° off stays as written
-    rows = list(table.rows)
-    rows[1] = DHRow(rows[1].a_m, math.radians(45.2), rows[1].d_m, rows[1].theta_rad)
-    kept = dh_to_sequence(DHTable(tuple(rows)), continuous=True)
-    assert kept.sequence.units[1].port_deg == pytest.approx(45.2)
+    assert str(exact.sequence).startswith("H1-H3(pivot=90,port=45.0001")
+    assert max(max(r.error_a_m, r.error_d_m) for r in exact.rows) < 1e-9
+    assert max(r.error_alpha_rad for r in exact.rows) < 1e-5  # 1.5708 is not quite π/2
+    assert not exact.rows[0].flipped_axes and not exact.rows[1].flipped_axes

@@ -365,8 +365,6 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
     started = time.monotonic()
     handled0 = system.sim_control.handled
 
-    @FUZZ
-    @given(hostile_payloads(base))
     def one(data: bytes) -> None:
         nonlocal sent, bad
         is_bad = _rejected_locally(message_type, data)
@@ -389,7 +387,8 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
             wait_for(lambda: svc.rejected >= target, timeout_s=30, poll_s=0.001)
 
     try:
-        one()
+        for data in _draw(hostile_payloads(base)):
+            one(data)
         # every bad one rejected by every decoder, each with its own count
         for svc in decoders:
             rejected0, _ = before[id(svc)]
@@ -412,6 +411,20 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
     _still(system, started)
 
 
+def _draw(strategy: st.SearchStrategy[bytes]) -> list[bytes]:
+    """The 1,000 derandomized payloads of ``strategy``, drawn before any is sent: hypothesis
+    between two sends costs more than the service's answer (a fuzz of 1,000 took 10-18 s)."""
+    drawn: list[bytes] = []
+
+    @FUZZ
+    @given(strategy)
+    def draw(data: bytes) -> None:
+        drawn.append(data)
+
+    draw()
+    return drawn
+
+
 #: queries in flight at once: the round trips overlap (the simulator's command ring holds 8)
 QUERY_WINDOW = 4
 _query_payloads: list[bytes] = []
@@ -422,13 +435,7 @@ def _hostile_requests(system: System) -> list[bytes]:
     1,000 (they are all plan requests), so hypothesis draws them once, not once per key."""
     if not _query_payloads:
         _, base = _base("planner/plan", system)  # what a query payload may carry
-
-        @FUZZ
-        @given(hostile_payloads(base, keep=("model_id", "options")))
-        def draw(data: bytes) -> None:
-            _query_payloads.append(data)
-
-        draw()
+        _query_payloads.extend(_draw(hostile_payloads(base, keep=("model_id", "options"))))
     return _query_payloads
 
 

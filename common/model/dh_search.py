@@ -31,9 +31,9 @@ __all__ = [
 
 ANGLE_WEIGHT_M_PER_RAD = 0.1
 OUT_OF_SLOT_PENALTY_M = 1.0  # continuous mode: a pivot outside the slot needs a custom unit
-#: continuous mode: an angle this close to a whole degree is that degree (1.5708 rad is pi/2,
-#: 0.7854 is pi/4, and 90.0002 deg must not count as outside a slot that ends at 90); far
-#: below what a custom twist unit is machined to
+#: continuous mode: a pivot this close to a whole degree may also be read as that degree, a
+#: candidate beside the exact value (the exact one wins unless it is outside the slot: π/2
+#: written 1.5708 rad is 90.0002 deg, just past the slot's 90)
 GRID_SNAP_TOL_DEG = 0.05
 TOOL_REVERSED_PENALTY_M = 1e-3  # only breaks ties: which way the tool faces is the tool's
 _A_TOL_M = 1e-6
@@ -44,10 +44,11 @@ def _snap(value_deg: float, step: float, lo: float, hi: float) -> float:
     return float(min(max(round(value_deg / step) * step, lo), hi))
 
 
-def _near_whole(value_deg: float) -> float:
-    """``value_deg`` as a whole degree when within :data:`GRID_SNAP_TOL_DEG` of one."""
+def _with_whole(value_deg: float) -> tuple[float, ...]:
+    """``value_deg``, and the whole degree within :data:`GRID_SNAP_TOL_DEG` of it if any."""
     whole = float(round(value_deg))
-    return whole if abs(whole - value_deg) <= GRID_SNAP_TOL_DEG else value_deg
+    near = whole != value_deg and abs(whole - value_deg) <= GRID_SNAP_TOL_DEG
+    return (value_deg, whole) if near else (value_deg,)
 
 
 def _wrap_deg(value: float) -> float:
@@ -79,11 +80,7 @@ def plan_of(target: DHTable, continuous: bool, cat: Catalogue) -> Plan:
         last = i == n - 1
         link.append(has_a)
         if has_a:
-            value = (
-                _near_whole(alpha_deg)
-                if continuous
-                else _snap(alpha_deg, grid.port_step_deg, -180, 180)
-            )
+            value = alpha_deg if continuous else _snap(alpha_deg, grid.port_step_deg, -180, 180)
             port.append(_wrap_deg(value) if twist else 0.0)
             rules.append(
                 "1+3: a != 0 -> link, alpha as port twist" if twist else "1: a != 0 -> link"
@@ -108,12 +105,10 @@ def plan_of(target: DHTable, continuous: bool, cat: Catalogue) -> Plan:
                     )
                 continue
             mag = abs(alpha_deg)
-            if continuous:
-                mag = _near_whole(mag)
             if not twist:
                 pivots.append((0.0,))
             elif continuous:
-                pivots.append((mag, -mag))
+                pivots.append(tuple(s * m for m in _with_whole(mag) for s in (1, -1)))
             else:
                 options = {
                     _snap(s * mag, grid.pivot_step_deg, grid.pivot_min_deg, grid.pivot_max_deg)
