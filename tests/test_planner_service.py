@@ -198,6 +198,19 @@ def test_errors_over_zenoh(system):
         client, {"goal": {"joints": [0, 0, 0]}, "start": [0, 0, 0], "options": {"model_wait": 0.2}}
     )
     assert waited.kind == "stale_model" and "still loading after 0.2 s" in waited.message
+    # withdrawn (the chain went empty) while a model is loaded: said so, not "model None"
+    planner.announced = None
+    withdrawn = _error(
+        client,
+        {
+            "goal": {"joints": [0, 0, 0]},
+            "start": [0, 0, 0],
+            "model_id": planner.model.model_id,
+            "options": {"model_wait": 0.2},
+        },
+    )
+    assert withdrawn.kind == "stale_model" and "the model was withdrawn" in withdrawn.message
+    assert "None" not in withdrawn.message
     planner.announced = planner.model.model_id
     bad_wait = {"goal": {"joints": [0, 0, 0]}, "start": [0, 0, 0], "options": {"model_wait": -1}}
     assert _error(client, bad_wait).kind == "bad_request"

@@ -113,3 +113,56 @@ def test_hard_stops_hold_the_joint_at_its_limit() -> None:
     assert state.q[0] == pytest.approx(arm.q_limit[0])
     with pytest.raises(ValueError, match="shape"):
         ArmState.at_rest(arm, [0.0])
+
+
+class _WallClock:
+    """``time`` for simulator.twin with a wall clock the test moves."""
+
+    def __init__(self) -> None:
+        self.ns = 1_000_000_000
+
+    def perf_counter_ns(self) -> int:
+        return self.ns
+
+
+def test_a_starved_twin_never_races_its_demand(monkeypatch: pytest.MonkeyPatch) -> None:
+    """SYNCs 10 ms apart on the wall clock while the twin, starved of CPU, integrates 2 ms
+    between them (then catches up): each demand segment starts at the twin time of its
+    arrival on the wall, so the demand never moves faster than one step per period. Before,
+    segments started at the lagging twin clock, overlapped, and raced the joint (the chaos
+    run of 2026-12-17: 1.2-2.4x the velocity limit measured, every streamed step within it)."""
+    import can
+
+    from simulator import twin as twin_module
+    from simulator.chain import SimChain
+
+    wall = _WallClock()
+    monkeypatch.setattr(twin_module, "time", wall)
+    twin = twin_module.ArmTwin()
+    chain = SimChain(
+        can.Bus(interface="virtual", channel=f"starved-{id(wall)}"),
+        "H1",
+        drive_factory=twin.drive_factory,
+    )
+    twin.bind(chain)  # no thread: the test steps the twin itself
+    period_s, step_rad = 0.01, 0.01  # 1 rad/s of demand, under H's 1.28 rad/s
+    twin._next_ns = wall.ns
+    demand, times = [], []
+    for k in range(1, 40):
+        twin._command(0, k * step_rad, period_s)
+        wall.ns += round(period_s * 1e9)
+        # starved for 3 cycles out of 4: 2 steps each; the fourth catches up 20 steps and
+        # drops the rest of the time, as ArmTwin._run does
+        steps = 2 if k % 4 else 20
+        for _ in range(steps):
+            twin._clock_s += twin.dt_s
+            twin._step_once()
+            twin._next_ns += 1_000_000
+            demand.append(twin._demand_now(0))
+            times.append(twin._clock_s)
+        if not k % 4:
+            twin._next_ns = max(twin._next_ns, wall.ns)
+    speed = np.abs(np.diff(demand)) / np.diff(times)
+    assert speed.max() <= step_rad / period_s * 1.001, f"demand raced at {speed.max():.2f} rad/s"
+    assert demand[-1] > 0.2  # it did move (a twin that only held would pass the line above)
+    chain.close()

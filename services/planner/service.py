@@ -255,6 +255,13 @@ class Planner:
                 if left <= 0.0:
                     break
                 self._model_changed.wait(left)
+        if loading and announced is None:
+            # withdrawn: the chain went empty (or is being re-enumerated) since the request
+            raise PlanningError(
+                "stale_model",
+                f"the model was withdrawn after {wait_s:.1f} s (the chain is empty or being "
+                f"enumerated again; had {pm.model_id if pm else 'none'}); retry once it is back",
+            )
         if loading:
             raise PlanningError(
                 "stale_model",
