@@ -172,7 +172,8 @@ class UpProcess(Closing):
         return self.command(keys.sim_unplug(self.robot), Unplug(position), timeout_s)
 
     def stop(self, timeout_s: float = 60.0) -> tuple[int, str]:
-        """Ctrl-C, as a user would; returns the exit status and what it printed."""
+        """Ctrl-C, as a user would; returns the exit status (130 for a clean stop after the
+        Ctrl-C, as every moirs command) and what it printed."""
         if self._board is not None:
             self._board.close()
             self._board = None

@@ -169,7 +169,7 @@ def run_chaos(seed: int, seconds: float, log_dir: Path, spinners: int = 2) -> Ch
         for sub in subs:
             sub.undeclare()
         status, output = up.stop()
-        if status != 0:
+        if status != 130:  # Ctrl-C, as UpProcess.stop sends it: 130 after a clean stop
             report.violate(t0, "stop", f"moirs up exited {status}: {output[-500:]}")
     _check_recording(record, kills, report)
     return report

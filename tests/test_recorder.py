@@ -296,7 +296,7 @@ def test_sigkill_of_the_recorder_under_moirs_up_three_times(tmp_path: Path) -> N
     finally:
         stop.set()
         status, output = up.stop()
-    assert status == 0, output
+    assert status == 130, output  # a clean stop after Ctrl-C
 
     files = run_files(record)
     assert files == [record] + [tmp_path / f"run.{i}.mcap" for i in (1, 2, 3)], output

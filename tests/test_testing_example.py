@@ -85,7 +85,7 @@ def plug_recording(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
         assert ack.details["model_id"] != first
         up.wait_ready(timeout_s=120, model_id=ack.details["model_id"])
         code, output = up.stop()
-        assert code == 0, output
+        assert code == 130, output  # a clean stop after Ctrl-C, as for every moirs command
     yield path
 
 
