@@ -15,11 +15,12 @@ import pytest
 
 from common.canbus.objects import COB_RPDO1, COB_SYNC
 from common.fabric import keys
-from common.fabric.messages import ModelInfo, Sequence, ServiceStatus, Stop
+from common.fabric.messages import ModelInfo, Sequence, ServiceStatus, Stop, Trajectory
 from common.fabric.service import command, request
 from common.model.sequence import model_id, parse_sequence
 from services.actuator_bus.limits import bus_model
 from tests.bus_rig import CYCLE_HZ, Rig, make_rig, ruckig_trajectory, wait_ready
+from tests.conftest import wait_for
 
 ROBOT = "abissue20"
 SEQUENCE = "H1-L3(pivot=90)-L3"
@@ -69,8 +70,17 @@ def test_the_bus_reports_ready_with_its_cycle_timing(rig: Rig) -> None:
 
 def test_both_commands_answer_a_query_with_an_ack(rig: Rig) -> None:
     trajectory, path = _move(rig, 0.4)
+    # a query reaches the bus alone: what it accepts is put on bus/accepted, for the
+    # recorder and the viewer; a refused one is not
+    accepted: list[Trajectory] = []
+    sub = rig.client.declare_subscriber(
+        keys.bus_accepted(ROBOT),
+        lambda sample: accepted.append(Trajectory.from_json(sample.payload.to_bytes())),
+    )
     ack = command(rig.client, keys.bus_trajectory(ROBOT), trajectory, timeout_s=10.0)
     assert ack.accepted, ack
+    wait_for(lambda: bool(accepted), 10.0, "the accepted trajectory on bus/accepted")
+    assert accepted[0].points == trajectory.points
     assert ack.details["duration_s"] == pytest.approx(path.duration, abs=0.5)
     time.sleep(0.3)  # moving at speed now
     t_stop = time.monotonic()
@@ -88,6 +98,8 @@ def test_both_commands_answer_a_query_with_an_ack(rig: Rig) -> None:
     refused = command(rig.client, keys.bus_trajectory(ROBOT), shifted, timeout_s=10.0)
     assert not refused.accepted and "start" in refused.reason
     assert refused.details["refusal"]["quantity"] == "start offset"
+    sub.undeclare()
+    assert len(accepted) == 1, "a refused trajectory was put on bus/accepted"
 
 
 def test_a_trajectory_put_just_before_a_stop_never_starts_after_it(rig: Rig) -> None:

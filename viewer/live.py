@@ -87,6 +87,8 @@ class LiveView:
         service.subscribe(keys.bus_status(robot), self._on_status, Status)
         service.subscribe(keys.scene(robot), self._on_scene, Scene)
         service.subscribe(keys.bus_trajectory(robot), self._on_trajectory, Trajectory)
+        # what the bus took, by put or query (the CLI and the planner send queries)
+        service.subscribe(keys.bus_accepted(robot), self._on_trajectory, Trajectory)
         self.panel.on_joints(self.scene.set_goal)
         frames = self.panel.joint_frames
         frames.on_update(lambda _event: setattr(self.scene, "show_joint_frames", frames.value))

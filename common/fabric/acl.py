@@ -99,6 +99,7 @@ KEY_TABLE: tuple[KeyRights, ...] = (
     _row(keys.model_all, write=("modelgen",), serve=("modelgen",), query=EVERYONE),
     _row(keys.bus_joint_states, write=("actuator-bus",), serve=("actuator-bus",), query=EVERYONE),
     _row(keys.bus_status, write=("actuator-bus",), serve=("actuator-bus",), query=EVERYONE),
+    _row(keys.bus_accepted, write=("actuator-bus",)),
     _row(keys.scene, write=("planner", "operator"), serve=("planner",), query=EVERYONE),
     # CAN frames: the drives (sim), the bus master and discovery's LSS master all send
     _row(keys.can, write=("sim", "actuator-bus", "discovery")),

@@ -13,6 +13,7 @@ __all__ = [
     "alive",
     "alive_all",
     "all_robots",
+    "bus_accepted",
     "bus_joint_states",
     "bus_status",
     "bus_stop",
@@ -125,6 +126,12 @@ def planner_plan(robot: str = DEFAULT_ROBOT) -> str:
 
 def bus_trajectory(robot: str = DEFAULT_ROBOT) -> str:
     return _key(robot, "bus/trajectory")
+
+
+def bus_accepted(robot: str = DEFAULT_ROBOT) -> str:
+    """Each trajectory the bus accepted, put or query, as it was sent (a record: a query is
+    seen by its owner alone, so neither the recorder nor the viewer would see it)."""
+    return _key(robot, "bus/accepted")
 
 
 def bus_stop(robot: str = DEFAULT_ROBOT) -> str:

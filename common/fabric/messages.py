@@ -474,6 +474,7 @@ MESSAGE_TYPES: Mapping[str, type[Message]] = {
     "model/info": ModelInfo,
     "scene": Scene,
     "bus/trajectory": Trajectory,
+    "bus/accepted": Trajectory,
     "bus/stop": Stop,
     "bus/joint_states": JointState,
     "bus/status": Status,

@@ -97,6 +97,28 @@ def status_text(doc: dict[str, Any], now_ns: int | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _wait(board: Any, wait_s: float) -> str:
+    """Wait for every running service to be ready, the set read anew as services start (a
+    ``moirs up`` still starting its children has its own status, ``up``, not ready yet);
+    "" when ready, else why not."""
+    from moirs.commands.up_story import SILENT_S  # a service that never reports counts out
+
+    deadline = time.monotonic() + wait_s
+    why = "no service is running"
+    while True:
+        names = sorted(board.alive())
+        slice_s = max(0.0, min(deadline - time.monotonic(), 1.0))
+        try:
+            board.wait_ready(names, slice_s, silent_s=SILENT_S)
+            if names and sorted(board.alive()) == names:
+                return ""
+            time.sleep(0.1)  # no service yet, or one came meanwhile: look again
+        except TimeoutError as exc:
+            why = str(exc).split(": ", 1)[-1]
+        if time.monotonic() >= deadline:
+            return f"not ready within {wait_s:g} s: {why}"
+
+
 def run(args: argparse.Namespace) -> int:
     from common.fabric.readiness import StatusBoard
     from common.fabric.session import open_client
@@ -108,10 +130,7 @@ def run(args: argparse.Namespace) -> int:
     ):
         not_ready = ""
         if args.wait > 0:
-            try:
-                board.wait_ready(sorted(board.alive()), args.wait)
-            except TimeoutError as exc:
-                not_ready = str(exc)
+            not_ready = _wait(board, args.wait)
         doc = status_document(board)
     if args.json:
         json.dump(doc, sys.stdout, indent=2)

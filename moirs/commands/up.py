@@ -409,7 +409,15 @@ def run(args: argparse.Namespace) -> int:
     from services.recorder.cache import RecentCache  # a restarted recorder catches up from it
 
     _cache = None if args.no_record else RecentCache(router, args.robot)
-    with router, StatusBoard(router, args.robot, on_change=console.on_change) as board:
+    from common.fabric.lifecycle import StatusReporter
+    from common.fabric.service import Service
+
+    with (
+        router,
+        Service(router, args.robot, "up", handle_signals=False) as own,
+        StatusBoard(router, args.robot, on_change=console.on_change) as board,
+    ):
+        console.reporter = StatusReporter(own)  # "up": ready once every child is
         print(f"moirs up: Zenoh router on {endpoint} (robot {args.robot!r})", flush=True)
         if args.secure is not None:
             print(f"  secure: mTLS only, ACL on; certificates in {args.secure}", flush=True)

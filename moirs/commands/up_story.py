@@ -19,8 +19,9 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 
+from common.fabric.lifecycle import StatusReporter
 from common.fabric.messages import ModelInfo, Sequence, ServiceStatus
-from common.fabric.readiness import Change, StatusBoard
+from common.fabric.readiness import Change, StatusBoard, not_ready
 
 __all__ = ["STATUS_NAME", "UpConsole"]
 
@@ -47,6 +48,9 @@ class UpConsole:
         self._info_wait_s = 0.0
         #: set by ``moirs up`` when it stops the services: their going is no news then
         self.stopping = False
+        #: ``moirs up``'s own status (service ``up``): ready only when every child is, so
+        #: that a client (``moirs status --wait``) never takes a half-started system as ready
+        self.reporter: StatusReporter | None = None
 
     def attach(self, board: StatusBoard) -> None:
         """Start telling the story of ``board`` (after its initial values)."""
@@ -127,6 +131,7 @@ class UpConsole:
             current = board.ready_on(self.services, silent_s=SILENT_S)
             if current is None:
                 self._ready_on = None  # not (or no more) ready: the next ready line is news
+                self._report_not_ready(board, silent)
                 return
             if self._ready_on == current:
                 return
@@ -139,6 +144,22 @@ class UpConsole:
             self._info_wait_s = 0.0
             self._ready_on = current
             self._emit(self._ready_line(current, info, silent, now))
+            if self.reporter is not None:
+                self.reporter.report(
+                    "ready", current, f"every service ready: {', '.join(self.services)}"
+                )
+
+    def _report_not_ready(self, board: StatusBoard, silent: list[str]) -> None:
+        """``moirs up``'s own status: not ready, and which of its services hold it back."""
+        if self.reporter is None:
+            return
+        model_id = board.current_model_id()
+        if model_id is None:
+            self.reporter.report("waiting", None, "no model: the chain is empty or not found yet")
+            return
+        counted = [s for s in self.services if s not in silent]
+        why = not_ready(board.statuses(), board.alive(), counted, model_id)
+        self.reporter.report("loading", model_id, "; ".join(why)[:400] or "model/info pending")
 
     def _ready_line(
         self, model_id: str, info: ModelInfo | None, silent: list[str], now: float

@@ -70,6 +70,11 @@ class CommandIntake:
         self._closed = False
         self._thread = threading.Thread(target=self._run, daemon=True, name="bus-check")
         session = service.session
+        self._accepted = service.track(
+            session.declare_publisher(
+                keys.bus_accepted(robot), congestion_control=zenoh.CongestionControl.BLOCK
+            )
+        )
         for key, on_sample, on_query in (
             (self._stop_key, self._on_stop_sample, self._on_stop_query),
             (self._trajectory_key, self._on_trajectory_sample, self._on_trajectory_query),
@@ -205,6 +210,8 @@ class CommandIntake:
             return
         if item.query is not None:
             self._reply(item.query, Ack("accepted", self.bus.reason, {"duration_s": duration_s}))
+        # as sent, for the recorder and the viewer: a query reaches its owner alone
+        self._accepted.put(item.payload, encoding=zenoh.Encoding(JSON_ENCODING))
 
     # -- answers ---------------------------------------------------------------------------------
     def _refuse(self, query: zenoh.Query | None, exc: TrajectoryRefused) -> None:
