@@ -120,7 +120,7 @@ def test_moirs_status_prints_every_service_ready(system: tuple[UpProcess, Path])
     doc = json.loads(out.stdout)
     assert doc["ready"] is True and doc["model_id"] == model_id
     states = {row["service"]: (row["state"], row["model_id"]) for row in doc["services"]}
-    for name in ("sim", "modelgen"):
+    for name in ("sim", "modelgen", "up"):  # up: moirs up itself, ready once every child is
         assert states[name] == ("ready", model_id), states
     text = _moirs("status", "--connect", up.endpoint, "--wait", "60")  # a busy chain may flap
     assert f"model {model_id}: ready" in text and "modelgen" in text
