@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass
@@ -61,7 +60,9 @@ __all__ = ["ArmTwin"]
 log = logging.getLogger("moirs.sim.twin")
 
 _MAX_CATCH_UP_STEPS = 20  # behind by more than 20 ms: drop the time rather than race
-_MAX_QUEUED_SEGMENTS = 50  # demand segments ahead of a starved twin, per joint (0.5 s at 100 Hz)
+#: demand segments waiting for a starved twin, per joint (0.1 s at 100 Hz): past that the
+#: oldest is dropped, a jump, rather than a lag that would last the whole motion
+_MAX_QUEUED_SEGMENTS = 10
 _SEQUENCE_CHECK_STEPS = 50
 _STILL_STEPS = 200  # steps without motion before the arm counts as at rest
 _STILL_DQ_RAD = 1e-12
@@ -276,9 +277,10 @@ class ArmTwin(Closing):
         frac = min(1.0, max(0.0, (t - t0) / T))
         return float(q0 + (q1 - q0) * frac)
 
-    def _arrival_s(self) -> float:
-        """The twin time that is now on the wall clock: ahead of ``_clock_s`` by the steps it
-        has yet to catch up (at most :data:`_MAX_CATCH_UP_STEPS`).
+    def _arrival_s(self) -> tuple[float, bool]:
+        """The twin time that is now on the wall clock, ahead of ``_clock_s`` by the steps it
+        has yet to catch up; and whether that lead was capped at :data:`_MAX_CATCH_UP_STEPS`
+        (the twin will drop the rest of the time).
 
         A demand starts there, not at ``_clock_s``, and waits in a queue until the twin gets
         there: a starved twin that catches up in a burst would otherwise see the SYNCs of 10 ms
@@ -287,9 +289,10 @@ class ArmTwin(Closing):
         every streamed step within the limit)."""
         due = self._next_ns
         if due is None:
-            return self._clock_s
+            return self._clock_s, False
         behind = max(0, time.perf_counter_ns() - due) / (self.dt_s * 1e9)
-        return self._clock_s + min(_MAX_CATCH_UP_STEPS, behind) * self.dt_s
+        capped = behind >= _MAX_CATCH_UP_STEPS
+        return self._clock_s + min(_MAX_CATCH_UP_STEPS, behind) * self.dt_s, capped
 
     def _command(self, i: int, q_rad: float, period_s: float) -> None:
         with self._lock:
@@ -303,10 +306,15 @@ class ArmTwin(Closing):
                 prev_q1, prev_T = self._seg_q1[i], self._seg_T[i]
             if q_rad == prev_q1 == prev_q0 and not queue:
                 return  # the same constant demand (a hold in CSP): nothing changes
-            # A segment never cuts a moving one before it short (an early SYNC, or a starved
-            # twin that got several at once): it starts at its arrival or when that one ends.
-            prev_end = prev_t0 + prev_T if prev_q0 != prev_q1 else -math.inf
-            t0 = max(self._arrival_s(), prev_end)
+            t0, capped = self._arrival_s()
+            if (capped or queue) and prev_q0 != prev_q1:
+                # Behind (past the catch-up cap the arrivals bunch at one twin time, and after
+                # the twin drops time the queued ones are late): one after the other, never
+                # cutting a moving one short. Otherwise, as a drive does, a new target takes
+                # over at its arrival from where the demand is.
+                t0 = max(t0, prev_t0 + prev_T)
+            elif queue:
+                t0 = max(t0, prev_t0)
             q0 = self._demand_now(i, t0)
             if t0 <= self._clock_s:
                 self._seg_q0[i], self._seg_q1[i] = q0, q_rad

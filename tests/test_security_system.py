@@ -187,4 +187,10 @@ def test_the_planner_executes_its_own_plan_in_secure_mode(system) -> None:  # ty
         timeout_s=30,
         what="the planner's trajectory put on bus/trajectory, executed",
     )
-    assert float(np.max(np.abs(watch.now() - np.array(goal)))) < 0.01
+    # "idle" is the bus's setpoints done; the arm settles on the goal just after (the
+    # simulated arm lags the setpoints when it was starved of CPU, as an arm does that slips)
+    wait_for(
+        lambda: float(np.max(np.abs(watch.now() - np.array(goal)))) < 0.01,
+        timeout_s=5,
+        what=f"the arm to settle on {goal}",
+    )

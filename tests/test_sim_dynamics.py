@@ -151,18 +151,23 @@ def test_a_starved_twin_never_races_its_demand(monkeypatch: pytest.MonkeyPatch) 
     for k in range(1, 40):
         twin._command(0, k * step_rad, period_s)
         wall.ns += round(period_s * 1e9)
-        # starved for 3 cycles out of 4: 2 steps each; the fourth catches up 20 steps and
-        # drops the rest of the time, as ArmTwin._run does
-        steps = 2 if k % 4 else 20
+        # the first 12 cycles starved, 3 out of 4 with 2 steps each, the fourth catching up
+        # 20 steps and dropping the rest of the time, as ArmTwin._run does; then on time
+        steps = (2 if k % 4 else 20) if k <= 12 else 10
         for _ in range(steps):
             twin._clock_s += twin.dt_s
             twin._step_once()
             twin._next_ns += 1_000_000
             demand.append(twin._demand_now(0))
             times.append(twin._clock_s)
-        if not k % 4:
+        if not k % 4 or k > 12:
             twin._next_ns = max(twin._next_ns, wall.ns)
+    for _ in range(200):  # the setpoints stop: the twin, late by what it dropped, gets there
+        twin._clock_s += twin.dt_s
+        twin._step_once()
+        demand.append(twin._demand_now(0))
+        times.append(twin._clock_s)
     speed = np.abs(np.diff(demand)) / np.diff(times)
     assert speed.max() <= step_rad / period_s * 1.001, f"demand raced at {speed.max():.2f} rad/s"
-    assert demand[-1] > 0.2  # it did move (a twin that only held would pass the line above)
+    assert demand[-1] == pytest.approx(39 * step_rad)  # every setpoint, late but none lost
     chain.close()
