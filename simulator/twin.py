@@ -55,14 +55,17 @@ from simulator.dynamics import DT_S, ArmModel, ArmState, arm_model, step, with_p
 if TYPE_CHECKING:
     from simulator.chain import SimChain
 
-__all__ = ["ArmTwin"]
+__all__ = ["CATCH_UP_FRACTION", "ArmTwin"]
 
 log = logging.getLogger("moirs.sim.twin")
 
 _MAX_CATCH_UP_STEPS = 20  # behind by more than 20 ms: drop the time rather than race
-#: demand segments waiting for a starved twin, per joint (0.1 s at 100 Hz): past that the
-#: oldest is dropped, a jump, rather than a lag that would last the whole motion
-_MAX_QUEUED_SEGMENTS = 10
+#: a late demand plays its segments faster, at up to this fraction of the joint's velocity
+#: limit, until it is on time again (a twin that dropped time under load lags otherwise)
+CATCH_UP_FRACTION = 0.95
+#: demand segments waiting for a starved twin, per joint (0.5 s at 100 Hz): past that the
+#: oldest is dropped, a jump (a safety net: the catch-up drains the queue long before)
+_MAX_QUEUED_SEGMENTS = 50
 _SEQUENCE_CHECK_STEPS = 50
 _STILL_STEPS = 200  # steps without motion before the arm counts as at rest
 _STILL_DQ_RAD = 1e-12
@@ -306,15 +309,15 @@ class ArmTwin(Closing):
                 prev_q1, prev_T = self._seg_q1[i], self._seg_T[i]
             if q_rad == prev_q1 == prev_q0 and not queue:
                 return  # the same constant demand (a hold in CSP): nothing changes
-            t0, capped = self._arrival_s()
-            if (capped or queue) and prev_q0 != prev_q1:
-                # Behind (past the catch-up cap the arrivals bunch at one twin time, and after
-                # the twin drops time the queued ones are late): one after the other, never
-                # cutting a moving one short. Otherwise, as a drive does, a new target takes
-                # over at its arrival from where the demand is.
-                t0 = max(t0, prev_t0 + prev_T)
-            elif queue:
-                t0 = max(t0, prev_t0)
+            arrival, _capped = self._arrival_s()
+            t0 = max(arrival, prev_t0) if queue else arrival
+            if prev_q0 != prev_q1 and t0 < prev_t0 + prev_T:
+                # Never cut a moving segment short: SYNCs bunched by a loaded bus or a starved
+                # twin would each start from a demand that had not got there, and race the
+                # joint (1.2-2.4x the velocity limit in the chaos runs). One after the other,
+                # each shorter while the demand is late, never faster than the joint may go.
+                t0 = prev_t0 + prev_T
+                period_s = max(self._catch_up_s(i, q_rad - prev_q1), period_s - (t0 - arrival))
             q0 = self._demand_now(i, t0)
             if t0 <= self._clock_s:
                 self._seg_q0[i], self._seg_q1[i] = q0, q_rad
@@ -327,6 +330,15 @@ class ArmTwin(Closing):
                 self._queued_count += 1
             self._still = 0
             self._settled_s = max(self._settled_s, t0 + period_s)
+
+    def _catch_up_s(self, i: int, step_rad: float) -> float:
+        """The shortest a late segment of ``step_rad`` may be: at CATCH_UP_FRACTION of joint
+        ``i``'s velocity limit (a twin that dropped time catches up as fast as the joint may
+        go, never faster)."""
+        arm = self.arm
+        if arm is None or i >= len(arm.servos):
+            return 0.0
+        return abs(step_rad) / (CATCH_UP_FRACTION * arm.servos[i].velocity_limit_rad_s)
 
     def _begin_queued(self) -> None:
         """Make current each queued segment whose start the twin's time has reached."""

@@ -128,7 +128,8 @@ class _WallClock:
 def test_a_starved_twin_never_races_its_demand(monkeypatch: pytest.MonkeyPatch) -> None:
     """SYNCs 10 ms apart on the wall clock while the twin, starved of CPU, integrates 2 ms
     between them (then catches up): each demand segment starts at the twin time of its
-    arrival on the wall, so the demand never moves faster than one step per period. Before,
+    arrival on the wall, never cuts a moving one short, and a late one catches up no faster
+    than the joint may go. Before,
     segments started at the lagging twin clock, overlapped, and raced the joint (the chaos
     run of 2026-12-17: 1.2-2.4x the velocity limit measured, every streamed step within it)."""
     import can
@@ -168,6 +169,9 @@ def test_a_starved_twin_never_races_its_demand(monkeypatch: pytest.MonkeyPatch) 
         demand.append(twin._demand_now(0))
         times.append(twin._clock_s)
     speed = np.abs(np.diff(demand)) / np.diff(times)
-    assert speed.max() <= step_rad / period_s * 1.001, f"demand raced at {speed.max():.2f} rad/s"
+    # it makes up the lag, at up to CATCH_UP_FRACTION of H's velocity limit, never past it
+    assert twin.arm is not None
+    limit = twin_module.CATCH_UP_FRACTION * twin.arm.servos[0].velocity_limit_rad_s * 1.001
+    assert speed.max() <= limit, f"demand raced at {speed.max():.2f} rad/s (limit {limit:.2f})"
     assert demand[-1] == pytest.approx(39 * step_rad)  # every setpoint, late but none lost
     chain.close()
