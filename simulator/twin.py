@@ -33,7 +33,6 @@ drives' µrad resolution.
 
 from __future__ import annotations
 
-import collections
 import logging
 import threading
 import time
@@ -55,17 +54,11 @@ from simulator.dynamics import DT_S, ArmModel, ArmState, arm_model, step, with_p
 if TYPE_CHECKING:
     from simulator.chain import SimChain
 
-__all__ = ["CATCH_UP_FRACTION", "ArmTwin"]
+__all__ = ["ArmTwin"]
 
 log = logging.getLogger("moirs.sim.twin")
 
 _MAX_CATCH_UP_STEPS = 20  # behind by more than 20 ms: drop the time rather than race
-#: a late demand plays its segments faster, at up to this fraction of the joint's velocity
-#: limit, until it is on time again (a twin that dropped time under load lags otherwise)
-CATCH_UP_FRACTION = 0.95
-#: demand segments waiting for a starved twin, per joint (0.5 s at 100 Hz): past that the
-#: oldest is dropped, a jump (a safety net: the catch-up drains the queue long before)
-_MAX_QUEUED_SEGMENTS = 50
 _SEQUENCE_CHECK_STEPS = 50
 _STILL_STEPS = 200  # steps without motion before the arm counts as at rest
 _STILL_DQ_RAD = 1e-12
@@ -131,14 +124,9 @@ class ArmTwin(Closing):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._clock_s = 0.0
-        #: perf_counter_ns when the next step is due: how far the twin's time trails the wall
-        self._next_ns: int | None = None
         self._empty = np.zeros(0)
         # CSP demand per joint: from seg_q0 at seg_t0 to seg_q1 over seg_T (linear)
         self._seg_q0 = self._seg_q1 = self._seg_t0 = self._seg_T = self._empty
-        #: per joint, demand segments (t0, q0, q1, T) that arrived ahead of the twin's time
-        self._queued: list[collections.deque[tuple[float, float, float, float]]] = []
-        self._queued_count = 0
         self._still = 0  # steps in a row without motion under a constant demand
         self._settled_s = 0.0  # twin time when every demand segment has ended
         #: steps skipped because the arm was at rest
@@ -221,8 +209,6 @@ class ArmTwin(Closing):
                 seg_t0[:keep], seg_T[:keep] = self._seg_t0[:keep], self._seg_T[:keep]
             self.arm, self.state, self.sequence = arm, state, sequence
             self._seg_q0, self._seg_q1, self._seg_t0, self._seg_T = seg_q0, seg_q1, seg_t0, seg_T
-            self._queued = [self._queued[i] if i < keep else collections.deque() for i in range(n)]
-            self._queued_count = sum(len(d) for d in self._queued)
             self._still = 0
         log.info("twin: arm %s with %d joint(s)", format_sequence(sequence) or "(empty)", n)
 
@@ -269,90 +255,26 @@ class ArmTwin(Closing):
         return np.asarray(pose.q_rad, dtype=float)
 
     # -- the axes (called from the CAN receive thread) ---------------------------------------
-    def _demand_now(self, i: int, at_s: float | None = None) -> float:
-        """Joint ``i``'s demand at twin time ``at_s`` (default: now), queued segments too."""
-        t = self._clock_s if at_s is None else at_s
-        t0, q0, q1, T = self._seg_t0[i], self._seg_q0[i], self._seg_q1[i], self._seg_T[i]
-        for seg in self._queued[i] if self._queued else ():
-            if seg[0] > t:
-                break
-            t0, q0, q1, T = seg
-        frac = min(1.0, max(0.0, (t - t0) / T))
-        return float(q0 + (q1 - q0) * frac)
-
-    def _arrival_s(self) -> tuple[float, bool]:
-        """The twin time that is now on the wall clock, ahead of ``_clock_s`` by the steps it
-        has yet to catch up; and whether that lead was capped at :data:`_MAX_CATCH_UP_STEPS`
-        (the twin will drop the rest of the time).
-
-        A demand starts there, not at ``_clock_s``, and waits in a queue until the twin gets
-        there: a starved twin that catches up in a burst would otherwise see the SYNCs of 10 ms
-        of wall time land within 2 ms of its own time, cut short each other's segments and
-        race its joints (1.2-2.4x the velocity limit measured in the chaos run of 2026-12-17,
-        every streamed step within the limit)."""
-        due = self._next_ns
-        if due is None:
-            return self._clock_s, False
-        behind = max(0, time.perf_counter_ns() - due) / (self.dt_s * 1e9)
-        capped = behind >= _MAX_CATCH_UP_STEPS
-        return self._clock_s + min(_MAX_CATCH_UP_STEPS, behind) * self.dt_s, capped
+    def _demand_now(self, i: int) -> float:
+        frac = min(1.0, max(0.0, (self._clock_s - self._seg_t0[i]) / self._seg_T[i]))
+        return float(self._seg_q0[i] + (self._seg_q1[i] - self._seg_q0[i]) * frac)
 
     def _command(self, i: int, q_rad: float, period_s: float) -> None:
         with self._lock:
-            if i >= len(self._seg_q0):
-                return
-            queue = self._queued[i]
-            if queue:
-                prev_t0, prev_q0, prev_q1, prev_T = queue[-1]
-            else:
-                prev_t0, prev_q0 = self._seg_t0[i], self._seg_q0[i]
-                prev_q1, prev_T = self._seg_q1[i], self._seg_T[i]
-            if q_rad == prev_q1 == prev_q0 and not queue:
-                return  # the same constant demand (a hold in CSP): nothing changes
-            arrival, _capped = self._arrival_s()
-            t0 = max(arrival, prev_t0) if queue else arrival
-            if prev_q0 != prev_q1 and t0 < prev_t0 + prev_T:
-                # Never cut a moving segment short: SYNCs bunched by a loaded bus or a starved
-                # twin would each start from a demand that had not got there, and race the
-                # joint (1.2-2.4x the velocity limit in the chaos runs). One after the other,
-                # each shorter while the demand is late, never faster than the joint may go.
-                t0 = prev_t0 + prev_T
-                period_s = max(self._catch_up_s(i, q_rad - prev_q1), period_s - (t0 - arrival))
-            q0 = self._demand_now(i, t0)
-            if t0 <= self._clock_s:
-                self._seg_q0[i], self._seg_q1[i] = q0, q_rad
-                self._seg_t0[i], self._seg_T[i] = t0, period_s
-            else:
-                if len(queue) >= _MAX_QUEUED_SEGMENTS:  # frozen for long: let the demand jump
-                    queue.popleft()
-                    self._queued_count -= 1
-                queue.append((t0, q0, q_rad, period_s))
-                self._queued_count += 1
-            self._still = 0
-            self._settled_s = max(self._settled_s, t0 + period_s)
-
-    def _catch_up_s(self, i: int, step_rad: float) -> float:
-        """The shortest a late segment of ``step_rad`` may be: at CATCH_UP_FRACTION of joint
-        ``i``'s velocity limit (a twin that dropped time catches up as fast as the joint may
-        go, never faster)."""
-        arm = self.arm
-        if arm is None or i >= len(arm.servos):
-            return 0.0
-        return abs(step_rad) / (CATCH_UP_FRACTION * arm.servos[i].velocity_limit_rad_s)
-
-    def _begin_queued(self) -> None:
-        """Make current each queued segment whose start the twin's time has reached."""
-        for i, queue in enumerate(self._queued):
-            while queue and queue[0][0] <= self._clock_s:
-                t0, q0, q1, T = queue.popleft()
-                self._queued_count -= 1
-                self._seg_t0[i], self._seg_q0[i], self._seg_q1[i], self._seg_T[i] = t0, q0, q1, T
+            if i < len(self._seg_q0):
+                q0 = self._demand_now(i)
+                if q0 == q_rad == self._seg_q1[i]:
+                    return  # the same constant demand (a hold in CSP): nothing changes
+                self._seg_q0[i] = q0
+                self._seg_q1[i] = q_rad
+                self._seg_t0[i] = self._clock_s
+                self._seg_T[i] = period_s
+                self._still = 0
+                self._settled_s = max(self._settled_s, self._clock_s + period_s)
 
     def _hold(self, i: int) -> None:
         with self._lock:
             if self.state is not None and i < len(self._seg_q0):
-                self._queued_count -= len(self._queued[i])
-                self._queued[i].clear()
                 self._seg_q0[i] = self._seg_q1[i] = self.state.q[i]
                 self._still = 0
 
@@ -376,8 +298,6 @@ class ArmTwin(Closing):
                 state.t_s += self.dt_s  # at its fixed point: integrating would change nothing
                 self.skipped_steps += 1
                 return
-            if self._queued_count:
-                self._begin_queued()
             frac = np.clip((self._clock_s - self._seg_t0) / self._seg_T, 0.0, 1.0)
             delta = self._seg_q1 - self._seg_q0
             q_ref = self._seg_q0 + delta * frac
@@ -403,13 +323,11 @@ class ArmTwin(Closing):
                 self.steps += 1
                 done += 1
                 next_ns += dt_ns
-                self._next_ns = next_ns  # a command between two steps of a burst reads it
                 if self.chain is not None and self.steps % _SEQUENCE_CHECK_STEPS == 0:
                     self._follow_chain()
             if next_ns <= now:
                 self.dropped_steps += (now - next_ns) // dt_ns + 1
                 next_ns = now + dt_ns
-            self._next_ns = next_ns
             self.busy_s += (time.perf_counter_ns() - now) / 1e9
             delay_ns = next_ns - time.perf_counter_ns()
             if self._still >= _STILL_STEPS:

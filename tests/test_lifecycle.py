@@ -125,7 +125,9 @@ def test_a_follower_loads_reports_and_follows_the_chain(
                 follower.wait_current(20)
             assert empty.value.kind == "no_model" and "chain is empty" in str(empty.value)
             assert time.monotonic() - began < 5  # at once, not after the 20 s
-            assert loads[:2] == ["mod2-aaaa", "mod3-bbbb"] and loads[-1] is None
+            # the withdrawal reaches on_load just after the status says waiting
+            _until(lambda: loads[-1] is None, "the withdrawal's on_load")
+            assert loads[:2] == ["mod2-aaaa", "mod3-bbbb"]
     finally:
         world.close()
 
