@@ -155,7 +155,11 @@ def test_a_viewer_cannot_move_the_arm_an_operator_can_and_stops_it(system) -> No
     finally:
         viewer.close()
 
-    up.session.put(keys.bus_trajectory(), trajectory)  # the operator's, the same bytes
+    # the operator's, the same bytes; blocking, as moirs puts commands (a router under load
+    # drops a sample put with Zenoh's default congestion control)
+    up.session.put(
+        keys.bus_trajectory(), trajectory, congestion_control=zenoh.CongestionControl.BLOCK
+    )
     wait_for(lambda: watch.travel_since(start, 20) > 0.05, timeout_s=20, what="motion")
     up.session.put(keys.bus_stop(), json.dumps({"reason": "operator test"}))
     wait_for(
