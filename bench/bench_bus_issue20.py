@@ -178,11 +178,13 @@ def _intruder(rig: Rig) -> None:
     finally:
         bus.shutdown()
     t_fault, fault = rig.wait_status(lambda s: "another master" in s.reason, 5.0, t0)
+    t_quick, _ = rig.wait_status(lambda s: "kept sending" in s.reason, 5.0, t0)
     time.sleep(1.0)
     moved = np.abs(rig.positions_since(t0)[:, 0] - q0[0]).max()
     print(
         f"another master, RPDO1 + SYNC every 2 ms for 0.6 s: fault after "
-        f"{(t_fault - t0) * 1e3:.0f} ms ({fault.reason[:80]}...); joint 1 went {moved:.3f} rad"
+        f"{(t_fault - t0) * 1e3:.0f} ms ({fault.reason[:80]}...), quick stop after "
+        f"{(t_quick - t0) * 1e3:.0f} ms; joint 1 went {moved:.3f} rad (was 0.44-0.51 rad)"
     )
     wait_ready(rig, 30.0, rig.put(keys.bus_stop(rig.robot), Stop("clear")))
 

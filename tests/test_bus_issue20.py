@@ -13,7 +13,7 @@ import can
 import numpy as np
 import pytest
 
-from common.canbus.objects import COB_RPDO1, COB_SYNC
+from common.canbus.objects import COB_RPDO1, COB_SYNC, POSITION_UNITS_PER_RAD
 from common.fabric import keys
 from common.fabric.messages import ModelInfo, Sequence, ServiceStatus, Stop, Trajectory
 from common.fabric.service import command, request
@@ -192,6 +192,45 @@ def test_another_master_on_the_can_bus_faults_it_naming_the_can_id(rig: Rig) -> 
     assert "CAN id 0x201" in fault.reason or "CAN id 0x080" in fault.reason
     t_stop = rig.put(keys.bus_stop(ROBOT), Stop("it was a test"))
     wait_ready(rig, 20.0, t_stop)
+
+
+def test_another_master_that_keeps_sending_is_held_by_quick_stop(rig: Rig) -> None:
+    """Issue 20 row 6 again, as it was sent: the following-error window off (SDO 0x6065),
+    then RPDO1 + SYNC every 2 ms for 0.8 s toward 0.6 rad away. The streamed stop lost to it:
+    the drive obeyed the other master all the way. Quick stop holds it short of that, at rest
+    while the other master still sends."""
+    trajectory, _ = _move(rig, 0.3)
+    t0 = rig.send(trajectory)
+    rig.wait_status(lambda s: s.state == "executing", 10.0, t0)
+    q0 = _q(rig)[0]
+    target_rad = q0 + 0.6
+    target = round(target_rad * POSITION_UNITS_PER_RAD).to_bytes(4, "little", signed=True)
+    window_off = bytes([0x23, 0x65, 0x60, 0x00]) + (0xFFFFFFFF).to_bytes(4, "little")
+    intruder = can.Bus(interface="virtual", channel=rig.channel)
+    t_in = time.monotonic()
+    try:
+        intruder.send(can.Message(arbitration_id=0x601, data=window_off, is_extended_id=False))
+        while time.monotonic() - t_in < 0.8:
+            intruder.send(
+                can.Message(arbitration_id=COB_RPDO1 + 1, data=target, is_extended_id=False)
+            )
+            intruder.send(can.Message(arbitration_id=COB_SYNC, data=b"", is_extended_id=False))
+            time.sleep(0.002)  # the other master's own pace
+        with rig.lock:  # the last 0.2 s of its sending
+            last = [s for t, s in rig.states if t > t_in + 0.6]
+    finally:
+        intruder.shutdown()
+    _, fault = rig.wait_status(lambda s: "kept sending" in s.reason, 5.0, t_in)
+    assert fault.state == "fault" and "quick stop" in fault.reason
+    assert last and max(abs(s["velocity"][0]) for s in last) < 0.1, "at rest while it sent"
+    gap = min(abs(target_rad - s["position"][0]) for s in last)
+    assert gap > 0.1, f"joint 1 went to within {gap:.3f} rad of the other master's target"
+    t_stop = rig.put(keys.bus_stop(ROBOT), Stop("it was a test"))
+    wait_ready(rig, 20.0, t_stop)  # the bring-up enables the drives out of quick stop
+    trajectory, _ = _move(rig, 0.1)
+    t_move = time.monotonic()
+    assert command(rig.client, keys.bus_trajectory(ROBOT), trajectory, timeout_s=10.0).accepted
+    rig.wait_status(lambda s: s.reason == "trajectory done", 10.0, t_move)
 
 
 def test_a_flood_of_large_trajectories_does_not_delay_the_stop(rig: Rig) -> None:

@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 
 import numpy as np
 import pytest
 
+from common.canbus.cia402 import Controlword
+from common.canbus.objects import COB_RPDO2
 from common.fabric.messages import ModelInfo
 from common.model.catalogue import default_catalogue
 from services.actuator_bus.check import TrajectoryArrays
@@ -168,6 +171,44 @@ def test_an_alarm_stops_smoothly_and_faults_naming_the_frame() -> None:
         assert isinstance(bus._motion, StopMotion)
         off.cycle(100)
         assert max(stream_excess(off.targets, bus.model.hardware).values()) <= 1.0
+    finally:
+        off.close()
+
+
+def test_another_master_that_keeps_sending_gets_quick_stop_a_burst_does_not() -> None:
+    """A CSP drive obeys the latest RPDO1 from anyone: against a master that goes on sending,
+    the streamed stop loses, so the drives get quick stop; a burst's tail does not escalate."""
+    off = OfflineBus.make()
+    sent: list[tuple[int, bytes]] = []
+    try:
+        bus = off.bus
+        bus.drives.network.send_message = lambda cob, data: sent.append((cob, bytes(data)))  # type: ignore[method-assign]
+        q0 = bus._motion.q
+        assert off.send(two_point(bus.model.model_id, NAMES, q0, q0 + np.array([0.5, 0, 0]), 1.3))
+        off.cycle(40)
+        for _ in range(2):  # the alarm's frame and the next one of its burst
+            bus.foreign_frame()
+        bus.alarm(
+            "another master on the CAN bus: RPDO1 to node 1 (CAN id 0x201) that this bus did not send"
+        )
+        off.cycle()
+        bus.foreign_frame()  # one straggler: still the smooth stop
+        off.cycle(5)
+        assert isinstance(bus._motion, StopMotion) and "quick stop" not in bus.reason
+        assert not [c for c, _ in sent if c - COB_RPDO2 in (1, 2, 3)]
+        for _ in range(5):  # 2 ms apart: a whole cycle's worth
+            bus.foreign_frame()
+        off.cycle()
+        assert bus.state == "fault" and "kept sending" in bus.reason and "0x201" in bus.reason
+        assert bus._motion is None and bus._pending is None  # no more targets from us
+        quick = struct.pack("<H", int(Controlword.QUICK_STOP))
+        assert sorted(c for c, d in sent if d == quick) == [COB_RPDO2 + n for n in (1, 2, 3)]
+        n_targets = len(off.targets)
+        for _ in range(10):
+            bus.foreign_frame()
+        off.cycle(5)
+        assert len(off.targets) == n_targets  # held by the drives, and said once
+        assert bus.reason.count("kept sending") == 1
     finally:
         off.close()
 

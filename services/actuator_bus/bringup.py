@@ -194,6 +194,7 @@ def _bring_up(bus: ActuatorBus, model: BusModel, gen: int) -> None:
         bus._names = model.joint_names
         bus._enabled = np.ones(model.dof, dtype=bool)
         bus._lost_joints, bus._fault_reasons = set(), []
+        bus._foreign_at_alarm = None
         bus._detected = detected
         bus.drives.attach(model)
         bus._set(bus.state, f"bringing up the drives of {model.sequence}")

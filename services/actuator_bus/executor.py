@@ -55,6 +55,10 @@ __all__ = ["ActuatorBus", "BusOptions"]
 
 log = logging.getLogger("moirs.actuator_bus")
 
+#: another master's frames after the alarm's cycle that are still the tail of its burst (an
+#: RPDO1 and its SYNC); more, and it is still sending: quick stop
+_BURST_TAIL_FRAMES = 2
+
 
 @dataclass(frozen=True, slots=True)
 class BusOptions:
@@ -124,6 +128,12 @@ class ActuatorBus:
         self._last_seq = 0
         self._stop_seq = 0  # the latch: trajectories numbered below it are cancelled
         self._alarms: list[str] = []  # from other threads (another master): fault at the cycle
+        #: another master's frames seen so far (:meth:`foreign_frame`), and their count at the
+        #: cycle that took the first alarm (None: no alarm since the last bring-up, or the
+        #: drives are in quick stop already)
+        self._foreign = 0
+        self._foreign_at_alarm: int | None = None
+        self._alarm_k = 0  # the cycle that took the first alarm
         self._worker = threading.Thread(
             target=bring_up_worker, args=(self,), daemon=True, name="bus-bringup"
         )
@@ -226,9 +236,19 @@ class ActuatorBus:
 
     def alarm(self, reason: str) -> None:
         """From any thread: a fault of the whole bus (another master), applied at the next
-        cycle: a smooth stop, then ``fault`` until ``bus/stop``."""
+        cycle: a smooth stop, then ``fault`` until ``bus/stop``. If the other master goes on
+        sending (:meth:`foreign_frame`) after that cycle, the drives get CiA 402 quick stop."""
         with self._lock:
             self._alarms.append(reason)
+
+    def foreign_frame(self) -> None:
+        """From any thread: one more frame of another master (RPDO, SYNC, NMT, SDO download).
+
+        A CSP drive obeys the latest RPDO1 from anyone, so a smooth stop streamed against a
+        master that keeps sending loses: the arm went 0.5 rad at the other master's pace.
+        Quick stop makes the drives stop on their own and ignore every target until they are
+        enabled again (the bring-up after ``bus/stop``)."""
+        self._foreign += 1  # one int, from one thread at a time (the CAN receive thread)
 
     def _admissible(self, seq: int) -> None:
         """With the lock held: refuse unless a trajectory numbered ``seq`` may start now."""
@@ -445,6 +465,12 @@ class ActuatorBus:
                     self._on_faults(faults)
             if self._alarms:
                 self._on_alarms()
+            if (
+                self._foreign_at_alarm is not None
+                and self._k > self._alarm_k
+                and self._foreign > self._foreign_at_alarm + _BURST_TAIL_FRAMES
+            ):
+                self._on_persistent_master()
             self._k += 1
             k = self._k
             motion = self._motion
@@ -485,10 +511,26 @@ class ActuatorBus:
         self._fault_reasons.extend(new)
         for reason in new:
             log.error("fault: %s", reason)
+        if self._foreign_at_alarm is None:
+            self._foreign_at_alarm, self._alarm_k = self._foreign, self._k
         if self.model is None:
             self._set("fault", "; ".join(self._fault_reasons))
             return
         self._stop_motion("fault", f"{'; '.join(self._fault_reasons)}; stopping")
+
+    def _on_persistent_master(self) -> None:
+        """With the lock held: another master sent on after the alarm's stop began."""
+        self._foreign_at_alarm = None  # the drives hold until the next bring-up
+        reason = (
+            "another master kept sending after the stop began: quick stop (the drives stop "
+            "on their own and ignore every target until bus/stop brings them up again)"
+        )
+        if self.model is None or reason in self._fault_reasons:
+            return
+        self._quick_stop()
+        self._fault_reasons.append(reason)
+        log.error("fault: %s", reason)
+        self._set("fault", "; ".join(self._fault_reasons))
 
     def _on_faults(self, faults: list[DriveFault]) -> None:
         for fault in sorted(faults, key=lambda f: f.joint):

@@ -78,6 +78,7 @@ class IntruderWatch:
         what = master_frame(can_id, data)
         if what is None:
             return
+        self.bus.foreign_frame()
         with self._lock:
             self.frames += 1
             if self.bus.state != "fault":
