@@ -284,7 +284,9 @@ class SimChain(Closing):
         with contextlib.ExitStack() as held:  # as _deliver holds each module's lock
             for module in modules:
                 held.enter_context(module._lock)
-            tpdos = run_cycle({m.node_id or 0: m.drive for m in modules}, batch.frames)
+            tpdos = run_cycle(
+                {m.node_id or 0: m.drive for m in modules}, batch.frames, batch.sent_s
+            )
         if len(tpdos):
             try:
                 with self._send_lock:

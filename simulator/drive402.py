@@ -90,8 +90,9 @@ SyncRow = tuple[int, bool, int, int, bool, int, int]
 class Axis(Protocol):
     """One joint as the drive sees it: command it, hold it, read it (SI units)."""
 
-    def command(self, q_rad: float, period_s: float) -> None:
-        """Reach ``q_rad`` linearly over ``period_s`` from the current demand."""
+    def command(self, q_rad: float, period_s: float, at_s: float | None = None) -> None:
+        """Reach ``q_rad`` linearly over ``period_s`` from the demand at ``at_s`` (the SYNC's
+        time on the wire, UNIX s; None: now)."""
 
     def hold(self) -> None:
         """Hold the current position (brake-like), dropping the demand."""
@@ -109,7 +110,7 @@ class IdealAxis:
         self.q_rad = 0.0
         self.v_rad_s = 0.0
 
-    def command(self, q_rad: float, period_s: float) -> None:
+    def command(self, q_rad: float, period_s: float, at_s: float | None = None) -> None:
         self.v_rad_s = (q_rad - self.q_rad) / period_s
         self.q_rad = q_rad
 
@@ -304,7 +305,7 @@ class Drive402:
             self._apply_controlword(struct.unpack_from("<H", data)[0])
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        row = self.sync()
+        row = self.sync(timestamp or None)
         if row is None:
             return
         node_id, tpdo1, q, v, tpdo2, torque, status = row
@@ -314,13 +315,14 @@ class Drive402:
         if tpdo2:
             send(COB_TPDO2 + node_id, _TORQUE_STATUS.pack(torque, status))
 
-    def sync(self) -> SyncRow | None:
-        """A SYNC: the latched target becomes the demand; the TPDO values, None outside NMT
-        Operational (the frames are the caller's to send)."""
+    def sync(self, at_s: float | None = None) -> SyncRow | None:
+        """A SYNC (on the wire at ``at_s``, UNIX s; None: now): the latched target becomes
+        the demand; the TPDO values, None outside NMT Operational (the frames are the
+        caller's to send)."""
         if not self._operational():
             return None
         if self.state is State.OPERATION_ENABLED:
-            self.axis.command(self.target / POSITION_UNITS_PER_RAD, self.period_s)
+            self.axis.command(self.target / POSITION_UNITS_PER_RAD, self.period_s, at_s)
         q, v, tau = self.axis.actual()
         if self.state is State.OPERATION_ENABLED:
             self._check_following_error(self.axis.demand_rad() - q)
@@ -366,9 +368,12 @@ def _tpdo_rows(rows: list[SyncRow]) -> np.ndarray:
     return np.frombuffer(struct.pack("".join(fmt), *values), dtype=RECORD)
 
 
-def run_cycle(drives: Mapping[int, Drive402], frames: np.ndarray) -> np.ndarray:
+def run_cycle(
+    drives: Mapping[int, Drive402], frames: np.ndarray, sent_s: float | None = None
+) -> np.ndarray:
     """RPDO1s and SYNCs (numpy frame rows, in wire order) for ``drives`` (node id -> drive);
-    the TPDO rows they answer with. Other frames are ignored: they take the frame path."""
+    the TPDO rows they answer with. Other frames are ignored: they take the frame path.
+    ``sent_s``: when the frames were on the wire (UNIX s), the time of their SYNCs."""
     ids = frames["id"]
     out: list[SyncRow] = []
     start = 0
@@ -384,6 +389,6 @@ def run_cycle(drives: Mapping[int, Drive402], frames: np.ndarray) -> np.ndarray:
                 if drive is not None:
                     drive.latch(target)
         if end < len(frames):
-            out += [row for drive in drives.values() if (row := drive.sync()) is not None]
+            out += [row for drive in drives.values() if (row := drive.sync(sent_s)) is not None]
         start = end + 1
     return _tpdo_rows(out)

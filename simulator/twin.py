@@ -58,7 +58,17 @@ __all__ = ["ArmTwin"]
 
 log = logging.getLogger("moirs.sim.twin")
 
-_MAX_CATCH_UP_STEPS = 20  # behind by more than 20 ms: drop the time rather than race
+#: a late thread integrates what it missed in at most this many steps per wake, each up to
+#: :data:`_MAX_STEP_S` long; later than that (120 ms), it drops the rest of the time
+_MAX_CATCH_UP_STEPS = 40
+#: the longest catch-up step: omega h <= 0.3 for the stiffest servo (omega <= 100 rad/s,
+#: simulator.dynamics.closed_loop), well inside symplectic Euler's stability
+_MAX_STEP_S = 0.003
+#: while SYNCs come, the twin runs at most this many SYNC periods past the latest (up to the
+#: next one's time: a drive knows nothing new before it), and waits
+#: at most :data:`_SYNC_WAIT_S` for the next before it runs on without (the drives hold)
+_SYNC_HORIZON = 1.0
+_SYNC_WAIT_S = 0.1
 _SEQUENCE_CHECK_STEPS = 50
 _STILL_STEPS = 200  # steps without motion before the arm counts as at rest
 _STILL_DQ_RAD = 1e-12
@@ -82,8 +92,8 @@ class _TwinAxis:
         self._twin = twin
         self.index = index
 
-    def command(self, q_rad: float, period_s: float) -> None:
-        self._twin._command(self.index, q_rad, period_s)
+    def command(self, q_rad: float, period_s: float, at_s: float | None = None) -> None:
+        self._twin._command(self.index, q_rad, period_s, at_s)
 
     def hold(self) -> None:
         self._twin._hold(self.index)
@@ -123,7 +133,11 @@ class ArmTwin(Closing):
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._clock_s = 0.0
+        self._clock_s = 0.0  # twin time of the state (s)
+        self._clock_ns = time.perf_counter_ns()  # the wall clock's instant of _clock_s
+        #: twin time of the latest SYNC taken, and the SYNC period (s)
+        self._sync_s = -1.0
+        self._sync_period_s = 0.0
         self._empty = np.zeros(0)
         # CSP demand per joint: from seg_q0 at seg_t0 to seg_q1 over seg_T (linear)
         self._seg_q0 = self._seg_q1 = self._seg_t0 = self._seg_T = self._empty
@@ -255,22 +269,44 @@ class ArmTwin(Closing):
         return np.asarray(pose.q_rad, dtype=float)
 
     # -- the axes (called from the CAN receive thread) ---------------------------------------
-    def _demand_now(self, i: int) -> float:
-        frac = min(1.0, max(0.0, (self._clock_s - self._seg_t0[i]) / self._seg_T[i]))
+    def _now_s(self) -> float:
+        """With the lock held: this instant in twin time, the state's time plus the wall time
+        since. A drive's interpolator runs on real time however late the integration is: a
+        segment that started at the lagging twin clock would cut the one before it short,
+        and a starved twin's demand raced the joint (the chaos run: 2.4x its velocity limit)."""
+        return self._clock_s + max(0, time.perf_counter_ns() - self._clock_ns) / 1e9
+
+    def _demand_now(self, i: int, t_s: float | None = None) -> float:
+        t = self._clock_s if t_s is None else t_s
+        frac = min(1.0, max(0.0, (t - self._seg_t0[i]) / self._seg_T[i]))
         return float(self._seg_q0[i] + (self._seg_q1[i] - self._seg_q0[i]) * frac)
 
-    def _command(self, i: int, q_rad: float, period_s: float) -> None:
+    def _twin_time_of(self, at_s: float | None) -> float:
+        """With the lock held: the twin time of the UNIX time ``at_s`` (None: now), at most
+        now (clocks of two processes may disagree by microseconds)."""
+        now = self._now_s()
+        if at_s is None:
+            return now
+        at_ns = round(at_s * 1e9) - (time.time_ns() - time.perf_counter_ns())
+        return min(now, self._clock_s + (at_ns - self._clock_ns) / 1e9)
+
+    def _command(self, i: int, q_rad: float, period_s: float, at_s: float | None = None) -> None:
         with self._lock:
             if i < len(self._seg_q0):
-                q0 = self._demand_now(i)
+                # at the SYNC's time on the wire, however late this process took it; never
+                # before the segment it follows (SYNCs in order)
+                now = max(self._twin_time_of(at_s), float(self._seg_t0[i]))
+                self._sync_s = max(self._sync_s, now)
+                self._sync_period_s = period_s
+                q0 = self._demand_now(i, now)
                 if q0 == q_rad == self._seg_q1[i]:
                     return  # the same constant demand (a hold in CSP): nothing changes
                 self._seg_q0[i] = q0
                 self._seg_q1[i] = q_rad
-                self._seg_t0[i] = self._clock_s
+                self._seg_t0[i] = now
                 self._seg_T[i] = period_s
                 self._still = 0
-                self._settled_s = max(self._settled_s, self._clock_s + period_s)
+                self._settled_s = max(self._settled_s, now + period_s)
 
     def _hold(self, i: int) -> None:
         with self._lock:
@@ -289,13 +325,16 @@ class ArmTwin(Closing):
         return float(state.q[i]), float(state.v[i]), float(state.tau[i])
 
     # -- the real-time loop -------------------------------------------------------------------
-    def _step_once(self) -> None:
+    def _step_once(self, dt_s: float | None = None) -> None:
+        dt_s = self.dt_s if dt_s is None else dt_s
         with self._lock:
+            self._clock_s += dt_s
+            self._clock_ns += round(dt_s * 1e9)
             arm, state = self.arm, self.state
             if arm is None or state is None:
                 return
             if self._still >= _STILL_STEPS and self._clock_s >= self._settled_s:
-                state.t_s += self.dt_s  # at its fixed point: integrating would change nothing
+                state.t_s += dt_s  # at its fixed point: integrating would change nothing
                 self.skipped_steps += 1
                 return
             frac = np.clip((self._clock_s - self._seg_t0) / self._seg_T, 0.0, 1.0)
@@ -303,7 +342,7 @@ class ArmTwin(Closing):
             q_ref = self._seg_q0 + delta * frac
             v_ref = np.where(frac < 1.0, delta / self._seg_T, 0.0)
             q_before = state.q.copy()
-            step(arm, state, q_ref, v_ref, self.dt_s)
+            step(arm, state, q_ref, v_ref, dt_s)
             still = (
                 float(np.abs(state.q - q_before).max(initial=0.0)) < _STILL_DQ_RAD
                 and float(np.abs(state.v).max(initial=0.0)) < _STILL_V_RAD_S
@@ -311,25 +350,48 @@ class ArmTwin(Closing):
             )
             self._still = self._still + 1 if still else 0
 
+    def _advance(self, now_ns: int) -> int:
+        """Integrate the wall time up to ``now_ns`` not integrated yet: in 1 ms steps when on
+        time; when late, in at most :data:`_MAX_CATCH_UP_STEPS` longer ones (up to
+        :data:`_MAX_STEP_S`), so the twin keeps the wall clock's time instead of dropping it
+        (a twin that dropped time lagged its setpoints for good); beyond that, the rest is
+        dropped and counted."""
+        dt_ns = round(self.dt_s * 1e9)
+        due_ns = wanted_ns = now_ns - self._clock_ns
+        with self._lock:
+            # While SYNCs come, not past the next one's time: a SYNC this process takes late
+            # (its thread starved) then applies where it belongs, not as a step in the servo's
+            # reference after the twin ran on without it. Without SYNCs, the drives hold.
+            ahead_s = self._sync_s + _SYNC_HORIZON * self._sync_period_s - self._clock_s
+            since_sync_s = self._clock_s + due_ns / 1e9 - self._sync_s
+            if self._sync_s >= 0 and since_sync_s < _SYNC_WAIT_S:
+                due_ns = min(due_ns, max(0, round(ahead_s * 1e9)))
+        if due_ns < dt_ns:
+            return 0
+        n = min(due_ns // dt_ns, _MAX_CATCH_UP_STEPS)
+        h_s = min(due_ns // n, round(_MAX_STEP_S * 1e9)) / 1e9
+        for _ in range(n):
+            self._step_once(h_s)
+            self.steps += 1
+            if self.chain is not None and self.steps % _SEQUENCE_CHECK_STEPS == 0:
+                self._follow_chain()
+        late_ns = now_ns - self._clock_ns
+        if late_ns >= dt_ns and due_ns == wanted_ns:  # not a wait for the next SYNC
+            self.dropped_steps += late_ns // dt_ns
+            with self._lock:
+                self._clock_ns = now_ns - late_ns % dt_ns
+        return n
+
     def _run(self) -> None:
         dt_ns = round(self.dt_s * 1e9)
-        next_ns = time.perf_counter_ns()
+        with self._lock:
+            self._clock_ns = time.perf_counter_ns()
         while not self._stop.is_set():
             now = time.perf_counter_ns()
-            done = 0
-            while next_ns <= now and done < _MAX_CATCH_UP_STEPS:
-                self._clock_s += self.dt_s
-                self._step_once()
-                self.steps += 1
-                done += 1
-                next_ns += dt_ns
-                if self.chain is not None and self.steps % _SEQUENCE_CHECK_STEPS == 0:
-                    self._follow_chain()
-            if next_ns <= now:
-                self.dropped_steps += (now - next_ns) // dt_ns + 1
-                next_ns = now + dt_ns
+            waited = self._advance(now) == 0 and now - self._clock_ns >= dt_ns
             self.busy_s += (time.perf_counter_ns() - now) / 1e9
-            delay_ns = next_ns - time.perf_counter_ns()
+            # waiting for the next SYNC: look again in half a step
+            delay_ns = dt_ns // 2 if waited else self._clock_ns + dt_ns - time.perf_counter_ns()
             if self._still >= _STILL_STEPS:
                 delay_ns += (_STILL_WAKE_STEPS - 1) * dt_ns  # caught up on waking
             if delay_ns > 0:

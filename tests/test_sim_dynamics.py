@@ -113,3 +113,81 @@ def test_hard_stops_hold_the_joint_at_its_limit() -> None:
     assert state.q[0] == pytest.approx(arm.q_limit[0])
     with pytest.raises(ValueError, match="shape"):
         ArmState.at_rest(arm, [0.0])
+
+
+class _Clock:
+    """``time`` for simulator.twin, moved by the test: the wall clock of a starved process."""
+
+    UNIX_NS = 1_765_000_000 * 10**9
+
+    def __init__(self) -> None:
+        self.ns = 10**9
+
+    def perf_counter_ns(self) -> int:
+        return self.ns
+
+    def time_ns(self) -> int:
+        return self.ns + self.UNIX_NS
+
+    def unix_s(self, ns: int) -> float:
+        return (ns + self.UNIX_NS) / 1e9
+
+
+def _starved_ramp(monkeypatch: pytest.MonkeyPatch, late_ms: int, stall_ms: int):  # type: ignore[no-untyped-def]
+    """Joint 1 of an H1 twin on a 1 rad/s ramp of SYNCs 10 ms apart on the wire. This process
+    takes them late in bunches (each up to ``late_ms`` after its wire time) and its dynamics
+    thread wakes only every ``stall_ms`` meanwhile; then everything is on time. The measured
+    velocity after each wake, and the twin."""
+    import can
+
+    from simulator import twin as twin_module
+    from simulator.chain import SimChain
+
+    clock = _Clock()
+    monkeypatch.setattr(twin_module, "time", clock)
+    twin = twin_module.ArmTwin()
+    chain = SimChain(
+        can.Bus(interface="virtual", channel=f"starved-{id(clock)}"), "H1",
+        drive_factory=twin.drive_factory,
+    )  # fmt: skip
+    twin.bind(chain)  # no thread: the test wakes the twin itself
+    twin._clock_ns = clock.ns
+    q_start = twin._actual(0)[0]
+    period_ns, step_rad, n = 10_000_000, 0.01, 60
+    wire = [clock.ns + k * period_ns for k in range(1, n + 1)]
+    late_ns = late_ms * 10**6
+    # in bunches: each taken at the next multiple of late_ns after the first's wire time
+    taken = [w + (late_ns - (w - wire[0]) % late_ns if late_ns and k < 30 else 0)
+             for k, w in enumerate(wire)]  # fmt: skip
+    velocity = []
+    end = wire[-1] + 10**9
+    k = 0
+    while clock.ns < end:
+        clock.ns += 10**6 if clock.ns > wire[30] else stall_ms * 10**6
+        while k < n and taken[k] <= clock.ns:
+            # the bus holds for 5 cycles, then ramps
+            q = q_start + max(0, k - 4) * step_rad
+            twin._command(0, q, 0.01, clock.unix_s(wire[k]))
+            k += 1
+        twin._advance(clock.ns)
+        velocity.append(twin._actual(0)[1])
+    chain.close()
+    return np.array(velocity), twin, q_start + (n - 5) * step_rad
+
+
+@pytest.mark.parametrize(("late_ms", "stall_ms"), [(0, 1), (20, 1), (20, 25), (40, 9)])
+def test_a_starved_twin_moves_as_its_setpoints_say(
+    monkeypatch: pytest.MonkeyPatch, late_ms: int, stall_ms: int
+) -> None:
+    """The chaos run of 2026-12-17 measured joints at up to 2.4x their velocity limit, every
+    streamed step within it: a starved simulator started each demand segment at its lagging
+    clock, cutting the one before short, and dropped the time it could not integrate. Now a
+    SYNC applies at its time on the wire, the twin integrates up to the next one's time and
+    catches up on late time in longer steps, so the arm moves at the setpoints' 1 rad/s and
+    ends where they end."""
+    velocity, twin, q_end = _starved_ramp(monkeypatch, late_ms, stall_ms)
+    assert twin.arm is not None
+    limit = twin.arm.servos[0].velocity_limit_rad_s
+    assert np.abs(velocity).max() <= 1.1, f"{np.abs(velocity).max():.2f} rad/s (limit {limit:.2f})"
+    assert twin.dropped_steps == 0
+    assert twin._actual(0)[0] == pytest.approx(q_end, abs=2e-3)

@@ -60,6 +60,9 @@ class FrameBatch:
     frames: np.ndarray
     sender: int
     timestamp: float
+    #: when the sample reached the Zenoh router (its timestamp, UNIX s): about when the frames
+    #: were sent, however late this process took them; None without a router's stamp
+    sent_s: float | None = None
 
 
 def records(ids: np.ndarray | Iterable[int], payloads: np.ndarray, dlc: int) -> np.ndarray:

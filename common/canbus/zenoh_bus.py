@@ -58,6 +58,7 @@ from common.canbus.frames import (
 )
 from common.canbus.functions import FUNCTION_OF_ID, FUNCTIONS, function_of, functions_for_filters
 from common.fabric.exceptions import CanProtocolError
+from common.fabric.ordering import wall_s_of
 from common.fabric.zenoh_conf import make_config
 
 __all__ = [
@@ -265,7 +266,9 @@ class ZenohBus(can.BusABC):
                 self._queue(frame)
                 return
             frame = records_of([frame])
-        self._dispatch(FrameBatch(frame, sender, time.time()), own)
+        stamp = sample.timestamp
+        sent_s = None if stamp is None else wall_s_of(stamp)
+        self._dispatch(FrameBatch(frame, sender, time.time(), sent_s), own)
 
     def _dispatch(self, batch: FrameBatch, own: bool) -> None:
         frames, taps = batch.frames, self._taps
@@ -275,7 +278,9 @@ class ZenohBus(can.BusABC):
             for index in np.unique(which[which >= 0]).tolist():
                 mine = which == index
                 rows = frames if mine.all() else frames[mine]
-                self._queue((taps[index], FrameBatch(rows, batch.sender, batch.timestamp)))
+                self._queue(
+                    (taps[index], FrameBatch(rows, batch.sender, batch.timestamp, batch.sent_s))
+                )
             if (which >= 0).all():
                 return
             frames = frames[which < 0]

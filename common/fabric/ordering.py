@@ -31,7 +31,7 @@ from typing import Any
 
 import zenoh
 
-__all__ = ["in_order", "ntp64_now", "order_of"]
+__all__ = ["in_order", "ntp64_now", "order_of", "wall_s_of"]
 
 _NS_PER_S = 1_000_000_000
 
@@ -54,3 +54,9 @@ def order_of(timestamp: zenoh.Timestamp | None) -> int | None:
     if timestamp is None:
         return None
     return int(str(timestamp.get_time_as_ntp64()))
+
+
+def wall_s_of(timestamp: zenoh.Timestamp) -> float:
+    """A Zenoh timestamp as UNIX seconds (the NTP64 time; its logical counter is below 1 ns)."""
+    ntp = int(str(timestamp.get_time_as_ntp64()))
+    return (ntp >> 32) + (ntp & 0xFFFFFFFF) / 2**32
