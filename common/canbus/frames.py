@@ -27,6 +27,7 @@ import can
 import numpy as np
 
 from common.fabric.exceptions import CanProtocolError
+from common.fabric.ordering import wall_s_of
 
 __all__ = [
     "BATCH_FORMAT",
@@ -60,9 +61,15 @@ class FrameBatch:
     frames: np.ndarray
     sender: int
     timestamp: float
-    #: when the sample reached the Zenoh router (its timestamp, UNIX s): about when the frames
-    #: were sent, however late this process took them; None without a router's stamp
-    sent_s: float | None = None
+    #: the router's timestamp of the sample (a ``zenoh.Timestamp``), if it has one
+    stamp: object | None = None
+
+    @property
+    def sent_s(self) -> float | None:
+        """When the sample reached the Zenoh router (UNIX s): about when the frames were
+        sent, however late this process took them; None without a router's stamp. Computed
+        when asked: only the simulator's drives need it."""
+        return None if self.stamp is None else wall_s_of(self.stamp)  # type: ignore[arg-type]
 
 
 def records(ids: np.ndarray | Iterable[int], payloads: np.ndarray, dlc: int) -> np.ndarray:

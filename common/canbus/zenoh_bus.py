@@ -58,7 +58,6 @@ from common.canbus.frames import (
 )
 from common.canbus.functions import FUNCTION_OF_ID, FUNCTIONS, function_of, functions_for_filters
 from common.fabric.exceptions import CanProtocolError
-from common.fabric.ordering import wall_s_of
 from common.fabric.zenoh_conf import make_config
 
 __all__ = [
@@ -266,9 +265,7 @@ class ZenohBus(can.BusABC):
                 self._queue(frame)
                 return
             frame = records_of([frame])
-        stamp = sample.timestamp
-        sent_s = None if stamp is None else wall_s_of(stamp)
-        self._dispatch(FrameBatch(frame, sender, time.time(), sent_s), own)
+        self._dispatch(FrameBatch(frame, sender, time.time(), sample.timestamp), own)
 
     def _dispatch(self, batch: FrameBatch, own: bool) -> None:
         frames, taps = batch.frames, self._taps
@@ -279,7 +276,7 @@ class ZenohBus(can.BusABC):
                 mine = which == index
                 rows = frames if mine.all() else frames[mine]
                 self._queue(
-                    (taps[index], FrameBatch(rows, batch.sender, batch.timestamp, batch.sent_s))
+                    (taps[index], FrameBatch(rows, batch.sender, batch.timestamp, batch.stamp))
                 )
             if (which >= 0).all():
                 return
