@@ -23,6 +23,17 @@ clear of itself (by the padding), else the rest pose of
 zero beside the joints that stay; if that pose is not clear, the nearest clear pose to it is
 taken instead.
 
+**Time as a drive keeps it.** A drive's interpolator runs on real time, however busy the
+computer that simulates it. So the twin's clock follows the wall clock: a dynamics thread that
+woke late integrates the time it missed in longer steps (up to 3 ms, 40 per wake) instead of
+dropping it; each SYNC starts its demand segment at its time on the wire (the sender's
+stamp of the CAN sample, made as it was put), not when this process got to it; and while
+SYNCs come, the twin integrates no further than the next SYNC's time, so a SYNC taken late
+still applies where it belongs. Before, a starved twin started each segment at its lagging
+clock, cut the one before it short, and its demand raced the setpoints (up to 2.4x the
+velocity limit measured in the chaos run; ``tests/test_sim_dynamics.py`` replays such a
+starvation).
+
 **An arm at rest costs nothing.** Once the arm has not moved (position change under 1e-12 rad,
 speed under 1e-9 rad/s per step) for :data:`_STILL_STEPS` steps while its demand is constant,
 it is at its fixed point: the integration is skipped (time still advances) and the thread

@@ -33,7 +33,7 @@ from common.fabric.messages import Goal, JointState, PlanRequest, Trajectory
 from common.fabric.service import request
 from common.model.assembly import random_sequence
 from common.model.catalogue import default_catalogue
-from common.model.sequence import format_sequence, model_id, parse_sequence
+from common.model.sequence import Sequence, format_sequence, model_id, parse_sequence
 from services.recorder.files import run_files
 from services.recorder.replay import iter_recording
 from tests.discovery_rig import Spinners
@@ -65,7 +65,8 @@ class _Truth:
     """The simulated chain as the chaos changed it, and what discovery published."""
 
     def __init__(self, arm: str) -> None:
-        self.units = arm.split("-")
+        # one token per module: split by the parser (a "-" also signs a negative parameter)
+        self.units = [format_sequence(Sequence((u,))) for u in parse_sequence(arm).units]
         self.changed = time.monotonic()
         self.published = ""
         self.lock = threading.Lock()
@@ -125,8 +126,11 @@ def run_chaos(seed: int, seconds: float, log_dir: Path, spinners: int = 2) -> Ch
             with truth.lock:
                 kinds = [u[0] for u in truth.units]
             report.count("limits")
-            for i, (q, v) in enumerate(zip(state.position, state.velocity or (), strict=False)):
-                kind = kinds[i] if i < len(kinds) else "L"
+            velocity = state.velocity or ()
+            for name, q, v in zip(state.name, state.position, velocity, strict=False):
+                # by name: a bus that lost a joint leaves it out, and the rest shift
+                i = int(name.rsplit("_", 1)[1]) - 1 if name.startswith("joint_") else -1
+                kind = kinds[i] if 0 <= i < len(kinds) else "L"
                 if abs(q) > limits[kind] + 1e-3 or abs(v) > 1.05 * speeds[kind]:
                     report.violate(t0, "limits", f"joint {i + 1} q={q:.3f} v={v:.3f} ({kind})")
 

@@ -61,14 +61,14 @@ class FrameBatch:
     frames: np.ndarray
     sender: int
     timestamp: float
-    #: the router's timestamp of the sample (a ``zenoh.Timestamp``), if it has one
+    #: the sample's timestamp (a ``zenoh.Timestamp``): the sender's when it was put, else
+    #: the router's when it arrived there
     stamp: object | None = None
 
     @property
     def sent_s(self) -> float | None:
-        """When the sample reached the Zenoh router (UNIX s): about when the frames were
-        sent, however late this process took them; None without a router's stamp. Computed
-        when asked: only the simulator's drives need it."""
+        """When the frames were sent (UNIX s), however late this process took them; None
+        without a stamp. Computed when asked: only the simulator's drives need it."""
         return None if self.stamp is None else wall_s_of(self.stamp)  # type: ignore[arg-type]
 
 

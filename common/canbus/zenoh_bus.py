@@ -330,7 +330,11 @@ class ZenohBus(can.BusABC):
         if self._is_shutdown:
             raise can.CanOperationError(f"zenoh CAN bus on {self.channel} is shut down")
         try:
-            self._publisher("" if self.single_key else function).put(payload)
+            # stamped at the send: the time the frames are on the wire, whatever the router's
+            # or the receiver's load (the simulator's drives take each SYNC at this time)
+            self._publisher("" if self.single_key else function).put(
+                payload, timestamp=self.session.new_timestamp()
+            )
         except zenoh.ZError as exc:
             raise can.CanOperationError(f"zenoh CAN bus on {self.channel}: {exc}") from None
 
