@@ -138,6 +138,11 @@ def run_chaos(seed: int, seconds: float, log_dir: Path, spinners: int = 2) -> Ch
             session.declare_subscriber(keys.discovery_sequence(), on_sequence),
             session.declare_subscriber(keys.bus_joint_states(), on_state),
         ]
+        # what discovery published before this subscriber was there: a subscriber gets only
+        # what is put after it, and a checker that starts from "" calls discovery wrong
+        for reply in session.get(keys.discovery_sequence(), timeout=10.0):
+            if reply.ok is not None:
+                on_sequence(reply.ok)
         stop = threading.Event()
 
         def watch_sequence() -> None:
