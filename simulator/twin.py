@@ -25,7 +25,7 @@ taken instead.
 
 **Time as a drive keeps it.** A drive's interpolator runs on real time, however busy the
 computer that simulates it. So the twin's clock follows the wall clock: a dynamics thread that
-woke late integrates the time it missed in longer steps (up to 3 ms, 40 per wake) instead of
+woke late integrates the time it missed in longer steps (up to 3 ms, 100 per wake) instead of
 dropping it; each SYNC starts its demand segment at its time on the wire (the sender's
 stamp of the CAN sample, made as it was put), not when this process got to it; and while
 SYNCs come, the twin integrates no further than the next SYNC's time, so a SYNC taken late
@@ -70,8 +70,8 @@ __all__ = ["ArmTwin"]
 log = logging.getLogger("moirs.sim.twin")
 
 #: a late thread integrates what it missed in at most this many steps per wake, each up to
-#: :data:`_MAX_STEP_S` long; later than that (120 ms), it drops the rest of the time
-_MAX_CATCH_UP_STEPS = 40
+#: :data:`_MAX_STEP_S` long; later than that (300 ms), it drops the rest of the time
+_MAX_CATCH_UP_STEPS = 100
 #: the longest catch-up step: omega h <= 0.3 for the stiffest servo (omega <= 100 rad/s,
 #: simulator.dynamics.closed_loop), well inside symplectic Euler's stability
 _MAX_STEP_S = 0.003
@@ -79,7 +79,7 @@ _MAX_STEP_S = 0.003
 #: next one's time: a drive knows nothing new before it), and waits
 #: at most :data:`_SYNC_WAIT_S` for the next before it runs on without (the drives hold)
 _SYNC_HORIZON = 1.0
-_SYNC_WAIT_S = 0.1
+_SYNC_WAIT_S = 0.25
 _SEQUENCE_CHECK_STEPS = 50
 _STILL_STEPS = 200  # steps without motion before the arm counts as at rest
 _STILL_DQ_RAD = 1e-12
@@ -307,6 +307,12 @@ class ArmTwin(Closing):
                 # at the SYNC's time on the wire, however late this process took it; never
                 # before the segment it follows (SYNCs in order)
                 now = max(self._twin_time_of(at_s), float(self._seg_t0[i]))
+                # A backlog of SYNCs (this process starved, then taking them at once): the
+                # twin first moves up to this one's time under the segment before it. With one
+                # segment per joint, the last of the backlog would otherwise replace the rest,
+                # a step of several cycles in the servo's reference (3 rad/s on an L joint).
+                at_ns = self._clock_ns + round((now - self._clock_s) * 1e9)
+                self._integrate_locked(at_ns, _MAX_CATCH_UP_STEPS)
                 self._sync_s = max(self._sync_s, now)
                 self._sync_period_s = period_s
                 q0 = self._demand_now(i, now)
@@ -337,29 +343,46 @@ class ArmTwin(Closing):
 
     # -- the real-time loop -------------------------------------------------------------------
     def _step_once(self, dt_s: float | None = None) -> None:
-        dt_s = self.dt_s if dt_s is None else dt_s
         with self._lock:
-            self._clock_s += dt_s
-            self._clock_ns += round(dt_s * 1e9)
-            arm, state = self.arm, self.state
-            if arm is None or state is None:
-                return
-            if self._still >= _STILL_STEPS and self._clock_s >= self._settled_s:
-                state.t_s += dt_s  # at its fixed point: integrating would change nothing
-                self.skipped_steps += 1
-                return
-            frac = np.clip((self._clock_s - self._seg_t0) / self._seg_T, 0.0, 1.0)
-            delta = self._seg_q1 - self._seg_q0
-            q_ref = self._seg_q0 + delta * frac
-            v_ref = np.where(frac < 1.0, delta / self._seg_T, 0.0)
-            q_before = state.q.copy()
-            step(arm, state, q_ref, v_ref, dt_s)
-            still = (
-                float(np.abs(state.q - q_before).max(initial=0.0)) < _STILL_DQ_RAD
-                and float(np.abs(state.v).max(initial=0.0)) < _STILL_V_RAD_S
-                and self._clock_s >= self._settled_s
-            )
-            self._still = self._still + 1 if still else 0
+            self._step_locked(self.dt_s if dt_s is None else dt_s)
+
+    def _step_locked(self, dt_s: float) -> None:
+        self._clock_s += dt_s
+        self._clock_ns += round(dt_s * 1e9)
+        arm, state = self.arm, self.state
+        if arm is None or state is None:
+            return
+        if self._still >= _STILL_STEPS and self._clock_s >= self._settled_s:
+            state.t_s += dt_s  # at its fixed point: integrating would change nothing
+            self.skipped_steps += 1
+            return
+        frac = np.clip((self._clock_s - self._seg_t0) / self._seg_T, 0.0, 1.0)
+        delta = self._seg_q1 - self._seg_q0
+        q_ref = self._seg_q0 + delta * frac
+        v_ref = np.where(frac < 1.0, delta / self._seg_T, 0.0)
+        q_before = state.q.copy()
+        step(arm, state, q_ref, v_ref, dt_s)
+        still = (
+            float(np.abs(state.q - q_before).max(initial=0.0)) < _STILL_DQ_RAD
+            and float(np.abs(state.v).max(initial=0.0)) < _STILL_V_RAD_S
+            and self._clock_s >= self._settled_s
+        )
+        self._still = self._still + 1 if still else 0
+
+    def _integrate_locked(self, until_ns: int, max_steps: int) -> int:
+        """With the lock held: integrate from the state's time up to ``until_ns`` (the wall
+        clock, perf ns): 1 ms steps when on time, longer ones (up to :data:`_MAX_STEP_S`) when
+        late, at most ``max_steps``. The number of steps."""
+        dt_ns = round(self.dt_s * 1e9)
+        due_ns = until_ns - self._clock_ns
+        if due_ns < dt_ns:
+            return 0
+        n = min(due_ns // dt_ns, max_steps)
+        h_s = min(due_ns // n, round(_MAX_STEP_S * 1e9)) / 1e9
+        for _ in range(n):
+            self._step_locked(h_s)
+        self.steps += n
+        return n
 
     def _advance(self, now_ns: int) -> int:
         """Integrate the wall time up to ``now_ns`` not integrated yet: in 1 ms steps when on
@@ -368,29 +391,25 @@ class ArmTwin(Closing):
         (a twin that dropped time lagged its setpoints for good); beyond that, the rest is
         dropped and counted."""
         dt_ns = round(self.dt_s * 1e9)
-        due_ns = wanted_ns = now_ns - self._clock_ns
+        steps_before = self.steps
         with self._lock:
+            until_ns = now_ns
             # While SYNCs come, not past the next one's time: a SYNC this process takes late
             # (its thread starved) then applies where it belongs, not as a step in the servo's
             # reference after the twin ran on without it. Without SYNCs, the drives hold.
-            ahead_s = self._sync_s + _SYNC_HORIZON * self._sync_period_s - self._clock_s
-            since_sync_s = self._clock_s + due_ns / 1e9 - self._sync_s
+            next_sync_s = self._sync_s + _SYNC_HORIZON * self._sync_period_s
+            since_sync_s = self._clock_s + (now_ns - self._clock_ns) / 1e9 - self._sync_s
             if self._sync_s >= 0 and since_sync_s < _SYNC_WAIT_S:
-                due_ns = min(due_ns, max(0, round(ahead_s * 1e9)))
-        if due_ns < dt_ns:
-            return 0
-        n = min(due_ns // dt_ns, _MAX_CATCH_UP_STEPS)
-        h_s = min(due_ns // n, round(_MAX_STEP_S * 1e9)) / 1e9
-        for _ in range(n):
-            self._step_once(h_s)
-            self.steps += 1
-            if self.chain is not None and self.steps % _SEQUENCE_CHECK_STEPS == 0:
-                self._follow_chain()
-        late_ns = now_ns - self._clock_ns
-        if late_ns >= dt_ns and due_ns == wanted_ns:  # not a wait for the next SYNC
-            self.dropped_steps += late_ns // dt_ns
-            with self._lock:
+                until_ns = min(now_ns, self._clock_ns + round((next_sync_s - self._clock_s) * 1e9))
+            n = self._integrate_locked(until_ns, _MAX_CATCH_UP_STEPS)
+            late_ns = now_ns - self._clock_ns
+            if until_ns == now_ns and late_ns >= dt_ns:  # not a wait for the next SYNC
+                self.dropped_steps += late_ns // dt_ns
                 self._clock_ns = now_ns - late_ns % dt_ns
+        if self.chain is not None and (self.steps // _SEQUENCE_CHECK_STEPS) > (
+            steps_before // _SEQUENCE_CHECK_STEPS
+        ):
+            self._follow_chain()
         return n
 
     def _run(self) -> None:

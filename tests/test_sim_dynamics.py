@@ -153,29 +153,29 @@ def _starved_ramp(monkeypatch: pytest.MonkeyPatch, late_ms: int, stall_ms: int):
     twin.bind(chain)  # no thread: the test wakes the twin itself
     twin._clock_ns = clock.ns
     q_start = twin._actual(0)[0]
-    period_ns, step_rad, n = 10_000_000, 0.01, 60
+    period_ns, step_rad, n = 10_000_000, 0.01, 72
     wire = [clock.ns + k * period_ns for k in range(1, n + 1)]
     late_ns = late_ms * 10**6
     # in bunches: each taken at the next multiple of late_ns after the first's wire time
-    taken = [w + (late_ns - (w - wire[0]) % late_ns if late_ns and k < 30 else 0)
+    taken = [w + (late_ns - (w - wire[0]) % late_ns if late_ns and k < 40 else 0)
              for k, w in enumerate(wire)]  # fmt: skip
     velocity = []
     end = wire[-1] + 10**9
     k = 0
     while clock.ns < end:
-        clock.ns += 10**6 if clock.ns > wire[30] else stall_ms * 10**6
+        clock.ns += 10**6 if clock.ns > wire[40] else stall_ms * 10**6
         while k < n and taken[k] <= clock.ns:
-            # the bus holds for 5 cycles, then ramps
-            q = q_start + max(0, k - 4) * step_rad
+            # the bus holds for 12 cycles, then ramps
+            q = q_start + max(0, k - 11) * step_rad
             twin._command(0, q, 0.01, clock.unix_s(wire[k]))
             k += 1
         twin._advance(clock.ns)
         velocity.append(twin._actual(0)[1])
     chain.close()
-    return np.array(velocity), twin, q_start + (n - 5) * step_rad
+    return np.array(velocity), twin, q_start + (n - 12) * step_rad
 
 
-@pytest.mark.parametrize(("late_ms", "stall_ms"), [(0, 1), (20, 1), (20, 25), (40, 9)])
+@pytest.mark.parametrize(("late_ms", "stall_ms"), [(0, 1), (20, 1), (20, 25), (40, 9), (70, 1), (110, 3)])
 def test_a_starved_twin_moves_as_its_setpoints_say(
     monkeypatch: pytest.MonkeyPatch, late_ms: int, stall_ms: int
 ) -> None:
