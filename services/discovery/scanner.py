@@ -72,6 +72,8 @@ class ChainScanner:
     SDO_TRIES = 4
     #: a heartbeat silent this many periods gets an SDO ping
     SILENCE_FACTOR = 1.25
+    #: ... and this many when every module is quiet (module 1 gone, or everyone starved)
+    ALL_QUIET_PERIODS = 4.0
     PING_TRIES = 3
     #: an SDO answer this recent counts as proof that a module still has its id
     CONFIRMED_NS = 20_000_000
@@ -361,8 +363,13 @@ class ChainScanner:
             last = max(self._heard.get(node_id, 0), self._since.get(node_id, 0))
             if now_ns - last <= period_ns:
                 return False
-            if now_ns - max(self._newest_ns, self._since.get(node_id, 0)) > period_ns:
-                return True  # nobody's heartbeat came: the whole chain may be gone
+            all_quiet_ns = now_ns - max(self._newest_ns, self._since.get(node_id, 0))
+            if all_quiet_ns > period_ns:
+                # Nobody's heartbeat came: module 1 and the whole chain may be gone, or this
+                # process or the modules' were starved of CPU (a simulator on a busy box went
+                # 130-200 ms without a frame, and discovery published an empty chain). With no
+                # other node to measure against, only a longer silence by our clock tells.
+                return all_quiet_ns > self.ALL_QUIET_PERIODS * module.heartbeat_ms * 1_000_000
             last_ts = self._heard_ts.get(node_id)
             return last_ts is None or (self._newest_ts - last_ts) * 1e9 > period_ns
 
