@@ -125,18 +125,20 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
         bus = open_can_bus(args, session, functions=("nmt", "pdo", "sdo", "lss"))
         # The arm's dynamics behind the drives, powered up where it can physically be.
         twin = ArmTwin(payload_kg=args.payload_kg, start_q=start)
-        with (
-            SimChain(
-                bus,
-                args.sequence,
-                faults=faults,
-                heartbeat_ms=args.heartbeat_ms,
-                drive_factory=twin.drive_factory,
-            ) as chain,
-            twin,
-        ):
-            twin.bind(chain)
-            SimControl(svc, chain)
+        chain = SimChain(
+            bus,
+            args.sequence,
+            faults=faults,
+            heartbeat_ms=args.heartbeat_ms,
+            drive_factory=twin.drive_factory,
+        )
+        twin.bind(chain)
+        # Commands are heard before the modules power up: a client that saw discovery's
+        # sequence can plug at once (the declarations reach the router before the frames that
+        # discovery enumerates, on the same link). Before, a plug put right after the first
+        # sequence could find no subscriber and vanish.
+        SimControl(svc, chain)
+        with chain, twin:
             svc.log.info(
                 "simulating %s, powered up at q = %s rad",
                 args.sequence,

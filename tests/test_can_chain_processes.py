@@ -12,6 +12,8 @@ from collections.abc import Iterator
 import pytest
 import zenoh
 
+from common.fabric.messages import Ack, Message, Plug, Unplug
+from common.fabric.service import command
 from common.fabric.zenoh_conf import Router, start_router
 from tests.conftest import MOIRS, run_moirs
 
@@ -52,6 +54,12 @@ class Client:
     def put(self, suffix: str, payload: object) -> None:
         self.session.put(f"moirs/{self.robot}/{suffix}", json.dumps(payload))
 
+    def command(self, suffix: str, message: Message) -> Ack:
+        """As a client that must not lose it: a query, whose answer proves the simulator got
+        it (a put right after discovery's first sequence can beat the simulator's subscriber
+        to the router, and vanish)."""
+        return command(self.session, f"moirs/{self.robot}/{suffix}", message, timeout_s=10.0)
+
     def close(self) -> None:
         self._sub.undeclare()
         self.session.close()
@@ -84,12 +92,12 @@ def test_processes_enumerate_plug_unplug_and_restart(router: Router) -> None:
     disc = _spawn(router, robot, "discovery")
     try:
         client.wait_for("H1-H2(pivot=-45)-L3(pivot=90,port=45)")
-        client.put("sim/plug", {"unit": "L4(port=30)"})
+        assert client.command("sim/plug", Plug("L4(port=30)")).accepted
         client.wait_for("H1-H2(pivot=-45)-L3(pivot=90,port=45)-L4(port=30)", timeout=3)
         client.put("sim/plug", {"unit": "X9"})  # rejected and logged; the simulator goes on
-        client.put("sim/unplug", {"position": 2})
+        assert client.command("sim/unplug", Unplug(2)).accepted
         client.wait_for("H1", timeout=3)
-        client.put("sim/plug", {"unit": "L1"})
+        assert client.command("sim/plug", Plug("L1")).accepted
         client.wait_for("H1-L1", timeout=3)
         tokens = {
             str(r.ok.key_expr)

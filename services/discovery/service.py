@@ -226,11 +226,13 @@ class Discovery(Closing):
         self._report()
         if self.service is not None:
             session, key = self.service.session, keys.discovery_sequence(self.service.robot)
+            # the modules' tokens first: a client that got the sequence finds them (they
+            # reach the router before it, on the same link)
+            self._update_tokens(serials)
             if message is None:
                 session.delete(key)
             else:
                 session.put(key, message.to_json(), encoding=zenoh.Encoding(JSON_ENCODING))
-            self._update_tokens(serials)
         for listener in self.listeners:
             listener(message)
 
