@@ -23,6 +23,8 @@ from conftest import wait_for
 from common.canbus.objects import COB_EMCY
 from common.fabric import keys
 from common.fabric.certs import CertDir, make_certs
+from common.fabric.messages import Trajectory
+from common.fabric.service import command
 from moirs.harness import UpProcess, get_bytes
 
 pytestmark = pytest.mark.slow
@@ -155,11 +157,10 @@ def test_a_viewer_cannot_move_the_arm_an_operator_can_and_stops_it(system) -> No
     finally:
         viewer.close()
 
-    # the operator's, the same bytes; blocking, as moirs puts commands (a router under load
-    # drops a sample put with Zenoh's default congestion control)
-    up.session.put(
-        keys.bus_trajectory(), trajectory, congestion_control=zenoh.CongestionControl.BLOCK
-    )
+    # the operator's, the same trajectory, as the CLI sends it: a query, whose answer says
+    # the bus took it (a put says nothing: under load it was lost or refused unseen)
+    ack = command(up.session, keys.bus_trajectory(), Trajectory.from_json(trajectory), timeout_s=20)
+    assert ack.accepted, ack.reason
     wait_for(lambda: watch.travel_since(start, 20) > 0.05, timeout_s=20, what="motion")
     up.session.put(keys.bus_stop(), json.dumps({"reason": "operator test"}))
     wait_for(

@@ -175,7 +175,9 @@ def _starved_ramp(monkeypatch: pytest.MonkeyPatch, late_ms: int, stall_ms: int):
     return np.array(velocity), twin, q_start + (n - 12) * step_rad
 
 
-@pytest.mark.parametrize(("late_ms", "stall_ms"), [(0, 1), (20, 1), (20, 25), (40, 9), (70, 1), (110, 3)])
+@pytest.mark.parametrize(
+    ("late_ms", "stall_ms"), [(0, 1), (20, 1), (20, 25), (40, 9), (70, 1), (110, 3)]
+)
 def test_a_starved_twin_moves_as_its_setpoints_say(
     monkeypatch: pytest.MonkeyPatch, late_ms: int, stall_ms: int
 ) -> None:
