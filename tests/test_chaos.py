@@ -12,11 +12,12 @@ from tests.chaos_rig import run_chaos
 
 pytestmark = [pytest.mark.slow, pytest.mark.chaos]
 
-#: what the first 2-minute run found (docs/benchmarks.md, 2026-12-17): real violations, kept
-#: visible as an expected failure until they are fixed, not hidden by a looser invariant
+#: what the 2-minute runs still find (docs/benchmarks.md, 2026-12-18): real violations, kept
+#: visible as an expected failure until they are fixed, not hidden by a looser invariant.
+#: The overspeed of a starved simulator is fixed (0 `limits` in the last runs of seeds 6, 7)
 KNOWN = (
-    "seed 6: joint velocities up to 1.6x the H limit during executed plans; discovery "
-    "published an empty or short chain for more than 1 s after false heartbeat losses"
+    "seeds 6, 7: discovery published an empty or short chain for more than 1 s after false "
+    "heartbeat losses at load 4-8, and a killed service took up to 6 s to be ready again"
 )
 
 SEED = 6
