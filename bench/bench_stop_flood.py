@@ -49,7 +49,7 @@ from common.canbus.objects import COB_RPDO1, POSITION_UNITS_PER_RAD  # noqa: E40
 from common.fabric import keys  # noqa: E402
 from common.fabric.messages import Stop  # noqa: E402
 from common.fabric.service import command, put  # noqa: E402
-from tests.bus_rig import ruckig_trajectory  # noqa: E402
+from tests.bus_rig import first_after, ruckig_trajectory  # noqa: E402
 
 GOAL_STATUS_MS = 20.0
 FLOOD = 18
@@ -113,14 +113,10 @@ class Watch:
                 self.rpdo.append((time.monotonic(), target))
 
     def wait_status(self, pred, after: float, timeout_s: float = 10.0) -> tuple[float, dict]:  # type: ignore[no-untyped-def]
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self.lock:
-                for t, status in self.statuses:
-                    if t >= after and pred(status):
-                        return t, status
-            time.sleep(0.001)
-        raise TimeoutError(f"no such bus status in {timeout_s} s; last {self.statuses[-1:]}")
+        found = first_after(self.lock, self.statuses, pred, after, timeout_s, 0.001)
+        if found is None:
+            raise TimeoutError(f"no such bus status in {timeout_s} s; last {self.statuses[-1:]}")
+        return found
 
     def quiet(self, seconds: float, timeout_s: float = 60.0) -> None:
         """Until no bus status has come for ``seconds``."""

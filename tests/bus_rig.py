@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import can
 import numpy as np
@@ -28,8 +29,29 @@ from services.discovery.service import Discovery
 from simulator.chain import SimChain
 from simulator.twin import ArmTwin
 
+T = TypeVar("T")
 CYCLE_HZ = 100.0
 HEARTBEAT_MS = 100
+
+
+def first_after(
+    lock: threading.Lock,
+    stamped: list[tuple[float, T]],
+    pred: Callable[[T], bool],
+    after: float,
+    timeout_s: float,
+    poll_s: float = 0.005,
+) -> tuple[float, T] | None:
+    """The first ``(t, item)`` of ``stamped`` (appended under ``lock``) with ``t >= after``
+    and ``pred(item)``, waiting up to ``timeout_s``; None if none came."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with lock:
+            for t, item in stamped:
+                if t >= after and pred(item):
+                    return t, item
+        time.sleep(poll_s)
+    return None
 
 
 @dataclass
@@ -51,14 +73,10 @@ class Rig:
     def wait_status(
         self, pred: Callable[[Status], bool], timeout_s: float = 5.0, after: float = 0.0
     ) -> tuple[float, Status]:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            with self.lock:
-                for t, status in self.statuses:
-                    if t >= after and pred(status):
-                        return t, status
-            time.sleep(0.005)
-        raise AssertionError(f"no such status within {timeout_s} s; got {self.statuses[-3:]}")
+        found = first_after(self.lock, self.statuses, pred, after, timeout_s)
+        if found is None:
+            raise AssertionError(f"no such status within {timeout_s} s; got {self.statuses[-3:]}")
+        return found
 
     def joint_state(self) -> dict:
         with self.lock:
