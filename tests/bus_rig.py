@@ -140,28 +140,30 @@ def make_rig(
     ]
     sniffer = can.Bus(interface="virtual", channel=channel)
     notifier = can.Notifier(sniffer, [on_frame])
-    with (
-        chain,
-        twin,
-        Service(disc_session, robot, "discovery", handle_signals=False) as disc_svc,
-        Service(bus_session, robot, "actuator_bus", handle_signals=False) as bus_svc,
-    ):
-        discovery = Discovery(can.Bus(interface="virtual", channel=channel), disc_svc).start()
-        bus_can = can.Bus(interface="virtual", channel=channel)
-        options = BusOptions(cycle_hz=cycle_hz, state_file=state_file)
-        rig.service = BusService(bus_svc, can_bus=bus_can, options=options).start()
-        try:
-            yield rig
-        finally:
-            rig.service.close()
-            discovery.close()
-            bus_can.shutdown()
-    notifier.stop()
-    sniffer.shutdown()
-    for sub in subs:
-        sub.undeclare()
-    for session in sessions:
-        session.close()
+    try:
+        with (
+            chain,
+            twin,
+            Service(disc_session, robot, "discovery", handle_signals=False) as disc_svc,
+            Service(bus_session, robot, "actuator_bus", handle_signals=False) as bus_svc,
+        ):
+            discovery = Discovery(can.Bus(interface="virtual", channel=channel), disc_svc).start()
+            bus_can = can.Bus(interface="virtual", channel=channel)
+            options = BusOptions(cycle_hz=cycle_hz, state_file=state_file)
+            rig.service = BusService(bus_svc, can_bus=bus_can, options=options).start()
+            try:
+                yield rig
+            finally:
+                rig.service.close()
+                discovery.close()
+                bus_can.shutdown()
+    finally:  # a failed test too: a session left open keeps pytest from exiting
+        notifier.stop()
+        sniffer.shutdown()
+        for sub in subs:
+            sub.undeclare()
+        for session in sessions:
+            session.close()
 
 
 def ruckig_trajectory(

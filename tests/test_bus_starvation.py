@@ -14,11 +14,13 @@ import sys
 import time
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 
 from common.fabric import keys
 from common.fabric.messages import Stop
 from tests.bus_rig import Rig, make_rig, ruckig_trajectory, wait_ready
+from tests.conftest import wait_for
 
 ROBOT = "abstarve"
 SEQUENCE = "H1-L3(pivot=90)-L3"
@@ -54,17 +56,31 @@ def test_no_false_module_loss_with_both_cores_busy(zenoh_router, busy) -> None:
         assert all(p.poll() is None for p in busy)  # the load lasted the whole test
 
 
+def _settled(rig: Rig, goal: list[float]) -> list[float]:
+    """The measured position once the arm is at ``goal`` and still: "trajectory done" is
+    the setpoints', and a starved simulator's arm follows them late, as a real one can."""
+    wait_for(
+        lambda: (
+            np.abs(np.array(rig.joint_state()["position"]) - goal).max() < 0.01
+            and np.abs(rig.joint_state()["velocity"]).max() < 0.01
+        ),
+        timeout_s=10.0,
+        what=f"the arm to settle on {goal}",
+    )
+    return list(rig.joint_state()["position"])
+
+
 def _move_and_check(rig: Rig, model_id: str, t0: float) -> None:
     sign = 1.0
+    q0 = list(rig.joint_state()["position"])
     while time.monotonic() - t0 < BUSY_S - 4.0:
-        q0 = list(rig.joint_state()["position"])
         goal = [q0[0] + 0.3 * sign, q0[1] - 0.2 * sign, q0[2] + 0.3 * sign]
         trajectory, path = ruckig_trajectory(model_id, q0, goal, v_max=0.8, dt=0.01)
         t_sent = rig.send(trajectory)
         rig.wait_status(lambda s: s.reason == "trajectory done", path.duration + 10.0, t_sent)
+        q0 = _settled(rig, goal)
         sign = -sign
     # a 45,000-point trajectory while starving: checked, started, stopped, no loss
-    q0 = list(rig.joint_state()["position"])
     long, _ = ruckig_trajectory(model_id, q0, [q0[0] + 0.05, *q0[1:]], v_max=1.1e-4, dt=0.01)
     t_sent = rig.send(long)
     rig.wait_status(lambda s: s.state == "executing", 30.0, t_sent)
