@@ -15,7 +15,15 @@ from common.fabric import keys
 from common.fabric.exceptions import MoirsError
 from common.fabric.lifecycle import StatusReporter
 from common.fabric.messages import Ack, Plug, ServiceStatus
-from common.fabric.service import NoAnswerError, ReplyError, Service, command, put, request
+from common.fabric.service import (
+    NoAnswerError,
+    ReplyError,
+    Service,
+    command,
+    put,
+    request,
+    wait_answering,
+)
 
 
 def _statuses(session: zenoh.Session, robot: str) -> queue.Queue[ServiceStatus]:
@@ -69,6 +77,8 @@ def test_command_answers_a_query_and_runs_a_put(
     key = keys.sim_plug("life2")
     with Service(server, "life2", "sim", handle_signals=False) as svc:
         svc.command(key, on_plug, Plug)
+        # a client that has just seen the service comes up waits for its queryable first
+        assert wait_answering(client, key)
         ack = command(client, key, Plug("L1"))
         assert ack.accepted and ack.details == {"position": 1}
         refused = command(client, key, Plug("H1"))

@@ -251,12 +251,18 @@ def test_ros2_domain_0_is_read_by_everyone_and_written_by_the_operator(  # type:
     operator, viewer = client("operator"), client("viewer")
     seen_by_viewer, seen_by_operator = Inbox(viewer, "0/**"), Inbox(operator, "0/**")
     probe = operator.declare_publisher(ROS2_STATES)
-    wait_for(lambda: probe.matching_status.matching, what="the viewer's ROS 2 subscriber")
-    probe.put(b"operator-state")
+
+    def streamed() -> bool:
+        # a state is streamed, as the bridge's joint states are: the matching status also
+        # counts the operator's own subscriber, so one put could beat the viewer's
+        # declaration to the router
+        probe.put(b"operator-state")
+        return b"operator-state" in seen_by_viewer.payloads()
+
+    wait_for(streamed, timeout_s=10.0, what="the bridge's state", poll_s=0.05)
     viewer.put(ROS2_TRAJECTORY, b"viewer-trajectory")
     viewer.put(ROS2_STATES, b"viewer-state")
     operator.put(ROS2_TRAJECTORY, b"operator-trajectory")
-    wait_for(lambda: b"operator-state" in seen_by_viewer.payloads(), what="the bridge's state")
     wait_for(lambda: b"operator-trajectory" in seen_by_operator.payloads(), what="a trajectory")
     time.sleep(0.3)
     assert not {b"viewer-trajectory", b"viewer-state"} & seen_by_operator.payloads()

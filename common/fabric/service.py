@@ -58,6 +58,7 @@ __all__ = [
     "put",
     "request",
     "service_cli",
+    "wait_answering",
     "wait_subscribed",
 ]
 
@@ -127,6 +128,22 @@ def put(session: zenoh.Session, key: str, payload: Outgoing, **options: Any) -> 
             options.setdefault("priority", zenoh.Priority.REAL_TIME)
             options.setdefault("express", True)
     session.put(key, data, encoding=zenoh.Encoding(encoding), **options)
+
+
+def wait_answering(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) -> bool:
+    """Wait until some queryable matches ``key``, as the router sees it; False on timeout:
+    :func:`wait_subscribed` for queries (a query sent before the declaration of its
+    queryable reached the router gets no answer at all)."""
+    querier = session.declare_querier(key)
+    try:
+        deadline = time.monotonic() + timeout_s
+        while not getattr(querier.matching_status, "matching", False):
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+    finally:
+        querier.undeclare()
 
 
 def wait_subscribed(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) -> bool:
