@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import gc
 import json
 import math
 import operator
@@ -61,6 +62,7 @@ from services.planner.escape import escape_padding
 from services.planner.ik import PoseGoal
 from services.planner.model import PlanningModel, model_from_sequence
 from services.planner.motion import PlanOptions, plan_motion
+from services.planner.warm import warm_up
 
 ARMS = ("H1-L3(pivot=90,port=45)-L1", "H1-H4-H4-L1-L4-L2")
 
@@ -95,6 +97,9 @@ def random_valid(
 def run_arm(sequence: str, queries: int, seed: int, roadmap: bool = True) -> dict[str, Any]:
     pm = model_from_sequence(sequence)
     checker = CollisionChecker(pm, farm_cell_scene())
+    # As the service starts: compiled loops loaded, then everything alive frozen for the GC.
+    warm_up(pm)
+    gc.freeze()
     rng = np.random.default_rng(seed)
     data = pm.model.createData()
     start = random_valid(pm, checker, rng)

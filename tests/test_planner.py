@@ -94,12 +94,14 @@ def test_scene_file_errors_name_the_problem(tmp_path):
         load_scene(tmp_path / "missing.json")
 
 
-def test_lower_bounds_never_exceed_exact_distances(arm6, farm):
+@pytest.mark.parametrize("arm", ["arm6", "arm3"])  # arm3 has self pairs, arm6 none
+def test_lower_bounds_never_exceed_exact_distances(arm, farm, request):
+    pm = request.getfixturevalue(arm)
     # The farm's boxes and cylinders, and a ball: every obstacle kind of the compiled bounds.
     ball = Obstacle(name="ball", shape="sphere", pose=Pose(position=(0.2, -0.1, 0.3)), radius=0.06)
-    checker = CollisionChecker(arm6, Scene(obstacles=(*farm.obstacles, ball)))
+    checker = CollisionChecker(pm, Scene(obstacles=(*farm.obstacles, ball)))
     rng = np.random.default_rng(3)
-    qs = rng.uniform(arm6.limits.lower_rad, arm6.limits.upper_rad, (60, 6))
+    qs = rng.uniform(pm.limits.lower_rad, pm.limits.upper_rad, (60, pm.nq))
     batch = checker._bounds(qs)
     for q, batched in zip(qs, batch, strict=True):
         bounds = checker._lower_bounds(q)

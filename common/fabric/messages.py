@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import dataclasses
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, ClassVar, Self
 
 from common.fabric import keys
@@ -320,8 +321,30 @@ class TrajectoryPoint(Record):
             return cls(obj["t"], tuple(obj["q"]), tuple(obj["v"]), tuple(obj["a"]))
         return super()._from_valid(obj)
 
+    @classmethod
+    def many(
+        cls,
+        t_s: Iterable[float],
+        q: Iterable[Iterable[float]],
+        v: Iterable[Iterable[float]],
+        a: Iterable[Iterable[float]],
+    ) -> tuple[Self, ...]:
+        """Points from parallel sequences (times; rows of q, v, a), as a planner makes them.
+
+        The same points as ``TrajectoryPoint(t, tuple(q_i), ...)`` one by one, without the
+        dataclass ``__init__`` (a frozen one sets each field through ``object.__setattr__``):
+        a plan has hundreds of points, and this halves their cost."""
+        new, empty = object.__new__, _NO_EXTRA
+        points = []
+        for t, q_i, v_i, a_i in zip(t_s, q, v, a, strict=True):
+            point = new(cls)
+            point.__dict__.update(t=t, q=tuple(q_i), v=tuple(v_i), a=tuple(a_i), extra=empty)
+            points.append(point)
+        return tuple(points)
+
 
 _POINT_KEYS = frozenset(("t", "q", "v", "a"))
+_NO_EXTRA: Mapping[str, Any] = MappingProxyType({})
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from common.model.algorithm.jit import njit
 
-__all__ = ["JointArrays", "joint_arrays", "margin_bounds"]
+__all__ = ["JointArrays", "joint_arrays", "margin_bounds", "separation"]
 
 _Array = NDArray[np.float64]
 _Ints = NDArray[np.int64]
@@ -143,24 +143,161 @@ def _obstacle_distance(kind: int, r: _Array, t: _Array, size: _Array, c: _Array)
 
 
 @njit(cache=True, nogil=True)
+def _support(kind: int, r: _Array, size: _Array, lx: float, ly: float, lz: float) -> float:
+    """Half the width of a centred shape (box, cylinder along z, ball) along the unit axis L,
+    its world rotation ``r``; infinite for a shape without one (then no axis bounds it)."""
+    if kind == 0:
+        return (
+            size[0] * abs(r[0, 0] * lx + r[1, 0] * ly + r[2, 0] * lz)
+            + size[1] * abs(r[0, 1] * lx + r[1, 1] * ly + r[2, 1] * lz)
+            + size[2] * abs(r[0, 2] * lx + r[1, 2] * ly + r[2, 2] * lz)
+        )
+    if kind == 1:
+        c = r[0, 2] * lx + r[1, 2] * ly + r[2, 2] * lz
+        return size[0] * math.sqrt(max(0.0, 1.0 - c * c)) + size[1] * abs(c)
+    if kind == 2:
+        return size[0]
+    return np.inf
+
+
+@njit(cache=True, nogil=True)
+def _axis_gap(
+    ka: int, ra: _Array, pa: _Array, sa: _Array,
+    kb: int, rb: _Array, pb: _Array, sb: _Array,
+    lx: float, ly: float, lz: float,
+) -> float:  # fmt: skip
+    """A lower bound of the distance of two centred convex shapes: their gap along axis L
+    (any L, normalized here; a zero L bounds nothing)."""
+    norm = math.sqrt(lx * lx + ly * ly + lz * lz)
+    if norm < 1e-9:
+        return -np.inf
+    lx, ly, lz = lx / norm, ly / norm, lz / norm
+    along = abs((pb[0] - pa[0]) * lx + (pb[1] - pa[1]) * ly + (pb[2] - pa[2]) * lz)
+    return along - _support(ka, ra, sa, lx, ly, lz) - _support(kb, rb, sb, lx, ly, lz)
+
+
+@njit(cache=True, nogil=True)
+def _closest_point(kind: int, r: _Array, t: _Array, size: _Array, c: _Array, out: _Array) -> None:
+    """The point of a box or cylinder (world placement r, t) nearest to ``c`` (its centre for
+    other kinds), into ``out``."""
+    d0, d1, d2 = c[0] - t[0], c[1] - t[1], c[2] - t[2]
+    x = r[0, 0] * d0 + r[1, 0] * d1 + r[2, 0] * d2
+    y = r[0, 1] * d0 + r[1, 1] * d1 + r[2, 1] * d2
+    z = r[0, 2] * d0 + r[1, 2] * d1 + r[2, 2] * d2
+    if kind == 0:
+        x = min(max(x, -size[0]), size[0])
+        y = min(max(y, -size[1]), size[1])
+        z = min(max(z, -size[2]), size[2])
+    elif kind == 1:
+        radial = math.sqrt(x * x + y * y)
+        if radial > size[0]:
+            x, y = x * size[0] / radial, y * size[0] / radial
+        z = min(max(z, -size[1]), size[1])
+    else:
+        x, y, z = 0.0, 0.0, 0.0
+    for i in range(3):
+        out[i] = t[i] + r[i, 0] * x + r[i, 1] * y + r[i, 2] * z
+
+
+@njit(cache=True, nogil=True)
+def separation(
+    ka: int, ra: _Array, pa: _Array, sa: _Array,
+    kb: int, rb: _Array, pb: _Array, sb: _Array,
+    scratch: _Array,
+) -> float:  # fmt: skip
+    """A lower bound of the distance between two boxes, cylinders or balls (world rotation
+    r, centre p, size s each): the widest gap over the separating-axis candidates.
+
+    Every unit axis L bounds the distance of two convex shapes from below by the gap of
+    their projections on L. The candidates are where the nearest features usually face
+    each other: each shape's face normals and axis, their cross products (edge against
+    edge), the line between the centres, and the line from each centre to the nearest point
+    of the other shape (corner or rim against face). Exact when those features are the
+    nearest (most near contacts), a lower bound always.
+    """
+    best = -np.inf
+    na = 3 if ka == 0 else (1 if ka == 1 else 0)
+    nb = 3 if kb == 0 else (1 if kb == 1 else 0)
+    first_a = 0 if ka == 0 else 2
+    first_b = 0 if kb == 0 else 2
+    for i in range(first_a, first_a + na):
+        best = max(best, _axis_gap(ka, ra, pa, sa, kb, rb, pb, sb, ra[0, i], ra[1, i], ra[2, i]))
+    for j in range(first_b, first_b + nb):
+        best = max(best, _axis_gap(ka, ra, pa, sa, kb, rb, pb, sb, rb[0, j], rb[1, j], rb[2, j]))
+    for i in range(first_a, first_a + na):
+        for j in range(first_b, first_b + nb):
+            lx = ra[1, i] * rb[2, j] - ra[2, i] * rb[1, j]
+            ly = ra[2, i] * rb[0, j] - ra[0, i] * rb[2, j]
+            lz = ra[0, i] * rb[1, j] - ra[1, i] * rb[0, j]
+            best = max(best, _axis_gap(ka, ra, pa, sa, kb, rb, pb, sb, lx, ly, lz))
+    best = max(best, _axis_gap(
+        ka, ra, pa, sa, kb, rb, pb, sb, pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]
+    ))  # fmt: skip
+    _closest_point(kb, rb, pb, sb, pa, scratch)
+    best = max(best, _axis_gap(
+        ka, ra, pa, sa, kb, rb, pb, sb, pa[0] - scratch[0], pa[1] - scratch[1], pa[2] - scratch[2]
+    ))  # fmt: skip
+    _closest_point(ka, ra, pa, sa, pb, scratch)
+    best = max(best, _axis_gap(
+        ka, ra, pa, sa, kb, rb, pb, sb, pb[0] - scratch[0], pb[1] - scratch[1], pb[2] - scratch[2]
+    ))  # fmt: skip
+    return best
+
+
+@njit(cache=True, nogil=True)
+def _frame(
+    g: int, rot: _Array, pos: _Array, joint: _Ints, rot0: _Array, pos0: _Array,
+    out_rot: _Array, out_pos: _Array,
+) -> None:  # fmt: skip
+    """Geometry ``g``'s world rotation and centre from its joint's placement."""
+    j = joint[g]
+    for i in range(3):
+        out_pos[g, i] = (
+            pos[j, i]
+            + rot[j, i, 0] * pos0[g, 0]
+            + rot[j, i, 1] * pos0[g, 1]
+            + rot[j, i, 2] * pos0[g, 2]
+        )
+        for k in range(3):
+            out_rot[g, i, k] = (
+                rot[j, i, 0] * rot0[g, 0, k]
+                + rot[j, i, 1] * rot0[g, 1, k]
+                + rot[j, i, 2] * rot0[g, 2, k]
+            )
+
+
+@njit(cache=True, nogil=True)
 def margin_bounds(
     qs: _Array,
     joints: tuple,
     geometries: tuple,
+    shapes: tuple,
     spheres: tuple,
+    bodies: tuple,
     obstacles: tuple,
     padding: _Array,
+    tight_below_m: float,
     out: _Array,
 ) -> None:
     """Lower bounds ``out`` (N, pairs) of every checked pair's margin at the states ``qs``.
 
     ``geometries`` = (joint, centre, radius, self pairs (P, 2)): one sphere per robot
-    geometry; ``spheres`` = (joint, centre, radius, first sphere of each geometry + end);
+    geometry; ``shapes`` = (kind, rotation, translation, size) of each robot geometry in its
+    joint's frame (kinds as the obstacles', 3 for a shape without a separating-axis bound);
+    ``spheres`` = (joint, centre, radius, first sphere of each geometry + end); ``bodies`` =
+    (centre, radius) of one sphere around each joint's geometries (radius < 0: none);
     ``obstacles`` = (kind, rotation, translation, size). Pairs: self pairs, then (robot
     geometry, obstacle) row-major; ``padding`` per pair.
+
+    Coarse to fine, as far as a pair is near: a body's sphere, then the geometry's sphere,
+    then its split spheres, then the separating-axis bound (:func:`separation`). A pair
+    whose margin is at least ``tight_below_m`` keeps the first bound that says so: such a
+    pair is not the one that decides a motion check.
     """
     g_joint, g_centre, g_radius, self_pairs = geometries
+    g_kind, g_rot0, g_pos0, g_size = shapes
     s_joint, s_centre, s_radius, s_start = spheres
+    b_centre, b_radius = bodies
     o_kind, o_rot, o_pos, o_size = obstacles
     n_joints = joints[0].size
     rot = np.empty((n_joints, 3, 3))
@@ -168,25 +305,76 @@ def margin_bounds(
     fixed = np.empty((3, 3))
     gw = np.empty((g_joint.size, 3))
     sw = np.empty((s_joint.size, 3))
+    bw = np.empty((n_joints, 3))
+    g_rot = np.empty((g_joint.size, 3, 3))
+    g_pos = np.empty((g_joint.size, 3))
+    scratch = np.empty(3)
     n_self = self_pairs.shape[0]
     n_obs = o_kind.size
     n_robot = s_start.size - 1
+    body_gap = np.empty((n_joints, max(n_obs, 1)))
+    framed = np.zeros(g_joint.size, dtype=np.bool_)
+    joint_index = np.arange(n_joints)
     for n in range(qs.shape[0]):
         _placements(qs[n], joints, rot, pos, fixed)
         _world(rot, pos, g_joint, g_centre, gw)
+        # A geometry's frame and split spheres only when a pair of it gets that far.
+        framed[:] = False
         for k in range(n_self):
             a, b = self_pairs[k, 0], self_pairs[k, 1]
             d0, d1, d2 = gw[a, 0] - gw[b, 0], gw[a, 1] - gw[b, 1], gw[a, 2] - gw[b, 2]
-            gap = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            out[n, k] = gap - g_radius[a] - g_radius[b] - padding[k]
+            gap = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - g_radius[a] - g_radius[b]
+            if gap - padding[k] < tight_below_m and g_kind[a] < 3 and g_kind[b] < 3:
+                for g in (a, b):
+                    if not framed[g]:
+                        _frame(g, rot, pos, g_joint, g_rot0, g_pos0, g_rot, g_pos)
+                        framed[g] = True
+                gap = max(gap, separation(
+                    g_kind[a], g_rot[a], g_pos[a], g_size[a],
+                    g_kind[b], g_rot[b], g_pos[b], g_size[b], scratch,
+                ))  # fmt: skip
+            out[n, k] = gap - padding[k]
         if n_obs == 0:
             continue
-        _world(rot, pos, s_joint, s_centre, sw)
-        for g in range(n_robot):
+        _world(rot, pos, joint_index, b_centre, bw)
+        for j in range(n_joints):
             for o in range(n_obs):
-                best = np.inf
-                for s in range(s_start[g], s_start[g + 1]):
-                    d = _obstacle_distance(o_kind[o], o_rot[o], o_pos[o], o_size[o], sw[s])
-                    best = min(best, d - s_radius[s])
+                body_gap[j, o] = np.inf
+                if b_radius[j] >= 0.0:
+                    d = _obstacle_distance(o_kind[o], o_rot[o], o_pos[o], o_size[o], bw[j])
+                    body_gap[j, o] = d - b_radius[j]
+        for g in range(n_robot):
+            j = g_joint[g]
+            placed = False
+            for o in range(n_obs):
                 k = n_self + g * n_obs + o
+                best = body_gap[j, o]
+                if best - padding[k] < tight_below_m:
+                    best = max(best, _obstacle_distance(
+                        o_kind[o], o_rot[o], o_pos[o], o_size[o], gw[g]) - g_radius[g]
+                    )  # fmt: skip
+                if best - padding[k] < tight_below_m:
+                    if not placed:
+                        for s in range(s_start[g], s_start[g + 1]):
+                            for i in range(3):
+                                sw[s, i] = (
+                                    pos[j, i]
+                                    + rot[j, i, 0] * s_centre[s, 0]
+                                    + rot[j, i, 1] * s_centre[s, 1]
+                                    + rot[j, i, 2] * s_centre[s, 2]
+                                )
+                        placed = True
+                    fine = np.inf
+                    for s in range(s_start[g], s_start[g + 1]):
+                        d = _obstacle_distance(o_kind[o], o_rot[o], o_pos[o], o_size[o], sw[s])
+                        fine = min(fine, d - s_radius[s])
+                    best = max(best, fine)
+                if best - padding[k] < tight_below_m and g_kind[g] < 3:
+                    if not framed[g]:
+                        _frame(g, rot, pos, g_joint, g_rot0, g_pos0, g_rot, g_pos)
+                        framed[g] = True
+                    best = max(best, separation(
+                        g_kind[g], g_rot[g], g_pos[g], g_size[g],
+                        o_kind[o], o_rot[o], o_pos[o], o_size[o], scratch,
+                    ))  # fmt: skip
                 out[n, k] = best - padding[k]

@@ -22,8 +22,9 @@ motion by that bound; between two checked states with margins ``c0, c1 > 0`` and
 <= c0 + c1`` no pair can have closed its gap, so the interval is free; longer intervals are
 halved, down to ``step_m`` (``resolution_m``, capped by the paddings). Hence along the whole
 motion the true distance stays above ``padding - step_m / 2``, and far from obstacles a
-motion costs a few states. States are evaluated in vectorized batches (numpy FK of
-:func:`common.model.algorithm.dynamics.batch_joint_placements`), one batch per bisection level.
+motion costs a few states. The bisection runs compiled, bounds included
+(:mod:`services.planner.certify`, :mod:`services.planner.bounds`); it returns to Python only
+for coal's exact distances.
 """
 
 from __future__ import annotations
@@ -42,16 +43,28 @@ from numpy.typing import ArrayLike, NDArray
 from common.fabric.messages import Scene
 from common.model.scene import obstacle_geometry
 from services.planner.bounds import joint_arrays, margin_bounds
+from services.planner.certify import (
+    EXACT,
+    NEED_EXACT,
+    QUEUE_FULL,
+    VALID,
+    certify,
+    queue_rows,
+)
 from services.planner.model import PlanningModel
 from services.planner.spheres import bounding_spheres
 
-__all__ = ["REFINE_BELOW_M", "CollisionChecker", "CollisionOptions"]
+__all__ = ["REFINE_BELOW_M", "TIGHT_BELOW_M", "CollisionChecker", "CollisionOptions"]
 
 #: clearances below this are computed exactly with coal; above it, numpy's bound is used
 REFINE_BELOW_M = 0.003
+#: margins below this get the tightest bounds (split spheres, then separating axes); the
+#: pairs above it keep the first, coarser bound that clears it
+TIGHT_BELOW_M = 0.03
 #: first sampling of a motion: one state per this much displacement bound, metres
 COARSE_STEP_M = 0.04
 _Array = NDArray[np.float64]
+_Ints = NDArray[np.int64]
 
 
 @dataclass(frozen=True)
@@ -74,6 +87,24 @@ class CollisionOptions:
     def step_m(self) -> float:
         """The resolution actually used: at most the smaller padding, at least 1 mm."""
         return max(min(self.resolution_m, self.padding_m, self.self_padding_m), 1e-3)
+
+
+def _shape_arrays(objects: list[pin.GeometryObject]) -> tuple[_Ints, _Array, _Array, _Array]:
+    """(kind, rotation, translation, size) of each geometry in its joint's frame, for the
+    separating-axis bounds: kind 0 box (half sides), 1 cylinder (radius, half length), 2
+    ball (radius), 3 anything else (meshes: bounded by their spheres only)."""
+    kinds, sizes = np.full(len(objects), 3, dtype=np.int64), np.zeros((len(objects), 3))
+    for g, obj in enumerate(objects):
+        shape = obj.geometry
+        if isinstance(shape, coal.Box):
+            kinds[g], sizes[g] = 0, np.array(shape.halfSide, dtype=float)
+        elif isinstance(shape, coal.Cylinder):
+            kinds[g], sizes[g, :2] = 1, (shape.radius, shape.halfLength)
+        elif isinstance(shape, coal.Sphere):
+            kinds[g], sizes[g, 0] = 2, shape.radius
+    rotation = np.array([obj.placement.rotation for obj in objects]).reshape(-1, 3, 3)
+    translation = np.array([obj.placement.translation for obj in objects]).reshape(-1, 3)
+    return kinds, rotation, translation, sizes
 
 
 class CollisionChecker:
@@ -195,6 +226,16 @@ class CollisionChecker:
         )
         starts = np.append(self._sphere_start, len(self._sr)).astype(np.int64)
         self._spheres = (self._sj.astype(np.int64), self._sc.reshape(-1, 3), self._sr, starts)
+        self._shapes = _shape_arrays([self.geom.geometryObjects[g] for g in range(self._n_robot)])
+        # One sphere around each joint's geometries: the first, coarsest bound to obstacles.
+        body_centre = np.zeros((self.model.njoints, 3))
+        body_radius = np.full(self.model.njoints, -1.0)
+        for j in np.unique(self._gj).tolist():
+            on = self._gj == j
+            body_centre[j] = (self._gc[on].min(axis=0) + self._gc[on].max(axis=0)) / 2
+            reach = np.linalg.norm(self._gc[on] - body_centre[j], axis=1) + self._gr[on]
+            body_radius[j] = reach.max()
+        self._bodies = (body_centre, body_radius)
         kinds = [0] * len(self._boxes) + [1] * len(self._cylinders) + [2] * len(self._balls)
         groups = self._boxes + self._cylinders + self._balls
         sizes = np.zeros((len(groups), 3))
@@ -253,8 +294,9 @@ class CollisionChecker:
         the states ``q`` (N, nq): compiled (:mod:`services.planner.bounds`)."""
         out = np.empty((len(q), self._margin_pair.size))
         margin_bounds(
-            np.ascontiguousarray(q, dtype=float), self._joints, self._geometries,
-            self._spheres, self._obstacles, self._margin_padding, out,
+            np.ascontiguousarray(q, dtype=float), self._joints, self._geometries, self._shapes,
+            self._spheres, self._bodies, self._obstacles, self._margin_padding, TIGHT_BELOW_M,
+            out,
         )  # fmt: skip
         return out
 
@@ -350,12 +392,14 @@ class CollisionChecker:
         """Whether the joint-space polyline through ``vertices`` is collision-free throughout.
 
         Certified bisection: the polyline is parametrized by ``x``, the bound on how far any
-        point of the arm has moved; states are checked in batches. An interval between two
+        point of the arm has moved; the bisection runs compiled (:mod:`services.planner.certify`)
+        and comes back here only for coal's exact distances near contact. An interval between two
         checked states with margins ``c0, c1 > 0`` is free if ``c0 + c1 >= length`` (no
         point can close both gaps), or if it is at most ``step_m`` long (then the distance
         dips at most ``step_m / 2`` below the padding). Others are halved.
         """
-        points = np.asarray(vertices, dtype=float)
+        # C order: the compiled kernel has one signature, loaded once (no compiling later).
+        points = np.ascontiguousarray(vertices, dtype=float)
         limits = self.pm.limits
         if not limits.within_all(points):
             return False  # the box of limits is convex: the polyline stays inside
@@ -365,43 +409,36 @@ class CollisionChecker:
         length = float(travelled[-1])
         if length <= 0.0:
             return bool(self.clearances(points[:1])[0] > 0.0)
-
-        def states(x: _Array) -> _Array:
-            if len(points) == 2:  # one segment (every motion check): a plain lerp
-                return points[0] + (x / length)[:, None] * (points[1] - points[0])
-            return np.stack(
-                [np.interp(x, travelled, points[:, j]) for j in range(points.shape[1])], axis=1
-            )
-
         step_m = self.options.step_m
         # Coarse first: most motions that fail do so at one of a few evenly spread states.
         xs = np.linspace(0.0, length, min(max(2, math.ceil(length / COARSE_STEP_M) + 1), 17))
         # A few inner ones first (every fourth, from the third): a motion through an obstacle
         # usually fails there, and the ends are mostly states known to be free.
-        probe = np.zeros(xs.size, dtype=bool)
-        probe[2::4] = True
-        if xs.size <= 4:
-            probe[:] = True
-        c = np.empty(xs.size)
-        c[probe] = self.clearances(states(xs[probe]))
-        if np.any(c[probe] <= 0.0):
-            return False
-        if not np.all(probe):
-            c[~probe] = self.clearances(states(xs[~probe]))
-            if np.any(c <= 0.0):
-                return False
-        lo, hi, c_lo, c_hi = xs[:-1], xs[1:], c[:-1], c[1:]
+        order = np.arange(xs.size)
+        if xs.size > 4:
+            order = np.concatenate([order[2::4], np.delete(order, np.s_[2::4])])
+        queue = np.empty((queue_rows(length, step_m, xs.size), 4))
+        coarse_c = np.empty(xs.size)
+        istate = np.zeros(5, dtype=np.int64)
+        fstate = np.zeros(5)
+        q_out = np.empty(points.shape[1])
+        row_out = np.empty(self._margin_pair.size)
         while True:
-            open_ = (c_lo + c_hi < hi - lo) & (hi - lo > step_m)
-            if not np.any(open_):
-                return True
-            lo, hi, c_lo, c_hi = lo[open_], hi[open_], c_lo[open_], c_hi[open_]
-            mid = (lo + hi) / 2
-            c_mid = self.clearances(states(mid))
-            if np.any(c_mid <= 0.0):
+            status = certify(
+                points, travelled, step_m, xs, order, coarse_c, self._joints,
+                self._geometries, self._shapes, self._spheres, self._bodies, self._obstacles,
+                self._margin_padding, TIGHT_BELOW_M, REFINE_BELOW_M, queue, istate, fstate,
+                q_out, row_out,
+            )  # fmt: skip
+            if status != NEED_EXACT:
+                if status == QUEUE_FULL:
+                    raise RuntimeError(f"certified bisection: queue of {len(queue)} too small")
+                return status == VALID
+            # Coal's exact distances for the pairs near contact; then the kernel goes on.
+            clearance = self._refine(q_out, row_out, REFINE_BELOW_M)
+            if clearance <= 0.0:
                 return False
-            lo, hi = np.concatenate([lo, mid]), np.concatenate([mid, hi])
-            c_lo, c_hi = np.concatenate([c_lo, c_mid]), np.concatenate([c_mid, c_hi])
+            fstate[EXACT] = clearance
 
     def motion_valid(self, q1: ArrayLike, q2: ArrayLike) -> bool:
         """Whether the straight joint-space motion q1 -> q2 is valid throughout."""

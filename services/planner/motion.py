@@ -209,11 +209,8 @@ def plan_motion(
         rest_at=(1,) if escaped else (),
     )
     # One tolist() per array, not per sample: hundreds of samples per plan.
-    points = tuple(
-        TrajectoryPoint(t=t, q=tuple(q), v=tuple(v), a=tuple(a))
-        for t, q, v, a in zip(
-            timed.t_s.tolist(), timed.q.tolist(), timed.v.tolist(), timed.a.tolist(), strict=True
-        )
+    points = TrajectoryPoint.many(
+        timed.t_s.tolist(), timed.q.tolist(), timed.v.tolist(), timed.a.tolist()
     )
     stats = {
         "planner": path.planner,

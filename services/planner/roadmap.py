@@ -14,19 +14,21 @@ edges are all collision-free (certified motion checks), if one is at most ``DETO
 as long as the straight segment. That is a property of the roadmap and the query only, not
 of what earlier queries checked: the answer is deterministic. With no such path the caller
 falls back to OMPL.
+
+The search is A* over the roadmap as dicts (``heapq``), with the straight distance to the
+goal as its estimate: the same route as Dijkstra's, after a fraction of the nodes, where
+building scipy's sparse matrix for each search cost more than the search itself.
 """
 
 from __future__ import annotations
 
+import heapq
 import itertools
-import math
 import weakref
 from collections import OrderedDict
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from services.planner.collision import CollisionChecker
 
@@ -77,12 +79,12 @@ class Roadmap:
         for i in range(k):
             for j in np.argsort(dist[i])[1 : NEIGHBOURS + 1]:
                 pairs.add((min(i, int(j)), max(i, int(j))))
-        # The hub graph as CSR arrays, one entry per edge (row < column; Dijkstra runs
-        # undirected): building scipy's matrix from arrays costs microseconds, from a dense
-        # matrix milliseconds. A blocked edge is removed when found.
-        edges = np.array(sorted(pairs), dtype=np.int32).reshape(-1, 2)
-        self._rows, self._cols = edges[:, 0], edges[:, 1]
-        self._lengths = dist[self._rows, self._cols]
+        # The hub graph as one dict of neighbours per hub (a graph of about 130 nodes and
+        # 900 edges: a heap search over dicts costs less than building scipy's matrix for
+        # it). A blocked edge is removed when found.
+        self._adjacent: list[dict[int, float]] = [{} for _ in range(k)]
+        for i, j in sorted(pairs):
+            self._adjacent[i][j] = self._adjacent[j][i] = float(dist[i, j])
         self._edges: dict[tuple[int, int], bool] = {}
         # Verdicts on the edges from recent starts and goals to hubs, by configuration.
         self._ends: OrderedDict[bytes, dict[int, bool]] = OrderedDict()
@@ -96,12 +98,8 @@ class Roadmap:
         return edges
 
     def _block(self, hub_a: int, hub_b: int) -> None:
-        keep = ~((self._rows == hub_a) & (self._cols == hub_b))
-        self._rows, self._cols, self._lengths = (
-            self._rows[keep],
-            self._cols[keep],
-            self._lengths[keep],
-        )
+        self._adjacent[hub_a].pop(hub_b, None)
+        self._adjacent[hub_b].pop(hub_a, None)
 
     def path(self, checker: CollisionChecker, q_start: _Array, q_goal: _Array) -> _Array | None:
         """The shortest collision-free roadmap path start -> hubs -> goal, or None."""
@@ -121,8 +119,9 @@ class Roadmap:
                 if ends[end].get(int(j)) is not False
             }
         longest = DETOUR * float(np.linalg.norm(q_goal - q_start))
+        to_go = np.linalg.norm(self.hubs - q_goal, axis=1).tolist()
         while True:
-            route = self._shortest(links, start, goal, longest)
+            route = self._shortest(links, start, goal, longest, to_go)
             if route is None:
                 return None
             for a, b in itertools.pairwise(route):
@@ -146,33 +145,43 @@ class Roadmap:
                 return nodes[route]
 
     def _shortest(
-        self, links: dict[int, dict[int, float]], start: int, goal: int, longest: float
+        self,
+        links: dict[int, dict[int, float]],
+        start: int,
+        goal: int,
+        longest: float,
+        to_go: list[float],
     ) -> list[int] | None:
-        """Dijkstra (scipy, on CSR) over the hub edges not known to be blocked and the end
-        ``links``, up to length ``longest``."""
-        k = len(self.hubs)
-        end_rows = [hub for end in (start, goal) for hub in links[end]]
-        end_cols = [end for end in (start, goal) for _ in links[end]]
-        end_lengths = [length for end in (start, goal) for length in links[end].values()]
-        graph = coo_matrix(
-            (
-                np.concatenate([self._lengths, end_lengths]),
-                (
-                    np.concatenate([self._rows, np.array(end_rows, dtype=np.int32)]),
-                    np.concatenate([self._cols, np.array(end_cols, dtype=np.int32)]),
-                ),
-            ),
-            shape=(k + 2, k + 2),
-        ).tocsr()
-        dist, previous = dijkstra(
-            graph, directed=False, indices=start, return_predecessors=True, limit=longest
-        )
-        if not math.isfinite(dist[goal]):
-            return None
-        route = [goal]
-        while route[-1] != start:
-            route.append(int(previous[route[-1]]))
-        return route[::-1]
+        """A* from ``start`` over its ``links``, the open hub edges and the ``links`` of
+        ``goal``, up to length ``longest``: the shortest route, or None. ``to_go[hub]`` is the
+        straight distance from the hub to the goal, which no route undercuts (so the route
+        is Dijkstra's, found after far fewer nodes)."""
+        settled: set[int] = set()
+        previous: dict[int, int] = {}
+        to_goal = links[goal]
+        heap = [
+            (length + to_go[hub], length, hub, start)
+            for hub, length in links[start].items()
+            if length + to_go[hub] <= longest
+        ]
+        heapq.heapify(heap)
+        while heap:
+            _, d, node, before = heapq.heappop(heap)
+            if node in settled:
+                continue
+            settled.add(node)
+            previous[node] = before
+            if node == goal:
+                route = [goal]
+                while route[-1] != start:
+                    route.append(previous[route[-1]])
+                return route[::-1]
+            if node in to_goal and d + to_goal[node] <= longest:
+                heapq.heappush(heap, (d + to_goal[node], d + to_goal[node], goal, node))
+            for other, length in self._adjacent[node].items():
+                if other not in settled and d + length + to_go[other] <= longest:
+                    heapq.heappush(heap, (d + length + to_go[other], d + length, other, node))
+        return None
 
 
 _ROADMAPS: weakref.WeakKeyDictionary[CollisionChecker, Roadmap] = weakref.WeakKeyDictionary()

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import queue
 import threading
 import time
@@ -222,6 +223,7 @@ class Planner:
             self._past.pop(pm.model_id, None)
             self.model = pm
             self._model_changed.notify_all()
+        _freeze_long_lived()
         self._report()
         self.svc.log.info(
             "planning for model %s (%d joints), built in %.0f ms",
@@ -375,6 +377,18 @@ class Planner:
 
 def _warm_up(_: object) -> None:
     warm_up()
+    _freeze_long_lived()
+
+
+def _freeze_long_lived() -> None:
+    """Move every object alive now out of the garbage collector's sight (``gc.freeze``).
+
+    The imports, numba's loaded code and a model are about 190,000 objects, and a full
+    collection walks them all: 100-180 ms here, inside whichever plan request triggered it
+    (a plan allocates enough to trigger one every ~100 requests). Frozen, they are never
+    walked again; reference counting still frees them. No ``gc.collect()`` first: that is
+    the same 100-180 ms, and a model load should be ready sooner."""
+    gc.freeze()
 
 
 def _rest_pose(info: ModelInfo, nq: int) -> tuple[float, ...] | None:

@@ -20,11 +20,12 @@ segments, one per path segment, whose boundary states carry *blend velocities*:
    gets both its ends stopped and its neighbours re-timed, until all pass; in the worst
    case every waypoint stops and the trajectory is the checked polyline.
 
-Then pinocchio's RNEA gives the torques along the sampled trajectory, with the payload as
-a point mass at the tool frame. Slowing a trajectory down by ``k`` (``t -> k t``) leaves the
-gravity torque and divides the rest by ``k²``, so the smallest ``k`` that brings every joint
-under ``torque_limit_ratio`` times its peak torque is computed exactly. If gravity alone is
-over the limit, no timing helps and the plan is refused.
+Then the RNEA (:func:`common.model.algorithm.batch.batch_rnea`, pinocchio's recursion over
+all samples in one compiled call) gives the torques along the sampled trajectory, with the
+payload as a point mass at the tool frame. Slowing a trajectory down by ``k`` (``t -> k t``)
+leaves the gravity torque and divides the rest by ``k²``, so the smallest ``k`` that brings
+every joint under ``torque_limit_ratio`` times its peak torque is computed exactly. If
+gravity alone is over the limit, no timing helps and the plan is refused.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from numpy.typing import NDArray
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from common.fabric.exceptions import PlanningError
+from common.model.algorithm.batch import ChainArrays, batch_rnea, chain_arrays
 from services.planner.collision import CollisionChecker
 from services.planner.model import JointLimits, PlanningModel
 
@@ -115,11 +117,41 @@ def _within_limits(traj: Trajectory, limits: JointLimits) -> bool:
     )
 
 
+def _evaluate(traj: Trajectory, t_s: _Array) -> tuple[_Array, _Array, _Array]:
+    """Position, velocity and acceleration (M, n) of one ruckig trajectory at the times
+    ``t_s`` (M,), s from its start: ruckig's own ``at_time``, over arrays.
+
+    A profile is 7 phases of constant jerk; ruckig integrates from the state at the start of
+    the phase a time falls in (``upper_bound`` on the phase ends), and past the last phase it
+    holds the final acceleration. One numpy pass per joint instead of one binding call per
+    sample (hundreds per plan); ``tests/test_planner_timing.py`` holds the two equal. A
+    profile with a brake or acceleration pre-trajectory (a start outside the limits, which
+    the planner never asks for) takes ``at_time``.
+    """
+    (profiles,) = traj.profiles  # one section: no intermediate waypoints
+    if any(p.brake.duration > 0.0 or p.accel.duration > 0.0 for p in profiles):
+        rows = np.array([traj.at_time(float(t)) for t in t_s]).reshape(t_s.size, 3, -1)
+        return rows[:, 0], rows[:, 1], rows[:, 2]
+    shape = (t_s.size, len(profiles))
+    q, v, a = np.empty(shape), np.empty(shape), np.empty(shape)
+    for dof, p in enumerate(profiles):
+        ends = np.cumsum(p.t)
+        phase = np.searchsorted(ends, t_s, side="right")
+        begin = np.concatenate([[0.0], ends])[phase]
+        jerk = np.append(p.j, 0.0)[phase]
+        p0, v0, a0 = np.asarray(p.p)[phase], np.asarray(p.v)[phase], np.asarray(p.a)[phase]
+        dt = t_s - begin
+        q[:, dof] = p0 + dt * (v0 + dt * (a0 / 2.0 + dt * jerk / 6.0))
+        v[:, dof] = v0 + dt * (a0 + dt * jerk / 2.0)
+        a[:, dof] = a0 + dt * jerk
+    return q, v, a
+
+
 def _samples(traj: Trajectory) -> _Array:
     # Sampled every CHECK_DT_S and checked as a polyline: chords at 5 ms stray from the curve
     # by micrometres, far inside the padding.
     times = np.append(np.arange(0.0, traj.duration, CHECK_DT_S), traj.duration)
-    return np.array([traj.at_time(float(t))[0] for t in times])
+    return _evaluate(traj, times)[0]
 
 
 def _first_bad(
@@ -222,24 +254,23 @@ def _sample(
     u = np.minimum(t_s / scale, float(ends[-1]))
     which = np.minimum(np.searchsorted(ends, u), len(segments) - 1)
     local = u - np.concatenate([[0.0], ends])[which]
-    samples = [
-        segments[k].at_time(float(t)) for k, t in zip(which.tolist(), local.tolist(), strict=True)
-    ]
-    q = np.array([p_ for p_, _, _ in samples])
-    v = np.array([v_ for _, v_, _ in samples]) / scale
-    a = np.array([a_ for _, _, a_ in samples]) / scale**2
+    n = segments[0].degrees_of_freedom
+    q, v, a = np.empty((t_s.size, n)), np.empty((t_s.size, n)), np.empty((t_s.size, n))
+    for k in np.unique(which).tolist():
+        rows = which == k
+        q[rows], v[rows], a[rows] = _evaluate(segments[k], local[rows])
+    v /= scale
+    a /= scale**2
     # ruckig ends on the target up to rounding; a trajectory that ends at rest ends exactly.
     v[[0, -1]] = 0.0
     a[[0, -1]] = 0.0
     return t_s, q, v, a
 
 
-def _torques(model: pin.Model, q: _Array, v: _Array, a: _Array) -> tuple[_Array, _Array]:
-    data = model.createData()
-    zero = np.zeros(model.nv)
-    tau = np.array([pin.rnea(model, data, q[i], v[i], a[i]) for i in range(len(q))])
-    gravity = np.array([pin.rnea(model, data, q[i], zero, zero) for i in range(len(q))])
-    return tau, gravity
+def _torques(chain: ChainArrays, q: _Array, v: _Array, a: _Array) -> tuple[_Array, _Array]:
+    """Torques and their gravity part at every sample (one compiled RNEA pass each)."""
+    zero = np.zeros_like(v)
+    return batch_rnea(chain, q, v, a), batch_rnea(chain, q, zero, zero)
 
 
 def _torque_scale(
@@ -282,8 +313,8 @@ def time_path(
     segments, stops = _blend(points, limits, checker, rest_at)
     t_s, q, v, a = _sample(segments, 1.0, dt_s)
     q[0], q[-1] = points[0], points[-1]
-    model = payload_model(pm, payload_kg)
-    tau, gravity = _torques(model, q, v, a)
+    chain = chain_arrays(payload_model(pm, payload_kg))
+    tau, gravity = _torques(chain, q, v, a)
     limit = limits.effort_nm * torque_limit_ratio
     scale = 1.0
     # Slowing down moves the samples along the path; re-check at the new ones (twice at most:
@@ -295,7 +326,7 @@ def time_path(
         scale *= needed
         t_s, q, v, a = _sample(segments, scale, dt_s)
         q[0], q[-1] = points[0], points[-1]
-        tau, gravity = _torques(model, q, v, a)
+        tau, gravity = _torques(chain, q, v, a)
     ratio = float(np.max(np.abs(tau) / limits.effort_nm)) if len(tau) else 0.0
     return TimedTrajectory(
         t_s=t_s,

@@ -16,17 +16,17 @@ import time
 
 import numpy as np
 
-from common.model.algorithm import ik_loop
+from common.model.algorithm import batch, ik_loop
 from common.model.algorithm.ik import PoseGoal, solve_ik
 from common.model.algorithm.jit import cache_dir, compile_once, is_cached
-from services.planner import bounds
+from services.planner import bounds, certify
 from services.planner.collision import CollisionChecker
 from services.planner.model import PlanningModel, model_from_sequence
 
 __all__ = ["DISPATCHERS", "WARM_UP_ARM", "warm_up"]
 
 #: every compiled entry point of the planner (their callees are compiled into them)
-DISPATCHERS = (bounds.margin_bounds, ik_loop.attempts)
+DISPATCHERS = (bounds.margin_bounds, certify.certify, ik_loop.attempts, batch._rnea_loop)
 #: the smallest arm with a collision model: any arm gives the same compiled signatures
 WARM_UP_ARM = "H1-L1"
 
@@ -35,11 +35,13 @@ def _exercise(pm: PlanningModel) -> None:
     checker = CollisionChecker(pm)
     q = np.clip(np.zeros(pm.nq), pm.limits.lower_rad, pm.limits.upper_rad)
     checker.clearances(q[None])
+    checker.motion_valid(q, np.clip(q + 0.5, pm.limits.lower_rad, pm.limits.upper_rad))
     solve_ik(pm.model, PoseGoal(np.zeros(3)), q_seed=q, max_attempts=1)
+    batch.batch_rnea(batch.chain_arrays(pm.model), q[None], q[None], q[None])
 
 
 def warm_up(pm: PlanningModel | None = None) -> float:
-    """Compile (once per machine) or load (once per process) the IK and collision loops.
+    """Compile (once per machine) or load (once per process) the IK, collision and RNEA loops.
 
     Returns the seconds spent waiting for another process's compilation."""
     model = pm if pm is not None else model_from_sequence(WARM_UP_ARM)
