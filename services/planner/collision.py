@@ -6,14 +6,15 @@ body and the model's disabled pairs (SRDF), and every robot-obstacle pair.
 
 The measure is a *clearance*: the smallest distance over the checked pairs minus that pair's
 padding (``padding_m`` to obstacles, ``self_padding_m`` between links). A state is valid when
-its clearance is positive. To make that cheap, numpy first bounds every pair's distance from
-below at once (a bounding sphere per robot geometry for self pairs; a few spheres along each
-long geometry against the exact obstacle shapes), then coal computes exact distances in the
-order of those bounds for the pairs whose bound is small (``REFINE_BELOW_M``, 3 mm): the
-clearance is exact where it matters (near contact) and a cheap lower bound elsewhere. (Exact
-distances only make the motion check stop bisecting sooner; below 3 mm they pay, above it
-the Python loop over coal calls costs more than the extra bisection it saves, measured in
-the farm cell.)
+its clearance is positive. To make that cheap, a compiled pass (:mod:`services.planner.bounds`)
+first bounds every pair's distance from below, coarse to fine as far as the pair is near:
+a sphere around each joint's parts, one around each part, a few along each long part, then
+the gap along the best of a few separating axes (exact when faces or edges face each other,
+within a few millimetres in most near contacts). Coal computes exact distances only where
+a bound says a pair may be inside its padding (``REFINE_BELOW_M``, 0): the clearance's sign
+is always right, and the value a tight lower bound. (With the bisection compiled, an extra
+level of it costs less than a coal call: refining bounds above 0 as well, as before, cost
+10-20 % more CPU per plan, measured in the farm cell.)
 
 Motions are checked by certified bisection. ``reach_m[j]`` bounds the distance from joint
 j's axis to any point it moves, so a joint step ``dq`` moves no point of the arm, relative
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -56,8 +58,8 @@ from services.planner.spheres import bounding_spheres
 
 __all__ = ["REFINE_BELOW_M", "TIGHT_BELOW_M", "CollisionChecker", "CollisionOptions"]
 
-#: clearances below this are computed exactly with coal; above it, numpy's bound is used
-REFINE_BELOW_M = 0.003
+#: clearances below this are computed exactly with coal; above it, the compiled bound is used
+REFINE_BELOW_M = 0.0
 #: margins below this get the tightest bounds (split spheres, then separating axes); the
 #: pairs above it keep the first, coarser bound that clears it
 TIGHT_BELOW_M = 0.03
@@ -87,6 +89,17 @@ class CollisionOptions:
     def step_m(self) -> float:
         """The resolution actually used: at most the smaller padding, at least 1 mm."""
         return max(min(self.resolution_m, self.padding_m, self.self_padding_m), 1e-3)
+
+
+@functools.cache
+def _coarse(n: int) -> tuple[_Array, _Ints]:
+    """The first ``n`` states of a motion check, as fractions of its length, and the order
+    to check them in: a few inner ones first (every fourth, from the third), as a motion
+    through an obstacle usually fails there and the ends are mostly states known free."""
+    order = np.arange(n)
+    if n > 4:
+        order = np.concatenate([order[2::4], np.delete(order, np.s_[2::4])])
+    return np.linspace(0.0, 1.0, n), order
 
 
 def _shape_arrays(objects: list[pin.GeometryObject]) -> tuple[_Ints, _Array, _Array, _Array]:
@@ -411,12 +424,8 @@ class CollisionChecker:
             return bool(self.clearances(points[:1])[0] > 0.0)
         step_m = self.options.step_m
         # Coarse first: most motions that fail do so at one of a few evenly spread states.
-        xs = np.linspace(0.0, length, min(max(2, math.ceil(length / COARSE_STEP_M) + 1), 17))
-        # A few inner ones first (every fourth, from the third): a motion through an obstacle
-        # usually fails there, and the ends are mostly states known to be free.
-        order = np.arange(xs.size)
-        if xs.size > 4:
-            order = np.concatenate([order[2::4], np.delete(order, np.s_[2::4])])
+        fractions, order = _coarse(min(max(2, math.ceil(length / COARSE_STEP_M) + 1), 17))
+        xs = length * fractions
         queue = np.empty((queue_rows(length, step_m, xs.size), 4))
         coarse_c = np.empty(xs.size)
         istate = np.zeros(5, dtype=np.int64)

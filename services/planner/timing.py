@@ -30,8 +30,11 @@ gravity alone is over the limit, no timing helps and the plan is refused.
 
 from __future__ import annotations
 
+import itertools
 import math
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +44,7 @@ from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from common.fabric.exceptions import PlanningError
 from common.model.algorithm.batch import ChainArrays, batch_rnea, chain_arrays
+from common.model.algorithm.jit import njit
 from services.planner.collision import CollisionChecker
 from services.planner.model import JointLimits, PlanningModel
 
@@ -123,8 +127,9 @@ def _evaluate(traj: Trajectory, t_s: _Array) -> tuple[_Array, _Array, _Array]:
 
     A profile is 7 phases of constant jerk; ruckig integrates from the state at the start of
     the phase a time falls in (``upper_bound`` on the phase ends), and past the last phase it
-    holds the final acceleration. One numpy pass per joint instead of one binding call per
-    sample (hundreds per plan); ``tests/test_planner_timing.py`` holds the two equal. A
+    holds the final acceleration. One compiled loop over all samples and joints instead of
+    one binding call per sample (hundreds per plan); ``tests/test_planner_kernels.py``
+    holds the two equal. A
     profile with a brake or acceleration pre-trajectory (a start outside the limits, which
     the planner never asks for) takes ``at_time``.
     """
@@ -132,19 +137,31 @@ def _evaluate(traj: Trajectory, t_s: _Array) -> tuple[_Array, _Array, _Array]:
     if any(p.brake.duration > 0.0 or p.accel.duration > 0.0 for p in profiles):
         rows = np.array([traj.at_time(float(t)) for t in t_s]).reshape(t_s.size, 3, -1)
         return rows[:, 0], rows[:, 1], rows[:, 2]
+    # Per joint: the 7 phase ends, then the jerk, position, velocity and acceleration at
+    # the start of each phase (and past the last: its end state, no jerk).
+    table = np.array([[*itertools.accumulate(p.t), *p.j, 0.0, *p.p, *p.v, *p.a] for p in profiles])
     shape = (t_s.size, len(profiles))
     q, v, a = np.empty(shape), np.empty(shape), np.empty(shape)
-    for dof, p in enumerate(profiles):
-        ends = np.cumsum(p.t)
-        phase = np.searchsorted(ends, t_s, side="right")
-        begin = np.concatenate([[0.0], ends])[phase]
-        jerk = np.append(p.j, 0.0)[phase]
-        p0, v0, a0 = np.asarray(p.p)[phase], np.asarray(p.v)[phase], np.asarray(p.a)[phase]
-        dt = t_s - begin
-        q[:, dof] = p0 + dt * (v0 + dt * (a0 / 2.0 + dt * jerk / 6.0))
-        v[:, dof] = v0 + dt * (a0 + dt * jerk / 2.0)
-        a[:, dof] = a0 + dt * jerk
+    _integrate(table, np.ascontiguousarray(t_s, dtype=float), q, v, a)
     return q, v, a
+
+
+@njit(cache=True, nogil=True)
+def _integrate(table: _Array, t_s: _Array, q: _Array, v: _Array, a: _Array) -> None:
+    """Constant-jerk integration from each phase's start state (rows of ``table``, as built
+    by :func:`_evaluate`) at every time of ``t_s``."""
+    for dof in range(table.shape[0]):
+        row = table[dof]
+        for i in range(t_s.size):
+            t = t_s[i]
+            phase = 0
+            while phase < 7 and t >= row[phase]:  # ruckig's upper_bound on the phase ends
+                phase += 1
+            dt = t - (0.0 if phase == 0 else row[phase - 1])
+            jerk, p0, v0, a0 = row[7 + phase], row[15 + phase], row[23 + phase], row[31 + phase]
+            q[i, dof] = p0 + dt * (v0 + dt * (a0 / 2.0 + dt * jerk / 6.0))
+            v[i, dof] = v0 + dt * (a0 + dt * jerk / 2.0)
+            a[i, dof] = a0 + dt * jerk
 
 
 def _samples(traj: Trajectory) -> _Array:
@@ -233,6 +250,24 @@ def _blend(
     return segments, stops
 
 
+_CHAINS: OrderedDict[tuple[int, float], tuple[pin.Model, ChainArrays]] = OrderedDict()
+_CHAINS_LOCK = threading.Lock()
+
+
+def _chain(pm: PlanningModel, payload_kg: float) -> ChainArrays:
+    """The RNEA arrays of ``pm``'s model with the payload: built once per model and payload
+    (the last 16), not per plan (a model copy and a few hundred binding calls each)."""
+    key = (id(pm.model), payload_kg)
+    with _CHAINS_LOCK:  # planner threads share it
+        kept = _CHAINS.get(key)
+        if kept is None or kept[0] is not pm.model:  # an id reused by a newer model
+            kept = _CHAINS[key] = (pm.model, chain_arrays(payload_model(pm, payload_kg)))
+        _CHAINS.move_to_end(key)
+        while len(_CHAINS) > 16:
+            _CHAINS.popitem(last=False)
+        return kept[1]
+
+
 def payload_model(pm: PlanningModel, payload_kg: float) -> pin.Model:
     """A copy of the model with a point mass at the tool frame."""
     model = pin.Model(pm.model)
@@ -313,7 +348,7 @@ def time_path(
     segments, stops = _blend(points, limits, checker, rest_at)
     t_s, q, v, a = _sample(segments, 1.0, dt_s)
     q[0], q[-1] = points[0], points[-1]
-    chain = chain_arrays(payload_model(pm, payload_kg))
+    chain = _chain(pm, payload_kg)
     tau, gravity = _torques(chain, q, v, a)
     limit = limits.effort_nm * torque_limit_ratio
     scale = 1.0

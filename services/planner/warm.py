@@ -19,14 +19,20 @@ import numpy as np
 from common.model.algorithm import batch, ik_loop
 from common.model.algorithm.ik import PoseGoal, solve_ik
 from common.model.algorithm.jit import cache_dir, compile_once, is_cached
-from services.planner import bounds, certify
+from services.planner import bounds, certify, timing
 from services.planner.collision import CollisionChecker
 from services.planner.model import PlanningModel, model_from_sequence
 
 __all__ = ["DISPATCHERS", "WARM_UP_ARM", "warm_up"]
 
 #: every compiled entry point of the planner (their callees are compiled into them)
-DISPATCHERS = (bounds.margin_bounds, certify.certify, ik_loop.attempts, batch._rnea_loop)
+DISPATCHERS = (
+    bounds.margin_bounds,
+    certify.certify,
+    ik_loop.attempts,
+    batch._rnea_loop,
+    timing._integrate,
+)
 #: the smallest arm with a collision model: any arm gives the same compiled signatures
 WARM_UP_ARM = "H1-L1"
 
@@ -38,6 +44,7 @@ def _exercise(pm: PlanningModel) -> None:
     checker.motion_valid(q, np.clip(q + 0.5, pm.limits.lower_rad, pm.limits.upper_rad))
     solve_ik(pm.model, PoseGoal(np.zeros(3)), q_seed=q, max_attempts=1)
     batch.batch_rnea(batch.chain_arrays(pm.model), q[None], q[None], q[None])
+    timing.time_path(pm, np.array([q, np.clip(q + 0.1, pm.limits.lower_rad, pm.limits.upper_rad)]))
 
 
 def warm_up(pm: PlanningModel | None = None) -> float:
