@@ -71,6 +71,26 @@ def cases(robot: Robot) -> dict[str, Callable[[], object]]:
     }
 
 
+def interleaved_ratios(robot: Robot, number: int, rounds: int = 15) -> tuple[float, float]:
+    """Median over ``rounds`` of (gravity_torque / raw) with an ArmDynamics and with the
+    Robot, each round timing the three calls back to back: the ratio survives a machine
+    whose speed drifts between rounds (a shared VM), where separate medians do not."""
+    dyn = arm_dynamics(robot)
+    model, data = robot.model, robot.model.createData()
+    q = np.random.default_rng(0).uniform(-1.5, 1.5, robot.nq)
+    calls = (
+        lambda: pin.computeGeneralizedGravity(model, data, q),
+        lambda: gravity_torque(dyn, q),
+        lambda: gravity_torque(robot, q),
+    )
+    with_dyn, with_robot = [], []
+    for _ in range(rounds):
+        raw, d, r = (min(timeit.repeat(f, number=number, repeat=3)) for f in calls)
+        with_dyn.append(d / raw)
+        with_robot.append(r / raw)
+    return statistics.median(with_dyn), statistics.median(with_robot)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--number", type=int, default=20000)
@@ -86,6 +106,11 @@ def main() -> None:
             print(f"  {name:<40} {best:6.2f} / {med:6.2f}")
         ratio = results[PUBLIC] / results[RAW]
         print(f"  public gravity torque / raw: {ratio:.2f}x (goal <= 2x, <= 4 us)")
+        dyn_ratio, robot_ratio = interleaved_ratios(robot, args.number)
+        print(
+            f"  median ratio to raw over 15 interleaved rounds: with an ArmDynamics "
+            f"{dyn_ratio:.2f}x, with the Robot {robot_ratio:.2f}x (issue 23: <= 1.5x)"
+        )
     print("\nbefore (issue 13): gravity_torque copied the model per call, 42-58 us")
 
 

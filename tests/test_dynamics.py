@@ -222,13 +222,23 @@ def test_public_api_agrees_with_raw_pinocchio(
 
 
 def test_results_do_not_alias_the_reused_data(robot: Robot) -> None:
+    # No copy is made of pinocchio's results (dynamics._FRESH): this holds pinocchio to
+    # returning arrays that a later call on the same data does not change.
     dyn = arm_dynamics(robot)
     q1, q2 = np.full(robot.nq, 0.4), np.full(robot.nq, -1.1)
-    first = gravity_torque(dyn, q1, 0.5)
-    kept = first.copy()
-    gravity_torque(dyn, q2, 0.5)
-    rnea(dyn, q2, q1, q2, 0.5)
-    assert np.array_equal(first, kept)
+    for arm in (dyn, robot):
+        for payload in (0.0, 0.5):
+            results = [
+                gravity_torque(arm, q1, payload),
+                rnea(arm, q1, q2, q1, payload),
+                mass_matrix(arm, q1, payload),
+            ]
+            kept = [r.copy() for r in results]
+            gravity_torque(arm, q2, payload)
+            rnea(arm, q2, q1, q2, payload)
+            mass_matrix(arm, q2, payload)
+            for result, before in zip(results, kept, strict=True):
+                assert np.array_equal(result, before)
 
 
 def test_built_once_no_copy_per_call(robot: Robot) -> None:
@@ -286,3 +296,21 @@ def test_bad_payload_and_gravity_are_refused_with_the_value(bad: float) -> None:
         gravity_torque(dyn, [0, 0, 0])
     with pytest.raises(ValueError, match="v has 1 values: expected 2"):
         rnea(dyn, [0, 0], [0], [0, 0])
+
+
+def test_gravity_torque_takes_any_q_shape_pinocchio_or_the_checked_path_accepts(
+    robot: Robot,
+) -> None:
+    # The fast path hands an ndarray straight to pinocchio; whatever pinocchio refuses takes
+    # the checked path, so the accepted forms and the error message stay as documented.
+    dyn = arm_dynamics(robot)
+    q = np.linspace(-0.5, 0.5, robot.nq)
+    expected = gravity_torque(dyn, q.tolist())
+    for form in (q, q.reshape(1, -1), q.reshape(-1, 1), q.astype(np.float32)):
+        assert np.allclose(gravity_torque(dyn, form), expected, atol=1e-5)
+        assert np.allclose(gravity_torque(robot, form), expected, atol=1e-5)
+    assert np.array_equal(
+        gravity_torque(dyn, np.zeros(robot.nq, dtype=int)), gravity_torque(dyn, np.zeros(robot.nq))
+    )
+    with pytest.raises(ValueError, match=f"q has {robot.nq + 1} values: expected {robot.nq}"):
+        gravity_torque(robot, np.zeros(robot.nq + 1))

@@ -55,6 +55,11 @@ PAYLOAD_MODELS_KEPT = 16
 _Array = NDArray[np.float64]
 _Gravity = tuple[float, float, float]
 _F64 = np.dtype(np.float64)
+#: pinocchio's Python calls return a new array that owns its values (eigenpy converts the
+#: result), not a view of ``data``: a later call does not change an earlier result, so no
+#: copy is made here (a copy was 0.4-0.5 µs, a third of a gravity call).
+#: ``tests/test_dynamics.py`` holds pinocchio to that.
+_FRESH = ("computeGeneralizedGravity", "rnea", "crba")
 
 
 def _check_payload(payload_kg: float) -> None:
@@ -190,7 +195,7 @@ def mass_matrix(arm: ArmDynamics | Robot, q: ArrayLike, payload_kg: float = 0.0)
     """Joint-space inertia matrix M(q), symmetric (n, n), kg m^2."""
     dyn = dynamics_of(arm, None)
     model, data = dyn.with_payload(payload_kg)
-    m = pin.crba(model, data, _vector(dyn, q)).copy()
+    m = pin.crba(model, data, _vector(dyn, q))  # a fresh array: see _FRESH
     lower = dyn.lower_triangle
     m[lower] = m.T[lower]  # CRBA fills the upper triangle only
     return m
@@ -210,7 +215,7 @@ def rnea(
     dyn = dynamics_of(arm, gravity_m_s2)
     model, data = dyn.with_payload(payload_kg)
     qa, va, aa = _vector(dyn, q), _vector(dyn, v, "v"), _vector(dyn, a, "a")
-    return pin.rnea(model, data, qa, va, aa).copy()
+    return pin.rnea(model, data, qa, va, aa)  # a fresh array: see _FRESH
 
 
 def gravity_torque(
@@ -224,21 +229,24 @@ def gravity_torque(
     # override; a float64 q) are inlined: a call here is meant to cost the pinocchio
     # algorithm plus a few hundred nanoseconds, with what build_robot gave as with an
     # ArmDynamics (issue 23).
-    if gravity_m_s2 is None and type(arm) is ArmDynamics:
+    if gravity_m_s2 is not None:
+        dyn = dynamics_of(arm, gravity_m_s2)
+    elif type(arm) is ArmDynamics:
         dyn = arm
-    elif gravity_m_s2 is None:
+    else:
         last = _LAST.__dict__.get("robot")
         if last is not None and last[0]() is arm:
             dyn = last[1]
         else:
             dyn = dynamics_of(arm, None)
             _LAST.robot = (weakref.ref(arm), dyn)
-    else:
-        dyn = dynamics_of(arm, gravity_m_s2)
-    model, data = (dyn.model, dyn.data) if payload_kg == 0.0 else dyn.with_payload(payload_kg)
-    if type(q) is not np.ndarray or q.dtype is not _F64 or q.shape != dyn.shape_q:
-        q = _vector(dyn, q)
-    return pin.computeGeneralizedGravity(model, data, q).copy()
+    if payload_kg == 0.0 and type(q) is np.ndarray:
+        try:  # pinocchio checks the size itself; a bad q takes the checked path below
+            return pin.computeGeneralizedGravity(dyn.model, dyn.data, q)  # fresh: see _FRESH
+        except (TypeError, ValueError, RuntimeError):
+            pass
+    model, data = dyn.with_payload(payload_kg)
+    return pin.computeGeneralizedGravity(model, data, _vector(dyn, q))
 
 
 def center_of_mass(
