@@ -16,8 +16,13 @@ from common.model.scene import farm_cell_scene, load_scene, scene_targets
 from services.planner.collision import CollisionChecker
 from services.planner.ik import PoseGoal, solve_goal
 from services.planner.model import model_from_sequence
-from services.planner.motion import PlanOptions, options_from_request, plan_motion
-from services.planner.reply import encode_trajectory
+from services.planner.motion import (
+    PlanOptions,
+    options_from_request,
+    plan_motion,
+    plan_motion_arrays,
+)
+from services.planner.reply import encode_planned, encode_trajectory
 from services.planner.timing import payload_model
 from tests.planner_check import (
     dense_configurations,
@@ -357,6 +362,34 @@ def test_the_fast_reply_encoding_accepts_and_refuses_what_the_schema_does(farm_p
             bad.to_json()  # the full validation refuses it ...
         with pytest.raises(MessageError):
             encode_trajectory(bad)  # ... and so does the fast one
+
+
+def test_the_reply_written_from_the_arrays_is_the_trajectorys(arm3, farm3, plants):
+    start = np.zeros(3)
+    for name in ("plant_1", "plant_3"):
+        motion = plan_motion_arrays(arm3, farm3, start, plants[name], PlanOptions(seed=1))
+        stats = {**motion.stats, "scene_version": 3}
+        data, encoding = encode_planned(motion, stats)
+        assert encoding == "application/json"
+        assert data == encode_trajectory(motion.trajectory(stats))[0]
+        assert Trajectory.from_json(data) == motion.trajectory(stats)
+        start = motion.q[-1]
+    middle = len(motion.t_s) // 2
+    nan_q, back_t = motion.q.copy(), motion.t_s.copy()
+    nan_q[middle, 1] = math.nan
+    back_t[middle] = back_t[middle - 1] - 0.01
+    bad = {
+        "not finite": dataclasses.replace(motion, q=nan_q),
+        "before the previous": dataclasses.replace(motion, t_s=back_t),
+        "points of 3 joints": dataclasses.replace(motion, v=motion.v[:, :2]),
+    }
+    for reason, wrong in bad.items():
+        with pytest.raises(MessageError, match=reason):
+            encode_planned(wrong, stats)
+        with pytest.raises(MessageError):
+            wrong.trajectory(stats).to_json()  # the full validation refuses it too
+    with pytest.raises(MessageError, match="not finite"):
+        encode_planned(motion, {**stats, "x": [1.0, math.inf]})
 
 
 def _held_to_start_distances(pm, scene, plan) -> None:

@@ -24,7 +24,15 @@ from services.planner.model import PlanningModel
 from services.planner.planning import PLANNERS, plan_path
 from services.planner.timing import time_path
 
-__all__ = ["Goal", "PlanOptions", "goal_from_request", "options_from_request", "plan_motion"]
+__all__ = [
+    "Goal",
+    "PlanOptions",
+    "PlannedMotion",
+    "goal_from_request",
+    "options_from_request",
+    "plan_motion",
+    "plan_motion_arrays",
+]
 
 _Array = NDArray[np.float64]
 Goal = _Array | PoseGoal
@@ -155,6 +163,35 @@ def goal_from_request(request: PlanRequest, pm: PlanningModel) -> Goal:
     return PoseGoal(position, pin.Quaternion(w, x, y, z).matrix())
 
 
+@dataclass(frozen=True)
+class PlannedMotion:
+    """A planned, timed motion as arrays: samples at ``t_s`` (N,) s of ``q`` (N, n) rad,
+    ``v`` rad/s and ``a`` rad/s², with the reply's ``stats``. :meth:`trajectory` is the
+    ``Trajectory`` message; the service encodes the arrays directly
+    (:func:`services.planner.reply.encode_planned`): a plan has hundreds of points."""
+
+    model_id: str
+    joint_names: tuple[str, ...]
+    t_s: _Array
+    q: _Array
+    v: _Array
+    a: _Array
+    stats: dict[str, Any]
+
+    def trajectory(self, stats: Mapping[str, Any] | None = None) -> Trajectory:
+        """The message (``stats``: instead of the plan's own)."""
+        # One tolist() per array, not per sample.
+        points = TrajectoryPoint.many(
+            self.t_s.tolist(), self.q.tolist(), self.v.tolist(), self.a.tolist()
+        )
+        return Trajectory(
+            model_id=self.model_id,
+            joint_names=self.joint_names,
+            points=points,
+            stats=self.stats if stats is None else stats,
+        )
+
+
 def plan_motion(
     pm: PlanningModel,
     checker: CollisionChecker,
@@ -165,6 +202,19 @@ def plan_motion(
     ik_seed: Any = None,
 ) -> Trajectory:
     """Plan and time a motion; the reply ``Trajectory`` carries ``pm.model_id`` and stats."""
+    return plan_motion_arrays(pm, checker, q_start, goal, options, ik_seed=ik_seed).trajectory()
+
+
+def plan_motion_arrays(
+    pm: PlanningModel,
+    checker: CollisionChecker,
+    q_start: Any,
+    goal: Goal,
+    options: PlanOptions,
+    *,
+    ik_seed: Any = None,
+) -> PlannedMotion:
+    """:func:`plan_motion`, as arrays."""
     start = _joints(q_start, pm, "start")
     escape = None
     if not checker.is_valid(start):
@@ -208,10 +258,6 @@ def plan_motion(
         torque_limit_ratio=options.torque_limit_ratio,
         rest_at=(1,) if escaped else (),
     )
-    # One tolist() per array, not per sample: hundreds of samples per plan.
-    points = TrajectoryPoint.many(
-        timed.t_s.tolist(), timed.q.tolist(), timed.v.tolist(), timed.a.tolist()
-    )
     stats = {
         "planner": path.planner,
         "seed": options.seed,
@@ -234,4 +280,4 @@ def plan_motion(
             "to": None if escape.q is None else escape.q.tolist(),
             "near": [{"pair": name, "distance_m": d} for name, d in escape.pairs],
         }
-    return Trajectory(model_id=pm.model_id, joint_names=pm.joint_names, points=points, stats=stats)
+    return PlannedMotion(pm.model_id, pm.joint_names, timed.t_s, timed.q, timed.v, timed.a, stats)

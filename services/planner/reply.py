@@ -8,12 +8,16 @@ schema, the cross-field checks (lengths, times in order) and a number check over
 points, and a refusal of NaN and infinity, accept and refuse exactly what the full
 validation would for such a trajectory, in a fraction of the time. orjson writes the JSON
 (every double in its shortest exact form) 10-30x faster than ``json.dumps``.
+
+The service goes one step further: :func:`encode_planned` writes the reply from the timed
+arrays themselves, with no ``TrajectoryPoint`` made (building them and reading them back
+were a quarter of a plan request's time in the service, measured with py-spy).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import orjson
@@ -22,7 +26,10 @@ from common.fabric.exceptions import MessageError
 from common.fabric.messages import JSON_ENCODING, Trajectory
 from common.fabric.validation import validate
 
-__all__ = ["encode_trajectory"]
+if TYPE_CHECKING:
+    from services.planner.motion import PlannedMotion
+
+__all__ = ["encode_planned", "encode_trajectory"]
 
 
 def encode_trajectory(trajectory: Trajectory) -> tuple[bytes, str]:
@@ -63,3 +70,36 @@ def _finite(value: Any) -> bool:
     if isinstance(value, list | tuple):
         return all(_finite(v) for v in value)
     return True
+
+
+def encode_planned(motion: PlannedMotion, stats: dict[str, Any]) -> tuple[bytes, str]:
+    """``(json bytes, encoding)`` of ``motion.trajectory(stats)``, made from the arrays:
+    the same bytes, refused for the same reasons (non-finite values, times going back,
+    rows of the wrong length)."""
+    t, q, v, a = motion.t_s, motion.q, motion.v, motion.a
+    n, title = len(motion.joint_names), f"trajectory for model {motion.model_id}"
+    if t.ndim != 1 or any(x.shape != (t.size, n) for x in (q, v, a)):
+        raise MessageError(
+            f"{title}: expected {t.size} points of {n} joints, got q {q.shape}, v {v.shape}, "
+            f"a {a.shape}"
+        )
+    if not all(np.isfinite(x).all() for x in (t, q, v, a)) or not _finite(stats):
+        raise MessageError(f"{title}: cannot encode as JSON: a value is not finite")
+    if t.size > 1 and np.any(np.diff(t) < 0):
+        i = int(np.flatnonzero(np.diff(t) < 0)[0]) + 1
+        raise MessageError(
+            f"{title}: point {i} has t={t[i]} s, before the previous t={t[i - 1]} s "
+            "(times must not decrease)"
+        )
+    points = [
+        {"t": ti, "q": qi, "v": vi, "a": ai}
+        for ti, qi, vi, ai in zip(t.tolist(), q.tolist(), v.tolist(), a.tolist(), strict=True)
+    ]
+    obj: dict[str, Any] = {
+        "model_id": motion.model_id,
+        "joint_names": list(motion.joint_names),
+        "points": points,
+        "stats": stats,
+    }
+    validate(Trajectory.SCHEMA, {**obj, "points": points[:1] + points[-1:]})
+    return orjson.dumps(obj), JSON_ENCODING

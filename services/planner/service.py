@@ -43,15 +43,14 @@ from common.fabric.messages import (
     ModelInfo,
     PlanRequest,
     Scene,
-    Trajectory,
 )
 from common.fabric.ordering import in_order
 from common.fabric.service import Service
 from services.actuator_bus.client import execute_on_bus
 from services.planner.collision import CollisionChecker, CollisionOptions
 from services.planner.model import PlanningModel, load_model
-from services.planner.motion import goal_from_request, options_from_request, plan_motion
-from services.planner.reply import encode_trajectory
+from services.planner.motion import goal_from_request, options_from_request, plan_motion_arrays
+from services.planner.reply import encode_planned
 from services.planner.warm import warm_up
 
 __all__ = ["Planner", "add_arguments", "main"]
@@ -341,30 +340,18 @@ class Planner:
         with self._plan_lock:
             goal = goal_from_request(request, pm)
             checker, scene_version = self._checker(pm, options.collision)
-            trajectory = plan_motion(
+            motion = plan_motion_arrays(
                 pm, checker, self._start(request, pm), goal, options, ik_seed=request.seed
             )
-        trajectory = dataclasses.replace(
-            trajectory, stats={**(trajectory.stats or {}), "scene_version": scene_version}
-        )
+        stats = {**motion.stats, "scene_version": scene_version}
         # The model may have changed while we planned: never hand out a stale trajectory.
-        self.current_model(trajectory.model_id)
+        self.current_model(motion.model_id)
         if request.execute:
             # The reply says what the bus said: accepted, or refused and why (issue 11).
-            answer = execute_on_bus(self.svc.session, self.svc.robot, trajectory)
+            answer = execute_on_bus(self.svc.session, self.svc.robot, motion.trajectory(stats))
             if not answer.accepted:
                 self.svc.log.warning("the actuator bus refused the plan: %s", answer.reason)
-            trajectory = Trajectory(
-                model_id=trajectory.model_id,
-                joint_names=trajectory.joint_names,
-                points=trajectory.points,
-                stats={
-                    **(trajectory.stats or {}),
-                    "executed": answer.accepted,
-                    "bus": answer.to_dict(),
-                },
-            )
-        stats = trajectory.stats or {}
+            stats = {**stats, "executed": answer.accepted, "bus": answer.to_dict()}
         self.svc.log.info(
             "planned %s: %.2f s of motion, %d waypoints, in %.1f ms",
             stats.get("planner"),
@@ -372,7 +359,8 @@ class Planner:
             stats.get("waypoints", 0),
             1e3 * (stats.get("planning_time_s", 0.0) + stats.get("timing_time_s", 0.0)),
         )
-        return encode_trajectory(trajectory)  # the full jsonschema walk costs 5-15 ms
+        # Written from the arrays: the full jsonschema walk of a Trajectory costs 5-15 ms.
+        return encode_planned(motion, stats)
 
 
 def _warm_up(_: object) -> None:
