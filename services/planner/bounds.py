@@ -75,19 +75,7 @@ def _placements(q: _Array, joints: tuple, rot: _Array, pos: _Array, fixed: _Arra
             rot[0, i, k] = 1.0 if i == k else 0.0
     for j in range(1, parents.size):
         p = parents[j]
-        for i in range(3):
-            pos[j, i] = (
-                pos[p, i]
-                + rot[p, i, 0] * pos0[j, 0]
-                + rot[p, i, 1] * pos0[j, 1]
-                + rot[p, i, 2] * pos0[j, 2]
-            )
-            for k in range(3):
-                rot[j, i, k] = (
-                    rot[p, i, 0] * rot0[j, 0, k]
-                    + rot[p, i, 1] * rot0[j, 1, k]
-                    + rot[p, i, 2] * rot0[j, 2, k]
-                )
+        _compose(rot[p], pos[p], rot0[j], pos0[j], rot[j], pos[j])
         angle = q[idx_q[j]]
         x, y, z = axis[j, 0], axis[j, 1], axis[j, 2]
         if kind[j] == 0:
@@ -245,42 +233,40 @@ def separation(
 
 
 @njit(cache=True, nogil=True)
-def _frame(
-    g: int, rot: _Array, pos: _Array, joint: _Ints, rot0: _Array, pos0: _Array,
-    out_rot: _Array, out_pos: _Array,
-) -> None:  # fmt: skip
-    """Geometry ``g``'s world rotation and centre from its joint's placement."""
-    j = joint[g]
+def _compose(
+    rot_a: _Array, pos_a: _Array, rot_b: _Array, pos_b: _Array, out_rot: _Array, out_pos: _Array
+) -> None:
+    """``out`` = a · b for placements (rotation, translation): b given in a's frame."""
     for i in range(3):
-        out_pos[g, i] = (
-            pos[j, i]
-            + rot[j, i, 0] * pos0[g, 0]
-            + rot[j, i, 1] * pos0[g, 1]
-            + rot[j, i, 2] * pos0[g, 2]
+        out_pos[i] = (
+            pos_a[i] + rot_a[i, 0] * pos_b[0] + rot_a[i, 1] * pos_b[1] + rot_a[i, 2] * pos_b[2]
         )
         for k in range(3):
-            out_rot[g, i, k] = (
-                rot[j, i, 0] * rot0[g, 0, k]
-                + rot[j, i, 1] * rot0[g, 1, k]
-                + rot[j, i, 2] * rot0[g, 2, k]
+            out_rot[i, k] = (
+                rot_a[i, 0] * rot_b[0, k] + rot_a[i, 1] * rot_b[1, k] + rot_a[i, 2] * rot_b[2, k]
             )
 
 
 @njit(cache=True, nogil=True)
+def _frame(
+    g: int, framed: NDArray[np.bool_], rot: _Array, pos: _Array, joint: _Ints,
+    rot0: _Array, pos0: _Array, out_rot: _Array, out_pos: _Array,
+) -> None:  # fmt: skip
+    """Geometry ``g``'s world rotation and centre, once per state (``framed``)."""
+    if not framed[g]:
+        j = joint[g]
+        _compose(rot[j], pos[j], rot0[g], pos0[g], out_rot[g], out_pos[g])
+        framed[g] = True
+
+
+@njit(cache=True, nogil=True)
 def margin_bounds(
-    qs: _Array,
-    joints: tuple,
-    geometries: tuple,
-    shapes: tuple,
-    spheres: tuple,
-    bodies: tuple,
-    obstacles: tuple,
-    padding: _Array,
-    tight_below_m: float,
-    out: _Array,
+    qs: _Array, model: tuple, padding: _Array, tight_below_m: float, out: _Array
 ) -> None:
     """Lower bounds ``out`` (N, pairs) of every checked pair's margin at the states ``qs``.
 
+    ``model`` = (joints, geometries, shapes, spheres, bodies, obstacles): ``joints`` as
+    :class:`JointArrays` (parents, q index, rotation, translation, axis, kind);
     ``geometries`` = (joint, centre, radius, self pairs (P, 2)): one sphere per robot
     geometry; ``shapes`` = (kind, rotation, translation, size) of each robot geometry in its
     joint's frame (kinds as the obstacles', 3 for a shape without a separating-axis bound);
@@ -294,6 +280,7 @@ def margin_bounds(
     whose margin is at least ``tight_below_m`` keeps the first bound that says so: such a
     pair is not the one that decides a motion check.
     """
+    joints, geometries, shapes, spheres, bodies, obstacles = model
     g_joint, g_centre, g_radius, self_pairs = geometries
     g_kind, g_rot0, g_pos0, g_size = shapes
     s_joint, s_centre, s_radius, s_start = spheres
@@ -325,10 +312,8 @@ def margin_bounds(
             d0, d1, d2 = gw[a, 0] - gw[b, 0], gw[a, 1] - gw[b, 1], gw[a, 2] - gw[b, 2]
             gap = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - g_radius[a] - g_radius[b]
             if gap - padding[k] < tight_below_m and g_kind[a] < 3 and g_kind[b] < 3:
-                for g in (a, b):
-                    if not framed[g]:
-                        _frame(g, rot, pos, g_joint, g_rot0, g_pos0, g_rot, g_pos)
-                        framed[g] = True
+                _frame(a, framed, rot, pos, g_joint, g_rot0, g_pos0, g_rot, g_pos)
+                _frame(b, framed, rot, pos, g_joint, g_rot0, g_pos0, g_rot, g_pos)
                 gap = max(gap, separation(
                     g_kind[a], g_rot[a], g_pos[a], g_size[a],
                     g_kind[b], g_rot[b], g_pos[b], g_size[b], scratch,
@@ -370,9 +355,7 @@ def margin_bounds(
                         fine = min(fine, d - s_radius[s])
                     best = max(best, fine)
                 if best - padding[k] < tight_below_m and g_kind[g] < 3:
-                    if not framed[g]:
-                        _frame(g, rot, pos, g_joint, g_rot0, g_pos0, g_rot, g_pos)
-                        framed[g] = True
+                    _frame(g, framed, rot, pos, g_joint, g_rot0, g_pos0, g_rot, g_pos)
                     best = max(best, separation(
                         g_kind[g], g_rot[g], g_pos[g], g_size[g],
                         o_kind[o], o_rot[o], o_pos[o], o_size[o], scratch,

@@ -64,12 +64,7 @@ def certify(
     coarse_x: _Array,
     coarse_order: _Ints,
     coarse_c: _Array,
-    joints: tuple,
-    geometries: tuple,
-    shapes: tuple,
-    spheres: tuple,
-    bodies: tuple,
-    obstacles: tuple,
+    model: tuple,
     padding: _Array,
     tight_below_m: float,
     refine_below_m: float,
@@ -80,7 +75,8 @@ def certify(
     row_out: _Array,
 ) -> int:
     """Run (or go on with) the bisection of the polyline ``points`` (V, nq), parametrized by
-    ``travelled`` (V,); returns :data:`VALID`, :data:`INVALID` or :data:`NEED_EXACT`
+    ``travelled`` (V,), ``model`` as :func:`services.planner.bounds.margin_bounds` takes it;
+    returns :data:`VALID`, :data:`INVALID` or :data:`NEED_EXACT`
     (:data:`QUEUE_FULL` only if ``queue`` has fewer rows than :func:`queue_rows`)."""
     q2 = q_out.reshape(1, -1)
     row2 = row_out.reshape(1, -1)
@@ -123,10 +119,7 @@ def certify(
                     return VALID
                 x = (fstate[_LO] + fstate[_HI]) / 2
             _state(points, travelled, x, q_out)
-            margin_bounds(
-                q2, joints, geometries, shapes, spheres, bodies, obstacles, padding,
-                tight_below_m, row2,
-            )  # fmt: skip
+            margin_bounds(q2, model, padding, tight_below_m, row2)
             c = np.inf
             for k in range(row_out.size):
                 c = min(c, row_out[k])

@@ -260,6 +260,11 @@ class CollisionChecker:
             np.array([t for _, _, t, _ in groups]).reshape(-1, 3),
             sizes,
         )
+        # Everything the compiled bounds read, in the order margin_bounds unpacks it.
+        self._arrays = (
+            self._joints, self._geometries, self._shapes, self._spheres, self._bodies,
+            self._obstacles,
+        )  # fmt: skip
 
     def _reach(self) -> _Array:
         """``reach_m[i]``: bound on the distance from joint i+1's origin to what it moves."""
@@ -307,9 +312,8 @@ class CollisionChecker:
         the states ``q`` (N, nq): compiled (:mod:`services.planner.bounds`)."""
         out = np.empty((len(q), self._margin_pair.size))
         margin_bounds(
-            np.ascontiguousarray(q, dtype=float), self._joints, self._geometries, self._shapes,
-            self._spheres, self._bodies, self._obstacles, self._margin_padding, TIGHT_BELOW_M,
-            out,
+            np.ascontiguousarray(q, dtype=float), self._arrays, self._margin_padding,
+            TIGHT_BELOW_M, out,
         )  # fmt: skip
         return out
 
@@ -434,8 +438,7 @@ class CollisionChecker:
         row_out = np.empty(self._margin_pair.size)
         while True:
             status = certify(
-                points, travelled, step_m, xs, order, coarse_c, self._joints,
-                self._geometries, self._shapes, self._spheres, self._bodies, self._obstacles,
+                points, travelled, step_m, xs, order, coarse_c, self._arrays,
                 self._margin_padding, TIGHT_BELOW_M, REFINE_BELOW_M, queue, istate, fstate,
                 q_out, row_out,
             )  # fmt: skip
