@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import signal
 import threading
 import time
@@ -235,6 +236,29 @@ def _error_for(exc: BaseException) -> ErrorReply:
     return ErrorReply("internal", f"{type(exc).__name__}: {exc}")
 
 
+#: set by ``moirs up`` in each child's environment: the supervisor's pid
+SUPERVISOR_ENV = "MOIRS_SUPERVISOR_PID"
+
+
+def _supervisor() -> str | None:
+    """The pid of the ``moirs up`` that started this process itself, if one did (not a
+    grandchild: the environment is inherited)."""
+    supervisor = os.environ.get(SUPERVISOR_ENV)
+    return supervisor if supervisor == str(os.getppid()) else None
+
+
+def _exit_soon(log: logging.Logger, name: str) -> None:
+    """Exit the process after :attr:`Service.ORPHAN_EXIT_S` if it has not exited by then."""
+
+    def force() -> None:
+        time.sleep(Service.ORPHAN_EXIT_S)
+        log.warning("%s: clean stop took over %.0f s without a supervisor; exiting", name,
+                    Service.ORPHAN_EXIT_S)  # fmt: skip
+        os._exit(1)
+
+    threading.Thread(target=force, name="orphan-exit", daemon=True).start()
+
+
 class Service:
     """A running service: its liveliness token, its stop event and its guarded callbacks.
 
@@ -261,6 +285,7 @@ class Service:
         self._previous_handlers: dict[int, Any] = {}
         self._token: zenoh.LivelinessToken | None = None
         self._lock = threading.Lock()
+        self._supervisor = _supervisor()
 
     # -- lifetime ---------------------------------------------------------------------------
     def __enter__(self) -> Service:
@@ -293,6 +318,15 @@ class Service:
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self.log.info("%s stopping on %s", self.name, signal.Signals(signum).name)
         self.stop_event.set()
+        if self._orphaned():
+            _exit_soon(self.log, self.name)
+
+    #: a supervised service whose supervisor is gone stops, and exits after this long even if
+    #: its clean stop hangs (its Zenoh router, the supervisor, is gone with it)
+    ORPHAN_EXIT_S = 5.0
+
+    def _orphaned(self) -> bool:
+        return self._supervisor is not None and self._supervisor != str(os.getppid())
 
     def stop(self) -> None:
         self.stop_event.set()
@@ -302,6 +336,11 @@ class Service:
         # Event.wait in short slices, so that the main thread still runs signal handlers.
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while not self.stop_event.wait(0.2):
+            if self._orphaned():  # the supervisor died and its death signal did not reach us
+                self.log.warning("%s: its supervisor is gone; stopping", self.name)
+                self.stop_event.set()
+                _exit_soon(self.log, self.name)
+                break
             if deadline is not None and time.monotonic() >= deadline:
                 return False
         return True

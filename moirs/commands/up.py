@@ -35,6 +35,7 @@ from typing import IO
 
 from common.fabric.cli_types import number
 from common.fabric.keys import DEFAULT_ROBOT
+from common.fabric.service import SUPERVISOR_ENV
 
 __all__ = ["DEFAULT_SEQUENCE", "Child", "Supervisor", "add_arguments", "run"]
 
@@ -92,6 +93,9 @@ class Child:
             # children in order; killpg also takes any grandchildren.
             start_new_session=True,
             preexec_fn=_die_with_parent,
+            # A child whose death signal is lost, or whose clean stop hangs without its
+            # router, still goes (common.fabric.service: SUPERVISOR_ENV).
+            env={**os.environ, SUPERVISOR_ENV: str(os.getpid())},
         )
 
     def stop(

@@ -18,13 +18,21 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import coal
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
 from common.model.algorithm.jit import njit
 
-__all__ = ["JointArrays", "joint_arrays", "margin_bounds", "separation"]
+__all__ = [
+    "JointArrays",
+    "body_spheres",
+    "joint_arrays",
+    "margin_bounds",
+    "separation",
+    "shape_arrays",
+]
 
 _Array = NDArray[np.float64]
 _Ints = NDArray[np.int64]
@@ -63,6 +71,39 @@ def joint_arrays(model: pin.Model) -> JointArrays:
         axis=axis,
         kind=kind,
     )
+
+
+def shape_arrays(objects: list[pin.GeometryObject]) -> tuple[_Ints, _Array, _Array, _Array]:
+    """(kind, rotation, translation, size) of each geometry in its joint's frame, for the
+    separating-axis bounds: kind 0 box (half sides), 1 cylinder (radius, half length), 2
+    ball (radius), 3 anything else (meshes: bounded by their spheres only)."""
+    kinds, sizes = np.full(len(objects), 3, dtype=np.int64), np.zeros((len(objects), 3))
+    for g, obj in enumerate(objects):
+        shape = obj.geometry
+        if isinstance(shape, coal.Box):
+            kinds[g], sizes[g] = 0, np.array(shape.halfSide, dtype=float)
+        elif isinstance(shape, coal.Cylinder):
+            kinds[g], sizes[g, :2] = 1, (shape.radius, shape.halfLength)
+        elif isinstance(shape, coal.Sphere):
+            kinds[g], sizes[g, 0] = 2, shape.radius
+    rotation = np.array([obj.placement.rotation for obj in objects]).reshape(-1, 3, 3)
+    translation = np.array([obj.placement.translation for obj in objects]).reshape(-1, 3)
+    return kinds, rotation, translation, sizes
+
+
+def body_spheres(
+    joint: _Ints, centre: _Array, radius: _Array, n_joints: int
+) -> tuple[_Array, _Array]:
+    """(centre, radius) of one sphere per joint around its geometries' spheres (``joint``,
+    ``centre`` in the joint's frame, ``radius`` each): the first, coarsest bound to obstacles.
+    A joint without geometry gets radius -1."""
+    body_centre = np.zeros((n_joints, 3))
+    body_radius = np.full(n_joints, -1.0)
+    for j in np.unique(joint).tolist():
+        on = joint == j
+        body_centre[j] = (centre[on].min(axis=0) + centre[on].max(axis=0)) / 2
+        body_radius[j] = (np.linalg.norm(centre[on] - body_centre[j], axis=1) + radius[on]).max()
+    return body_centre, body_radius
 
 
 @njit(cache=True, nogil=True)

@@ -18,13 +18,24 @@ verdict is the Python version's: the same tree of intervals, the same tests.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import NDArray
 
 from common.model.algorithm.jit import njit
 from services.planner.bounds import margin_bounds
 
-__all__ = ["EXACT", "INVALID", "NEED_EXACT", "QUEUE_FULL", "VALID", "certify", "queue_rows"]
+__all__ = [
+    "EXACT",
+    "INVALID",
+    "NEED_EXACT",
+    "QUEUE_FULL",
+    "VALID",
+    "certify",
+    "coarse_states",
+    "queue_rows",
+]
 
 _Array = NDArray[np.float64]
 _Ints = NDArray[np.int64]
@@ -40,6 +51,17 @@ def queue_rows(length: float, step_m: float, coarse: int) -> int:
     """Rows the interval queue needs: every interval is queued once, and the tree has at
     most two intervals per ``step_m`` of length at its deepest level."""
     return int(4 * (length / step_m + coarse) + 16)
+
+
+@functools.cache
+def coarse_states(n: int) -> tuple[_Array, _Ints]:
+    """The first ``n`` states of a motion check, as fractions of its length, and the order
+    to check them in: a few inner ones first (every fourth, from the third), as a motion
+    through an obstacle usually fails there and the ends are mostly states known free."""
+    order = np.arange(n)
+    if n > 4:
+        order = np.concatenate([order[2::4], np.delete(order, np.s_[2::4])])
+    return np.linspace(0.0, 1.0, n), order
 
 
 @njit(cache=True, nogil=True)

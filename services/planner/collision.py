@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -44,13 +43,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from common.fabric.messages import Scene
 from common.model.scene import obstacle_geometry
-from services.planner.bounds import joint_arrays, margin_bounds
+from services.planner.bounds import body_spheres, joint_arrays, margin_bounds, shape_arrays
 from services.planner.certify import (
     EXACT,
     NEED_EXACT,
     QUEUE_FULL,
     VALID,
     certify,
+    coarse_states,
     queue_rows,
 )
 from services.planner.model import PlanningModel
@@ -66,7 +66,6 @@ TIGHT_BELOW_M = 0.03
 #: first sampling of a motion: one state per this much displacement bound, metres
 COARSE_STEP_M = 0.04
 _Array = NDArray[np.float64]
-_Ints = NDArray[np.int64]
 
 
 @dataclass(frozen=True)
@@ -89,35 +88,6 @@ class CollisionOptions:
     def step_m(self) -> float:
         """The resolution actually used: at most the smaller padding, at least 1 mm."""
         return max(min(self.resolution_m, self.padding_m, self.self_padding_m), 1e-3)
-
-
-@functools.cache
-def _coarse(n: int) -> tuple[_Array, _Ints]:
-    """The first ``n`` states of a motion check, as fractions of its length, and the order
-    to check them in: a few inner ones first (every fourth, from the third), as a motion
-    through an obstacle usually fails there and the ends are mostly states known free."""
-    order = np.arange(n)
-    if n > 4:
-        order = np.concatenate([order[2::4], np.delete(order, np.s_[2::4])])
-    return np.linspace(0.0, 1.0, n), order
-
-
-def _shape_arrays(objects: list[pin.GeometryObject]) -> tuple[_Ints, _Array, _Array, _Array]:
-    """(kind, rotation, translation, size) of each geometry in its joint's frame, for the
-    separating-axis bounds: kind 0 box (half sides), 1 cylinder (radius, half length), 2
-    ball (radius), 3 anything else (meshes: bounded by their spheres only)."""
-    kinds, sizes = np.full(len(objects), 3, dtype=np.int64), np.zeros((len(objects), 3))
-    for g, obj in enumerate(objects):
-        shape = obj.geometry
-        if isinstance(shape, coal.Box):
-            kinds[g], sizes[g] = 0, np.array(shape.halfSide, dtype=float)
-        elif isinstance(shape, coal.Cylinder):
-            kinds[g], sizes[g, :2] = 1, (shape.radius, shape.halfLength)
-        elif isinstance(shape, coal.Sphere):
-            kinds[g], sizes[g, 0] = 2, shape.radius
-    rotation = np.array([obj.placement.rotation for obj in objects]).reshape(-1, 3, 3)
-    translation = np.array([obj.placement.translation for obj in objects]).reshape(-1, 3)
-    return kinds, rotation, translation, sizes
 
 
 class CollisionChecker:
@@ -239,16 +209,8 @@ class CollisionChecker:
         )
         starts = np.append(self._sphere_start, len(self._sr)).astype(np.int64)
         self._spheres = (self._sj.astype(np.int64), self._sc.reshape(-1, 3), self._sr, starts)
-        self._shapes = _shape_arrays([self.geom.geometryObjects[g] for g in range(self._n_robot)])
-        # One sphere around each joint's geometries: the first, coarsest bound to obstacles.
-        body_centre = np.zeros((self.model.njoints, 3))
-        body_radius = np.full(self.model.njoints, -1.0)
-        for j in np.unique(self._gj).tolist():
-            on = self._gj == j
-            body_centre[j] = (self._gc[on].min(axis=0) + self._gc[on].max(axis=0)) / 2
-            reach = np.linalg.norm(self._gc[on] - body_centre[j], axis=1) + self._gr[on]
-            body_radius[j] = reach.max()
-        self._bodies = (body_centre, body_radius)
+        self._shapes = shape_arrays([self.geom.geometryObjects[g] for g in range(self._n_robot)])
+        self._bodies = body_spheres(self._gj, self._gc, self._gr, self.model.njoints)
         kinds = [0] * len(self._boxes) + [1] * len(self._cylinders) + [2] * len(self._balls)
         groups = self._boxes + self._cylinders + self._balls
         sizes = np.zeros((len(groups), 3))
@@ -406,15 +368,9 @@ class CollisionChecker:
 
     # -- motions --------------------------------------------------------------------------
     def polyline_valid(self, vertices: ArrayLike) -> bool:
-        """Whether the joint-space polyline through ``vertices`` is collision-free throughout.
-
-        Certified bisection: the polyline is parametrized by ``x``, the bound on how far any
-        point of the arm has moved; the bisection runs compiled (:mod:`services.planner.certify`)
-        and comes back here only for coal's exact distances near contact. An interval between two
-        checked states with margins ``c0, c1 > 0`` is free if ``c0 + c1 >= length`` (no
-        point can close both gaps), or if it is at most ``step_m`` long (then the distance
-        dips at most ``step_m / 2`` below the padding). Others are halved.
-        """
+        """Whether the joint-space polyline through ``vertices`` is collision-free throughout:
+        the certified bisection of the module docstring, compiled
+        (:mod:`services.planner.certify`), back here only for coal's exact distances."""
         # C order: the compiled kernel has one signature, loaded once (no compiling later).
         points = np.ascontiguousarray(vertices, dtype=float)
         limits = self.pm.limits
@@ -428,7 +384,7 @@ class CollisionChecker:
             return bool(self.clearances(points[:1])[0] > 0.0)
         step_m = self.options.step_m
         # Coarse first: most motions that fail do so at one of a few evenly spread states.
-        fractions, order = _coarse(min(max(2, math.ceil(length / COARSE_STEP_M) + 1), 17))
+        fractions, order = coarse_states(min(max(2, math.ceil(length / COARSE_STEP_M) + 1), 17))
         xs = length * fractions
         queue = np.empty((queue_rows(length, step_m, xs.size), 4))
         coarse_c = np.empty(xs.size)
