@@ -163,10 +163,13 @@ def test_a_new_model_while_executing_stops_then_brings_it_up(rig: Rig) -> None:
     a step) and zeroed the moving joints' velocities; now it builds beside the motion."""
     status = rig.status()
     q0 = rig.joint_state()["position"]
-    trajectory, _ = ruckig_trajectory(status.model_id, q0, [0.5, 0.5, 0.5], v_max=0.5)
+    # At least 0.6 rad per joint at 0.25 rad/s, wherever the module's earlier tests left the
+    # arm: the motion outlasts the plug's way through discovery and modelgen even under
+    # load (a goal near q0 ended before the new model came, and nothing had to stop).
+    goal = [0.6 if q <= 0.0 else -0.6 for q in q0]
+    trajectory, _ = ruckig_trajectory(status.model_id, q0, goal, v_max=0.25)
     t_sent = rig.send(trajectory)
     rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
-    time.sleep(0.3)
     rig.chain.plug("L1")
     _, stopping = rig.wait_status(lambda s: s.state == "stopping", 3.0, t_sent)
     assert "new model" in stopping.reason

@@ -286,6 +286,7 @@ class Service:
         self._token: zenoh.LivelinessToken | None = None
         self._lock = threading.Lock()
         self._supervisor = _supervisor()
+        self._signalled = False
 
     # -- lifetime ---------------------------------------------------------------------------
     def __enter__(self) -> Service:
@@ -316,6 +317,13 @@ class Service:
         self._previous_handlers.clear()
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        # A handler runs between two bytecodes of the main thread, and a second signal can
+        # interrupt the first handler inside Event.set, whose lock is not reentrant: the
+        # nested set then waits for that lock forever (a simulator hung so in CI after its
+        # supervisor was killed). Only the first signal does anything.
+        if self._signalled:
+            return
+        self._signalled = True
         self.log.info("%s stopping on %s", self.name, signal.Signals(signum).name)
         self.stop_event.set()
         if self._orphaned():
