@@ -18,7 +18,8 @@ from common.fabric.messages import Stop, Trajectory, TrajectoryPoint
 from common.fabric.service import put
 from common.model.catalogue import default_catalogue
 from services.actuator_bus.limits import hardware_limits
-from tests.bus_rig import HEARTBEAT_MS, Rig, make_rig, ruckig_trajectory, wait_ready
+from tests.bus_rig import Rig, make_rig, ruckig_trajectory, wait_ready
+from tests.conftest import wait_for
 
 ROBOT = "abtest"
 SEQUENCE = "H1-L3(pivot=90)-L3"
@@ -37,10 +38,14 @@ def rig(zenoh_router) -> Iterator[Rig]:
 def test_drives_come_up_and_joint_states_flow(rig: Rig) -> None:
     status = wait_ready(rig)
     assert status.model_id.startswith("mod3-")
-    time.sleep(0.5)
+    # The rate by the bus's own stamps over one second: a busy machine delays the delivery
+    # of joint states to this test (23 in a 0.5 s window of arrival once), not the bus.
+    start_ns = rig.joint_state()["stamp_ns"]
+    end_ns = start_ns + 1_000_000_000
+    wait_for(lambda: rig.joint_state()["stamp_ns"] > end_ns, 10.0, "a joint state 1 s later")
     with rig.lock:
-        recent = [s for t, s in rig.states if t > time.monotonic() - 0.5]
-    assert len(recent) > 0.5 * CYCLE_HZ * 0.6  # one joint state per cycle, give or take
+        recent = [s for _, s in rig.states if start_ns < s["stamp_ns"] <= end_ns]
+    assert len(recent) > CYCLE_HZ * 0.6  # one joint state per cycle, give or take
     state = recent[-1]
     assert state["name"] == ["joint_1", "joint_2", "joint_3"]
     assert len(state["position"]) == len(state["velocity"]) == len(state["effort"]) == 3
@@ -64,8 +69,12 @@ def test_executes_to_the_goal_and_tracks_the_plan(rig: Rig) -> None:
     t_done, _ = rig.wait_status(
         lambda s: s.state == "idle" and s.reason == "trajectory done", path.duration + 3.0, t_sent
     )
-    time.sleep(0.3)
-    np.testing.assert_allclose(rig.joint_state()["position"], goal, atol=GOAL_TOLERANCE_RAD)
+    # "done" is the setpoints'; the arm follows them a few cycles behind
+    wait_for(
+        lambda: np.abs(np.array(rig.joint_state()["position"]) - goal).max() < GOAL_TOLERANCE_RAD,
+        3.0,
+        f"the arm at {goal} within {GOAL_TOLERANCE_RAD} rad",
+    )
     # Tracking: each measured sample is near the plan within a few cycles of its time. The
     # time is the bus's own stamp of the TPDOs (wall clock, like python-can's), so a loaded
     # machine's delay in delivering joint states to this test does not count as lag.
@@ -130,15 +139,15 @@ def test_stop_decelerates_within_the_jerk_limit(rig: Rig) -> None:
     trajectory, path = ruckig_trajectory(model_id, q0, [-0.8, 0.9, -1.0], v_max=0.9)
     t_sent = rig.send(trajectory)
     rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
-    time.sleep(0.6)  # at cruise velocity
+    # moving fast (0.5 rad/s or more on some joint), well before the end of the plan
+    wait_for(lambda: np.abs(rig.joint_state()["velocity"]).max() > 0.5, 3.0, "0.5 rad/s")
     t_stop = time.monotonic()
     put(rig.client, keys.bus_stop(ROBOT), Stop("test"))
     rig.wait_status(lambda s: s.state == "stopping", 1.0, t_stop)
     t_idle, status = rig.wait_status(lambda s: s.state == "idle", 3.0, t_stop)
     assert status.reason.startswith("stopped")
     assert t_idle - t_stop < path.duration - 0.6  # it did stop early
-    time.sleep(0.3)
-    assert np.all(np.abs(rig.joint_state()["velocity"]) < 0.01)
+    wait_for(lambda: np.abs(rig.joint_state()["velocity"]).max() < 0.01, 3.0, "the arm at rest")
     # The commanded targets (RPDO1 frames on the bus) around the stop: jerk by differences.
     period = 1.0 / CYCLE_HZ
     quantisation = 8 / POSITION_UNITS_PER_RAD / period**3  # 1 µrad steps, 3rd difference
@@ -163,46 +172,50 @@ def test_a_new_model_while_executing_stops_then_brings_it_up(rig: Rig) -> None:
     a step) and zeroed the moving joints' velocities; now it builds beside the motion."""
     status = rig.status()
     q0 = rig.joint_state()["position"]
-    # At least 0.6 rad per joint at 0.25 rad/s, wherever the module's earlier tests left the
-    # arm: the motion outlasts the plug's way through discovery and modelgen even under
-    # load (a goal near q0 ended before the new model came, and nothing had to stop).
+    # At least 0.6 rad per joint at 0.1 rad/s (6 s or more), wherever the module's earlier
+    # tests left the arm: the motion outlasts the plug's way through discovery even with
+    # both cores busy (a goal near q0 ended before the new model came, and nothing stopped).
     goal = [0.6 if q <= 0.0 else -0.6 for q in q0]
-    trajectory, _ = ruckig_trajectory(status.model_id, q0, goal, v_max=0.25)
+    trajectory, _ = ruckig_trajectory(status.model_id, q0, goal, v_max=0.1)
     t_sent = rig.send(trajectory)
-    rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
+    rig.wait_status(lambda s: s.state == "executing", 5.0, t_sent)
     rig.chain.plug("L1")
-    _, stopping = rig.wait_status(lambda s: s.state == "stopping", 3.0, t_sent)
-    assert "new model" in stopping.reason
-    ready = wait_ready(rig, 5.0, t_sent)
+    _, stopping = rig.wait_status(lambda s: s.state != "executing", 10.0, t_sent)
+    assert stopping.state == "stopping" and "new model" in stopping.reason, stopping
+    ready = wait_ready(rig, 20.0, t_sent)
     assert ready.model_id.startswith("mod4-")
-    time.sleep(0.1)
-    assert rig.joint_state()["name"] == ["joint_1", "joint_2", "joint_3", "joint_4"]
+    names = ["joint_1", "joint_2", "joint_3", "joint_4"]
+    wait_for(lambda: rig.joint_state()["name"] == names, 3.0, f"joint states of {names}")
 
 
 def test_unplug_mid_motion_faults_and_the_rest_come_to_rest(rig: Rig) -> None:
     status = rig.status()
-    assert status.state == "idle"
+    assert status.state == "idle" and status.model_id.startswith("mod4-"), status
     q0 = rig.joint_state()["position"]
     trajectory, _ = ruckig_trajectory(status.model_id, q0, [-0.5, 0.2, -0.4, 0.8], v_max=0.8)
     t_sent = rig.send(trajectory)
-    rig.wait_status(lambda s: s.state == "executing", 2.0, t_sent)
-    time.sleep(0.4)
+    rig.wait_status(lambda s: s.state == "executing", 5.0, t_sent)
+    wait_for(lambda: np.abs(rig.joint_state()["velocity"]).max() > 0.3, 3.0, "0.3 rad/s")
     t_unplug = time.monotonic()
     rig.chain.unplug(3)  # modules 3 and 4 leave the bus
-    t_fault, fault = rig.wait_status(lambda s: s.state == "fault", 2.0, t_unplug)
-    assert t_fault - t_unplug <= 3 * HEARTBEAT_MS / 1000
+    t_fault, fault = rig.wait_status(lambda s: s.state == "fault", 5.0, t_unplug)
+    # The loss is counted in the bus's cycles against the other nodes' frames (10 cycles,
+    # docs/actuator-bus.md §Faults), so a starved process takes longer in seconds: within
+    # 3 heartbeat periods on a quiet machine, within a second with both cores busy.
+    assert t_fault - t_unplug <= 1.0
     # the first module gone is named first; the one behind it went with it
     assert fault.reason.startswith("module 3 (node 3, L): lost")
     assert "module 4 (node 4, L): lost" in fault.reason
     assert "stopping joint_1, joint_2" in fault.reason
     # The remaining joints come to rest, and stay there, while the fault holds.
-    time.sleep(1.0)
+    wait_for(
+        lambda: np.abs(rig.joint_state()["velocity"][:2]).max() < 0.01, 3.0, "joints 1-2 at rest"
+    )
     state = rig.joint_state()
     if rig.status().state == "fault":
         assert state["name"] == ["joint_1", "joint_2"]
-    assert np.all(np.abs(state["velocity"][:2]) < 0.01)
     # Discovery sees the shorter chain, the model is rebuilt: ready again, nothing lingers.
-    ready = wait_ready(rig, 5.0, t_fault)
+    ready = wait_ready(rig, 20.0, t_fault)
     assert ready.model_id.startswith("mod2-")
-    time.sleep(0.2)
-    assert rig.joint_state()["name"] == ["joint_1", "joint_2"]
+    names = ["joint_1", "joint_2"]
+    wait_for(lambda: rig.joint_state()["name"] == names, 3.0, f"joint states of {names}")

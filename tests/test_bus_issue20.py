@@ -83,7 +83,7 @@ def test_both_commands_answer_a_query_with_an_ack(rig: Rig) -> None:
     wait_for(lambda: bool(accepted), 10.0, "the accepted trajectory on bus/accepted")
     assert accepted[0].points == trajectory.points
     assert ack.details["duration_s"] == pytest.approx(path.duration, abs=0.5)
-    time.sleep(0.3)  # moving at speed now
+    wait_for(lambda: np.abs(rig.joint_state()["velocity"]).max() > 0.3, 5.0, "0.3 rad/s")
     t_stop = time.monotonic()
     stop = command(rig.client, keys.bus_stop(ROBOT), Stop("query"), timeout_s=5.0)
     assert stop.accepted and stop.details["state"] == "stopping"
@@ -145,7 +145,7 @@ def test_zero_tiny_or_negative_limits_are_refused_and_the_stop_still_stops(
     trajectory, _ = _move(rig, -0.5 if _q(rig)[0] > 0 else 0.5, v_max=H_VELOCITY)
     t0 = rig.send(trajectory)
     rig.wait_status(lambda s: s.state == "executing", 10.0, t0)
-    time.sleep(0.3)
+    wait_for(lambda: np.abs(rig.joint_state()["velocity"]).max() > 0.3, 5.0, "0.3 rad/s")
     info = ModelInfo.from_dict(
         {"model_id": rig.status().model_id, "sequence": SEQUENCE, "dof": 3,
          "joint_names": list(NAMES),
@@ -165,14 +165,13 @@ def test_a_longer_model_during_a_motion_ends_it_with_the_smooth_stop(rig: Rig) -
     trajectory, _ = _move(rig, -0.6 if _q(rig)[0] > 0 else 0.6, v_max=H_VELOCITY)
     t0 = rig.send(trajectory)
     rig.wait_status(lambda s: s.state == "executing", 10.0, t0)
-    time.sleep(0.2)
+    wait_for(lambda: np.abs(rig.joint_state()["velocity"]).max() > 0.3, 5.0, "0.3 rad/s")
     longer = SEQUENCE + "-L1"
     rig.put(keys.discovery_sequence(ROBOT), Sequence(longer, model_id(parse_sequence(longer)), ()))
     _, fault = rig.wait_status(lambda s: s.state == "fault", 10.0, t0)
     assert "failed" in fault.reason or "not the chain" in fault.reason, fault.reason
-    time.sleep(1.0)
+    wait_for(lambda: np.abs(rig.joint_state()["velocity"]).max() < 0.05, 5.0, "the arm at rest")
     _assert_smooth(_rpdo_node1_since(rig, t0))
-    assert np.abs(rig.joint_state()["velocity"]).max() < 0.05
     t_stop = rig.put(keys.bus_stop(ROBOT), Stop("clear"))
     wait_ready(rig, 20.0, t_stop)
 
@@ -256,7 +255,9 @@ def test_a_flood_of_large_trajectories_does_not_delay_the_stop(rig: Rig) -> None
         executing = [s for t, s in rig.statuses if t > t0 and s.state == "executing"]
         stamps = [t for t, _ in rig.states if t > t0]
     assert not executing, executing  # the probe was cancelled, the flood refused
-    assert np.abs(rig.positions_since(t0) - q0).max() < 0.005
+    # held: a started probe goes 0.3 rad; a twin starved by the flood's decoding sags a few
+    # mrad under gravity and is pulled back (5.3 mrad once in CI)
+    assert np.abs(rig.positions_since(t0) - q0).max() < 0.02
     assert max(np.diff(stamps)) < 1.0  # joint states kept flowing
     assert latency_s < 1.0, latency_s  # bench/bench_bus_safety.py measures it
 

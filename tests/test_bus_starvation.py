@@ -84,6 +84,8 @@ def _move_and_check(rig: Rig, model_id: str, t0: float) -> None:
     long, _ = ruckig_trajectory(model_id, q0, [q0[0] + 0.05, *q0[1:]], v_max=1.1e-4, dt=0.01)
     t_sent = rig.send(long)
     rig.wait_status(lambda s: s.state == "executing", 30.0, t_sent)
-    time.sleep(1.0)
+    # a second of it by the bus's own stamps (a starved test thread sees them late)
+    end_ns = rig.joint_state()["stamp_ns"] + 1_000_000_000
+    wait_for(lambda: rig.joint_state()["stamp_ns"] > end_ns, 10.0, "a second of the motion")
     t_stop = rig.put(keys.bus_stop(rig.robot), Stop("test"))
     rig.wait_status(lambda s: s.state == "idle", 10.0, t_stop)
