@@ -12,8 +12,10 @@ when the bus publishes it there.
 Goals (issue 22): bus + discovery <= 10 % of a core for the idle 6-DoF arm at 100 Hz, <= 15 %
 while it moves; the whole simulated cell <= 40 %.
 
-Run: ``python bench/bench_cpu.py [--hz 100 250] [--seconds 20] [--port 21100] [--no-sim]
-[--profile DIR]`` (``--profile``: py-spy ``record --format raw`` of the bus, discovery, the
+Run: ``python bench/bench_cpu.py [--hz 100 250] [--seconds 20] [--idle-seconds S] [--spinners N]
+[--port 21100] [--no-sim] [--profile DIR]`` (``--spinners``: busy loops beside the cell, e.g. 1 for
+issue 22's "the other core busy"; ``--hz 250 --seconds 585 --idle-seconds 5 --spinners 1`` is
+its 10-minute 250 Hz run: the bus caps a trajectory at 600 s) (``--profile``: py-spy ``record --format raw`` of the bus, discovery, the
 simulator and the router during the moving phase, and the top lines of each).
 """
 
@@ -188,6 +190,15 @@ class Cell:
         q0 = np.array(self.states[-1]["position"])
         trajectory = back_and_forth(status["model_id"], q0, seconds, hz)
         put(self.session, keys.bus_trajectory(ROBOT), trajectory)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:  # a refused motion would measure a holding arm
+            status = self.status()
+            if status.get("state") == "executing":
+                return
+            if str(status.get("reason", "")).startswith("refused"):
+                raise RuntimeError(f"the bus refused the motion: {status['reason']}")
+            time.sleep(0.05)
+        raise RuntimeError(f"the motion did not start in 10 s: {status}")
 
     def close(self) -> None:
         self.session.close()
@@ -299,7 +310,24 @@ def main() -> int:
     parser.add_argument("--only-no-sim", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--profile", type=Path, default=None, metavar="DIR")
     parser.add_argument("--settle", type=float, default=5.0, help="s after ready before measuring")
+    parser.add_argument(
+        "--idle-seconds", type=float, default=None, help="the idle phase (default: --seconds)"
+    )
+    parser.add_argument(
+        "--spinners", type=int, default=0, help="busy-loop processes beside the cell (load)"
+    )
     args = parser.parse_args()
+    idle_s = args.seconds if args.idle_seconds is None else args.idle_seconds
+    spin = "import time\nend = time.monotonic() + 7200\nwhile time.monotonic() < end: pass"
+    spinners = [subprocess.Popen([sys.executable, "-c", spin]) for _ in range(args.spinners)]
+    try:
+        return _run(args, idle_s)
+    finally:
+        for proc in spinners:
+            proc.kill()
+
+
+def _run(args: argparse.Namespace, idle_s: float) -> int:
     results: list[tuple[str, float, bool]] = []
     for i, hz in enumerate(args.hz):
         for sim in [False] if args.only_no_sim else [True, False] if args.no_sim else [True]:
@@ -311,7 +339,7 @@ def main() -> int:
                         cell.wait_ready(90)
                     time.sleep(args.settle)
                     procs = cell.processes()
-                    shares, load = measure(procs, args.seconds)
+                    shares, load = measure(procs, idle_s)
                     timing = cell.timing()
                     report(f"{SEQUENCE} idle at {hz:g} Hz{what}", shares, load, timing)
                     bd = shares.get("actuator-bus", 0.0) + shares.get("discovery", 0.0)

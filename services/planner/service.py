@@ -17,7 +17,8 @@ Keys (``moirs/{robot}/...``):
   model that is not the current one. With no model at all, ``no_model`` at once.
 - ``status/planner``: the planner's :class:`ServiceStatus` (``waiting``, ``loading``,
   ``ready`` or ``fault`` on a model id), through :class:`StatusReporter`.
-- ``bus/joint_states``: followed, as the default start state.
+- ``bus/joint_states``: the newest, kept by Zenoh (:class:`~common.fabric.latest.Latest`) and
+  decoded when a plan with no start needs it, as the default start state.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import zenoh
 
 from common.fabric import keys
 from common.fabric.exceptions import MessageError, PlanningError
+from common.fabric.latest import Latest
 from common.fabric.lifecycle import StatusReporter
 from common.fabric.messages import (
     JSON_ENCODING,
@@ -74,7 +76,7 @@ class Planner:
         self.announced: str | None = None  # the model id model/info named last
         self.scene = Scene()
         self.scene_version = 0
-        self.joint_state: JointState | None = None
+        self._joint_states: Latest[JointState] | None = None  # decoded when a plan needs it
         self._plan_lock = threading.Lock()  # one plan at a time: OMPL's seed is global
         self._state_lock = threading.Lock()
         # Notified whenever the model or the announced id changes: waiting requests re-check.
@@ -91,7 +93,10 @@ class Planner:
         robot = self.svc.robot
         self.status = StatusReporter(self.svc)
         self.svc.subscribe(f"{keys.prefix(robot)}/model/**", self.on_model_sample)
-        self.svc.subscribe(keys.bus_joint_states(robot), self.on_joint_state, JointState)
+        # Not a callback per joint state (100-250 Hz): Zenoh keeps the newest, decoded per plan.
+        self._joint_states = self.svc.track(
+            Latest(self.svc.session, keys.bus_joint_states(robot), JointState)
+        )
         # a put or a query (answered with an Ack); a query with no payload gets the scene
         # Ordered: a scene put right before a plan query is in force for that plan (both run
         # on Zenoh's receiving thread, in arrival order, and both are quick: the plan is only
@@ -293,8 +298,10 @@ class Planner:
         self.on_scene(scene, None)
         return Ack("accepted", details={"scene_version": self.scene_version})
 
-    def on_joint_state(self, state: JointState, _sample: zenoh.Sample) -> None:
-        self.joint_state = state
+    @property
+    def joint_state(self) -> JointState | None:
+        """The last joint state the bus put (``None`` before the first, or before start)."""
+        return None if self._joint_states is None else self._joint_states.get()
 
     def _start(self, request: PlanRequest, pm: PlanningModel) -> list[float]:
         if request.start is not None:
