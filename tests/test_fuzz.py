@@ -40,7 +40,7 @@ from common.fabric.messages import (
     Trajectory,
     Unplug,
 )
-from common.fabric.service import Service
+from common.fabric.service import Service, request
 from services.modelgen.service import Modelgen
 from services.planner.service import Planner
 from simulator.chain import SimChain
@@ -291,8 +291,9 @@ SUBSCRIBED = {
     "model/info": ("bus", "planner"),
     "discovery/sequence": ("bus", "modelgen"),
     "scene": ("planner",),
-    "bus/joint_states": ("planner",),
 }
+# bus/joint_states is not decoded per sample by anyone here: the planner keeps the newest
+# (common.fabric.latest) and decodes it per plan; test_fuzz_joint_states checks that.
 #: queryable key suffix (all payloads are requests: hostile ones must get a clean answer)
 QUERYABLES = (
     "planner/plan",
@@ -437,6 +438,54 @@ def _hostile_requests(system: System) -> list[bytes]:
         _, base = _base("planner/plan", system)  # what a query payload may carry
         _query_payloads.extend(_draw(hostile_payloads(base, keep=("model_id", "options"))))
     return _query_payloads
+
+
+def test_fuzz_joint_states_never_reach_a_plan(system: System) -> None:
+    """Hostile joint states, read by the planner as it would for a plan now and then: no read
+    raises, every one is a valid state or none, and once the bus's stream is newest again a
+    plan with no start starts from the measured pose."""
+    key = keys.bus_joint_states(ROBOT)
+    _, base = _base("bus/joint_states", system)
+    planner, svc = system.planner, system.services["planner"]
+    failed0, started = svc.failed, time.monotonic()
+    publisher = system.rig.client.declare_publisher(
+        key, congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    read = 0
+    try:
+        for i, data in enumerate(_draw(hostile_payloads(base))):
+            publisher.put(data)
+            if i % 10 == 0:  # a plan's read, between the bus's states and the hostile ones
+                state = planner.joint_state
+                assert state is None or isinstance(state, JointState)
+                read += state is not None
+    finally:
+        publisher.undeclare()
+    assert read > 0
+    # The bus's own state: stamped by its clock now (a hostile one the rig received is not).
+    assert planner.model is not None
+    names = list(planner.model.joint_names)
+
+    def the_bus_newest() -> bool:
+        s = planner.joint_state
+        return s is not None and list(s.name) == names and abs(s.stamp_ns - time.time_ns()) < 5e9
+
+    wait_for(the_bus_newest, 10.0, "the bus's joint state newest again")
+    state = planner.joint_state
+    assert state is not None
+    q = list(state.position)
+    plan = request(
+        system.rig.client,
+        keys.planner_plan(ROBOT),
+        Trajectory,
+        PlanRequest.from_dict(
+            {"goal": {"joints": list(q)}, "model_id": system.model_id, "options": {"model_wait": 5}}
+        ),
+        timeout_s=30.0,
+    )
+    assert np.allclose(plan.points[0].q, q, atol=0.01)  # from the arm, not a hostile state
+    assert svc.failed == failed0
+    _still(system, started)
 
 
 @pytest.mark.parametrize("suffix", QUERYABLES)
