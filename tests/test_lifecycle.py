@@ -113,6 +113,17 @@ def test_a_follower_loads_reports_and_follows_the_chain(
             world.set_model("mod9-bad", 9)
             _until(lambda: state() == ("fault", "mod9-bad"), "the fault")
             assert board.statuses()["planner"].reason == "model mod9-bad: joint_9 has no limits"
+            _until(lambda: loads[-1] is None, "on_load(None) after the failed load")
+            # Tried again when modelgen announces it again (as a restarted modelgen does), once,
+            # and dropped again; a wake with no new announcement (the chain put again) is not a
+            # reason to load it again.
+            tries = loads.count("mod9-bad")
+            world.set_chain("mod9-bad", 9)
+            names = tuple(f"joint_{i}" for i in range(1, 10))
+            client.put(keys.model_info(ROBOT), ModelInfo("mod9-bad", 9, names).to_json())
+            _until(lambda: loads.count("mod9-bad") > tries, "the retry on the announcement")
+            _until(lambda: loads[-1] is None, "on_load(None) after the failed retry")
+            assert loads.count("mod9-bad") == tries + 1, loads
             with pytest.raises(TimeoutError, match="planner: fault"):
                 board.wait_ready(["planner"], 0.5)
 

@@ -156,8 +156,10 @@ class ModelFollower:
     the follower fetches ``model/*`` in one snapshot on its own worker thread, reports
     ``loading`` and calls ``on_model(model)``; once that returns it reports ``ready`` on it,
     unless a newer model came meanwhile (then it takes that one: latest wins). A
-    :class:`MoirsError` from ``on_model`` is reported as ``fault`` with its message. A
-    withdrawn model calls ``on_model(None)`` and reports ``waiting`` with modelgen's reason.
+    :class:`MoirsError` from ``on_model(model)`` is reported as ``fault`` with its message and
+    followed by ``on_model(None)`` (the service holds no model); that model is tried again only
+    when modelgen announces it again (a new ``model/info`` sample), not on every wake. A withdrawn
+    model calls ``on_model(None)`` and reports ``waiting`` with modelgen's reason.
 
     :meth:`current` is the model to serve now, :meth:`wait_current` waits for it during a
     load, and :meth:`superseded` tells a long bring-up that it is no longer wanted.
@@ -186,6 +188,9 @@ class ModelFollower:
         self._chain_samples = 0
         self._announced: str | None = None
         self._info_samples = 0
+        # (model id, model/info samples seen) of the last on_model that raised: not retried
+        # until a newer announcement (a second wake raced the first and loaded it twice)
+        self._failed: tuple[str, int] | None = None
         self._no_model = "no model yet: waiting for modelgen"
         self._loaded: LoadedModel | None = None
         self._generation = 0
@@ -333,15 +338,21 @@ class ModelFollower:
 
     def _sync(self) -> None:
         with self._cond:
-            loaded, announced = self._loaded, self._announced
-        if loaded is None or loaded.model_id != announced:
+            loaded, announced, samples = self._loaded, self._announced, self._info_samples
+            failed = announced is not None and self._failed == (announced, samples)
+        if (loaded is None or loaded.model_id != announced) and not failed:
             fetched = self._fetch()
             if fetched is None:
                 self._set_loaded(None)
                 self._report()
                 return
             if loaded is None or fetched.model_id != loaded.model_id:
-                self._take_up(fetched)
+                try:
+                    self._take_up(fetched)
+                except MoirsError:
+                    with self._cond:
+                        self._failed = (fetched.model_id, samples)
+                    raise
         self._report()
 
     def _take_up(self, model: LoadedModel) -> None:
@@ -353,17 +364,19 @@ class ModelFollower:
             if self._on_model is not None:
                 self._on_model(model)
         except MoirsError as exc:
-            self._set_loaded(None)
+            self._set_loaded(None, dropped=True)
             if self._status is not None:
                 self._status.report("fault", model.model_id, str(exc))
             raise
         self._set_loaded(model)
 
-    def _set_loaded(self, model: LoadedModel | None) -> None:
+    def _set_loaded(self, model: LoadedModel | None, *, dropped: bool = False) -> None:
+        """``dropped``: an ``on_model`` just raised, so it hears ``None`` even with nothing
+        loaded before (it may have kept part of the model it failed on)."""
         with self._cond:
             was, self._loaded = self._loaded, model
             self._cond.notify_all()
-        if model is None and was is not None and self._on_model is not None:
+        if model is None and (was is not None or dropped) and self._on_model is not None:
             self._on_model(None)
 
     def _report(self) -> None:
