@@ -91,15 +91,21 @@ class UpProcess(Closing):
         capture: bool = False,
         secure: Path | None = None,
         role: str = "operator",
+        cells: Iterable[tuple[str, str]] = (),
     ) -> None:
         """``secure``: a ``moirs certs`` directory: mTLS and the ACL, and :attr:`session`
-        connects with ``role``'s certificate (:meth:`client_config` for other roles)."""
+        connects with ``role``'s certificate (:meth:`client_config` for other roles).
+        ``cells``: (robot, sequence) pairs, a fleet (``--cell``); the first is :attr:`robot`,
+        and each method that takes ``robot`` works on any of them."""
         self.secure = secure
-        self.robot = keys.DEFAULT_ROBOT
+        cells = list(cells)
+        #: every robot this ``moirs up`` serves; :attr:`robot` is the default of each method
+        self.robots = [name for name, _ in cells] or [keys.DEFAULT_ROBOT]
+        self.robot = self.robots[0]
+        self._boards: dict[str, StatusBoard] = {}
         started = [*(only or SERVICES), *(["record"] if record is not None else [])]
         #: the status names of the services this ``moirs up`` runs
         self.services = [STATUS_NAME.get(name, name) for name in started]
-        self._board: StatusBoard | None = None
         scheme = "tls" if secure is not None else "tcp"
         self.endpoint = f"{scheme}/127.0.0.1:{free_tcp_port()}"
         argv = [sys.executable, "-m", "moirs", "up", "--listen", self.endpoint]
@@ -109,6 +115,8 @@ class UpProcess(Closing):
         argv += ["--record", str(record)] if record is not None else ["--no-record"]
         if only:
             argv += ["--only", ",".join(only)]
+        for name, sequence in cells:
+            argv += ["--cell", f"{name}={sequence}"]
         self.process = subprocess.Popen(
             [*argv, *extra],
             stdout=subprocess.PIPE if capture else subprocess.DEVNULL,
@@ -131,21 +139,28 @@ class UpProcess(Closing):
             apply_settings(conf, settings)
         return conf
 
-    def wait_info(self, predicate: Callable[[Info], bool], timeout_s: float = 60.0) -> Info:
-        return wait_info(self.session, predicate, timeout_s)
+    def wait_info(
+        self, predicate: Callable[[Info], bool], timeout_s: float = 60.0, robot: str | None = None
+    ) -> Info:
+        return wait_info(self.session, predicate, timeout_s, robot or self.robot)
 
     @property
     def board(self) -> StatusBoard:
         """The services' status keys, the chain and the model, as :attr:`session` sees them."""
-        if self._board is None:
-            self._board = StatusBoard(self.session, self.robot)
-        return self._board
+        return self.board_of(self.robot)
+
+    def board_of(self, robot: str) -> StatusBoard:
+        """:attr:`board` of one robot of a fleet."""
+        if robot not in self._boards:
+            self._boards[robot] = StatusBoard(self.session, robot)
+        return self._boards[robot]
 
     def wait_ready(
         self,
         timeout_s: float = 120.0,
         model_id: str | None = None,
         services: Iterable[str] | None = None,
+        robot: str | None = None,
     ) -> str:
         """Wait until every service (or ``services``) is ready on the chain's model.
 
@@ -154,7 +169,8 @@ class UpProcess(Closing):
         out after a few seconds, as ``moirs up`` does.
         """
         wanted = self.services if services is None else list(services)
-        return self.board.wait_ready(wanted, timeout_s, model_id, silent_s=SILENT_S)
+        board = self.board_of(robot or self.robot)
+        return board.wait_ready(wanted, timeout_s, model_id, silent_s=SILENT_S)
 
     def command(self, key: str, message: Message, timeout_s: float = 10.0) -> Ack:
         """Send a command as a query; raise :class:`CommandRefused` if its owner refused it."""
@@ -163,20 +179,20 @@ class UpProcess(Closing):
             raise CommandRefused(key, ack)
         return ack
 
-    def plug(self, unit: str, timeout_s: float = 10.0) -> Ack:
+    def plug(self, unit: str, timeout_s: float = 10.0, robot: str | None = None) -> Ack:
         """Plug a simulated module; the Ack's details name the new chain and its model id."""
-        return self.command(keys.sim_plug(self.robot), Plug(unit), timeout_s)
+        return self.command(keys.sim_plug(robot or self.robot), Plug(unit), timeout_s)
 
-    def unplug(self, position: int, timeout_s: float = 10.0) -> Ack:
+    def unplug(self, position: int, timeout_s: float = 10.0, robot: str | None = None) -> Ack:
         """Unplug the simulated module at ``position`` and those behind it."""
-        return self.command(keys.sim_unplug(self.robot), Unplug(position), timeout_s)
+        return self.command(keys.sim_unplug(robot or self.robot), Unplug(position), timeout_s)
 
     def stop(self, timeout_s: float = 60.0) -> tuple[int, str]:
         """Ctrl-C, as a user would; returns the exit status (130 for a clean stop after the
         Ctrl-C, as every moirs command) and what it printed."""
-        if self._board is not None:
-            self._board.close()
-            self._board = None
+        for board in self._boards.values():
+            board.close()
+        self._boards.clear()
         if not self.session.is_closed():
             self.session.close()
         if self.process.poll() is None:

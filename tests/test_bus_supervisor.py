@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from moirs.commands.up import Child, Supervisor
+from moirs.commands.supervisor import Child, Supervisor
 
 
 def _poll_until(supervisor: Supervisor, pred, timeout_s: float = 10.0) -> None:

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from moirs.commands import up
-from moirs.commands.up import Child, Supervisor
+from moirs.commands import supervisor as supervisor_module
+from moirs.commands.supervisor import Child, Supervisor
 
 #: a child that, on SIGTERM, appends a line every 0.1 s for ``SECONDS`` s, then exits 0; with
 #: ``HANG`` it appends one line and then sleeps without a sound (a hung writer)
@@ -65,7 +65,7 @@ def _started(child: Child, tmp_path: Path) -> None:
 def test_a_child_that_makes_progress_is_waited_for_past_the_timeout(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(up, "WAIT_NOTE_S", 0.5)
+    monkeypatch.setattr(supervisor_module, "WAIT_NOTE_S", 0.5)
     child = _child(tmp_path, seconds=2.5)
     supervisor = Supervisor([child])
     supervisor.STOP_TIMEOUT_S = 0.8  # type: ignore[misc]

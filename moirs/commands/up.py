@@ -23,21 +23,25 @@ import argparse
 import contextlib
 import os
 import signal
-import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import IO
+from typing import TYPE_CHECKING
 
 from common.fabric.cli_types import number
 from common.fabric.keys import DEFAULT_ROBOT
-from common.fabric.service import SUPERVISOR_ENV
+from moirs.commands.supervisor import Child, Supervisor
 
-__all__ = ["DEFAULT_SEQUENCE", "Child", "Supervisor", "add_arguments", "run"]
+if TYPE_CHECKING:
+    import zenoh
+
+    from common.fabric.readiness import StatusBoard
+    from moirs.commands.up_story import UpConsole
+
+__all__ = ["DEFAULT_SEQUENCE", "Cell", "Child", "Supervisor", "add_arguments", "cells", "run"]
 
 #: paper section 5.2: the 3-DoF vertical-farm cell arm
 DEFAULT_SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
@@ -46,179 +50,24 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 SERVICES = ("sim", "discovery", "modelgen", "planner", "actuator-bus")
 #: the certificate (role) of a child in --secure mode, where it is not the child's name
 ROLE_OF = {"record": "recorder", "view": "viewer", "foxglove": "viewer", "ros2": "operator"}
-#: seconds between the lines that say a clean stop is still waiting for a child
-WAIT_NOTE_S = 5.0
+#: bridges that bind one fixed port or topic set, so they serve one robot, not a fleet
+SINGLE_ROBOT_ONLY = ("ros2", "foxglove")
 
 
-def _die_with_parent() -> None:
-    """In the child, before exec: SIGTERM when ``moirs up`` dies, even by SIGKILL (Linux).
+@dataclass(frozen=True)
+class Cell:
+    """One simulated arm and its services, under its own robot name (a fleet has several).
 
-    A clean stop never needs it; it is what keeps a killed supervisor from leaving orphans.
+    ``log_dir`` holds its services' logs (``LOG_DIR`` itself for a single robot,
+    ``LOG_DIR/<robot>`` in a fleet); ``record`` is its MCAP file, or None without a recorder.
     """
-    if sys.platform.startswith("linux"):
-        import ctypes
 
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
-
-
-@dataclass
-class Child:
-    """One supervised process. ``restarts`` counts crashes it was restarted after."""
-
-    name: str
-    argv: list[str]
-    log_path: Path
-    process: subprocess.Popen[bytes] | None = None
-    restarts: int = 0
-    next_start_s: float = 0.0
-    started_s: float = 0.0  # monotonic time of the last start
-    #: a value that changes while the child makes progress (the recorder: its file's size);
-    #: a clean stop waits for such a child as long as it keeps changing
-    progress: Callable[[], object] | None = None
-    #: the last stop had to SIGKILL it
-    killed: bool = False
-    _log: IO[bytes] | None = field(default=None, repr=False)
-
-    def start(self) -> None:
-        self.started_s = time.monotonic()
-        log = self.log_path.open("ab")
-        self._log = log
-        self.process = subprocess.Popen(
-            self.argv,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            # Own process group: a terminal's Ctrl-C reaches only us, and we stop the
-            # children in order; killpg also takes any grandchildren.
-            start_new_session=True,
-            preexec_fn=_die_with_parent,
-            # A child whose death signal is lost, or whose clean stop hangs without its
-            # router, still goes (common.fabric.service: SUPERVISOR_ENV).
-            env={**os.environ, SUPERVISOR_ENV: str(os.getpid())},
-        )
-
-    def stop(
-        self,
-        timeout_s: float,
-        *,
-        force: threading.Event | None = None,
-        on_wait: Callable[[Child, float], None] | None = None,
-    ) -> float:
-        """SIGTERM, then SIGKILL after ``timeout_s`` without progress; returns the seconds it took.
-
-        A child without a :attr:`progress` probe gets ``timeout_s`` in all. One with a probe
-        (the recorder) is waited for as long as the probe's value keeps changing: a recorder
-        with a long backlog is finishing its file, and killing it would cut the file off.
-        ``force`` (a second Ctrl-C) kills at once; ``on_wait(child, elapsed_s)`` is called
-        every :data:`WAIT_NOTE_S` while the wait goes on.
-        """
-        proc = self.process
-        t0 = time.monotonic()
-        self.killed = False
-        if proc is None:
-            return 0.0
-        if proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGTERM)
-            seen = self._progress_value()
-            last_change = next_note = t0
-            while True:
-                try:
-                    proc.wait(0.2)
-                    break
-                except subprocess.TimeoutExpired:
-                    pass
-                now = time.monotonic()
-                value = self._progress_value()
-                if value != seen:
-                    seen, last_change = value, now
-                if (force is not None and force.is_set()) or now - last_change >= timeout_s:
-                    with contextlib.suppress(ProcessLookupError):
-                        os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait()
-                    self.killed = True
-                    break
-                if on_wait is not None and now >= next_note + WAIT_NOTE_S:
-                    next_note = now
-                    on_wait(self, now - t0)
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(proc.pid, signal.SIGKILL)  # grandchildren left behind, if any
-        if self._log is not None:
-            self._log.close()
-        return time.monotonic() - t0
-
-    def _progress_value(self) -> object:
-        """What the probe says now, with the child's CPU time: both still moving is progress."""
-        if self.progress is None:
-            return None
-        return (self.progress(), _cpu_ticks(self.process.pid if self.process else None))
-
-
-def _cpu_ticks(pid: int | None) -> int | None:
-    """User + system CPU ticks of ``pid`` (Linux ``/proc``), or None where unknown."""
-    if pid is None:
-        return None
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15 of stat)
-    except (OSError, IndexError, ValueError):
-        return None
-
-
-class Supervisor:
-    """Starts children in order, restarts crashed ones with back-off, stops them in reverse."""
-
-    BACKOFF_S = (0.5, 1.0, 2.0, 5.0)
-    #: a child that ran this long since its last start is healthy: its back-off starts over
-    HEALTHY_S = 30.0
-    STOP_TIMEOUT_S = 8.0
-
-    def __init__(self, children: list[Child]) -> None:
-        self.children = children
-        self.stopping = threading.Event()
-        #: kill whatever is still stopping (a second Ctrl-C)
-        self.force = threading.Event()
-
-    def start(self) -> None:
-        for child in self.children:
-            child.start()
-
-    def poll(self) -> list[str]:
-        """Restart whatever died; returns notes for the user."""
-        notes = []
-        now = time.monotonic()
-        for child in self.children:
-            proc = child.process
-            running = proc is not None and proc.poll() is None
-            if running and child.restarts and now - child.started_s >= self.HEALTHY_S:
-                child.restarts = 0
-            if proc is None or proc.poll() is None or self.stopping.is_set():
-                continue
-            if child.next_start_s == 0.0:
-                delay = self.BACKOFF_S[min(child.restarts, len(self.BACKOFF_S) - 1)]
-                child.next_start_s = now + delay
-                notes.append(
-                    f"{child.name} exited with status {proc.returncode}; restarting in {delay:g} s "
-                    f"(see {child.log_path})"
-                )
-            elif now >= child.next_start_s:
-                child.restarts += 1
-                child.next_start_s = 0.0
-                child.start()
-        return notes
-
-    def stop(self, on_wait: Callable[[Child, float], None] | None = None) -> dict[str, float]:
-        """Stop every child, last started first; returns each one's seconds to stop.
-
-        A child with a progress probe is not killed while it makes progress (see
-        :meth:`Child.stop`); :attr:`force` (set by a second Ctrl-C) kills what is left.
-        """
-        self.stopping.set()
-        return {
-            child.name: child.stop(self.STOP_TIMEOUT_S, force=self.force, on_wait=on_wait)
-            for child in reversed(self.children)
-        }
+    robot: str
+    sequence: str
+    log_dir: Path
+    record: Path | None
+    #: one of several: its children's labels and console lines name the robot
+    in_fleet: bool = False
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -271,9 +120,88 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="stop by itself after S seconds (for scripts)",
     )
+    fleet = parser.add_mutually_exclusive_group()
+    fleet.add_argument(
+        "--fleet",
+        type=number("fleet size", minimum=1, maximum=64, integer=True),
+        metavar="N",
+        help="N simulated cells on this one router, robots ROBOT1 ... ROBOTN, each with its "
+        "own simulator and services, all of --sequence (logs in LOG_DIR/ROBOTi/)",
+    )
+    fleet.add_argument(
+        "--cell",
+        action="append",
+        metavar="NAME=SEQUENCE",
+        help="one simulated cell of a fleet: its robot name and arm; repeatable (instead of "
+        "--robot and --sequence)",
+    )
 
 
-def _children(args: argparse.Namespace, endpoint: str, installed: set[str]) -> list[Child]:
+def cells(args: argparse.Namespace) -> list[Cell]:
+    """The cells that ``args`` ask for: one robot, ``--fleet N`` or each ``--cell``.
+
+    Raises ``ValueError`` naming a bad robot name, a bad sequence, a name given twice, or a
+    flag that serves one robot only."""
+    from common.fabric.keys import validate_robot
+    from common.model.sequence import parse_sequence
+
+    fleet = getattr(args, "fleet", None)
+    given = getattr(args, "cell", None)
+    if given:
+        pairs = []
+        for text in given:
+            name, sep, sequence = text.partition("=")
+            if not sep or not name.strip() or not sequence.strip():
+                raise ValueError(f"--cell {text!r}: expected NAME=SEQUENCE, e.g. cell1=H1-L4")
+            pairs.append((name.strip(), sequence.strip()))
+    elif fleet is not None:
+        pairs = [(f"{args.robot}{i}", args.sequence) for i in range(1, int(fleet) + 1)]
+    else:
+        pairs = [(args.robot, args.sequence)]
+    names = [name for name, _ in pairs]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"--cell: robot name(s) {', '.join(twice)} given twice: expected one each")
+    many = len(pairs) > 1 or bool(given) or fleet is not None
+    if many:
+        bridges = [f"--{b}" for b in SINGLE_ROBOT_ONLY if getattr(args, b, False)]
+        if bridges:
+            raise ValueError(
+                f"{' '.join(bridges)} serve(s) one robot: expected no fleet with it; run "
+                f"`moirs {bridges[0][2:]} --robot NAME` beside the fleet for the cell you want"
+            )
+        if args.record is not None:
+            raise ValueError(
+                f"--record {args.record}: a fleet records each cell in LOG_DIR/<robot>/: "
+                "expected no --record with --fleet or --cell"
+            )
+    out = []
+    for name, sequence in pairs:
+        validate_robot(name)
+        try:
+            parse_sequence(sequence)
+        except ValueError as exc:
+            if not many:
+                raise
+            raise ValueError(f"robot {name}: {exc}") from None
+        log_dir = args.log_dir / name if many else args.log_dir
+        record = None
+        if not args.no_record:
+            record = (
+                Path(args.record)
+                if args.record is not None
+                else log_dir / time.strftime("moirs-%Y%m%d-%H%M%S.mcap")
+            )
+        out.append(Cell(name, sequence, log_dir, record, in_fleet=many))
+    return out
+
+
+def _children(
+    args: argparse.Namespace, endpoint: str, installed: set[str], cell: Cell | None = None
+) -> list[Child]:
+    """The processes of one cell (default: the one robot of ``args``), recorder first."""
+    if cell is None:
+        cell = cells(args)[0]
     wanted = [s for s in SERVICES if s in installed]
     if args.only:
         only = [s.strip() for s in args.only.split(",") if s.strip()]
@@ -284,43 +212,42 @@ def _children(args: argparse.Namespace, endpoint: str, installed: set[str]) -> l
             )
         wanted = [s for s in wanted if s in only]
     base = [sys.executable, "-m", "moirs"]
-    common = ["--robot", args.robot, "--connect", endpoint]
+    common = ["--robot", cell.robot, "--connect", endpoint]
+    tag = cell.robot if cell.in_fleet else ""
     children = []
+
+    def child(name: str, extra: list[str] | None = None) -> Child:
+        argv = [*base, name, *common, *(extra or [])]
+        return Child(name, argv, cell.log_dir / f"{name}.log", robot=tag)
+
     for name in wanted:
-        extra = ["--sequence", args.sequence] if name == "sim" else []
-        children.append(Child(name, [*base, name, *common, *extra], args.log_dir / f"{name}.log"))
+        children.append(child(name, ["--sequence", cell.sequence] if name == "sim" else None))
     if args.view and "view" in installed:
-        children.append(Child("view", [*base, "view", *common], args.log_dir / "view.log"))
-    for extra_service in ("ros2", "foxglove"):  # issue 15: opt-in bridges
+        children.append(child("view"))
+    for extra_service in SINGLE_ROBOT_ONLY:  # issue 15: opt-in bridges
         if getattr(args, extra_service) and extra_service in installed:
-            log_path = args.log_dir / f"{extra_service}.log"
-            children.append(Child(extra_service, [*base, extra_service, *common], log_path))
-    if not args.no_record and "record" in installed:
-        children.insert(
-            0,
-            Child(
-                "record",
-                [*base, "record", *common, "-o", str(args.record)],
-                args.log_dir / "record.log",
-                # a recorder whose file still grows is finishing it: never cut it off
-                progress=lambda: _recording_bytes(Path(args.record)),
-            ),
-        )
+            children.append(child(extra_service))
+    if cell.record is not None and "record" in installed:
+        record = cell.record
+        recorder = child("record", ["-o", str(record)])
+        # a recorder whose file still grows is finishing it: never cut it off
+        recorder.progress = lambda: _recording_bytes(record)
+        children.insert(0, recorder)
     if args.secure is not None:
         from common.fabric.certs import CertDir
 
-        for child in children:
-            role = ROLE_OF.get(child.name, child.name)
-            child.argv += ["--config", str(CertDir(args.secure).client_config(role))]
+        for c in children:
+            role = ROLE_OF.get(c.name, c.name)
+            c.argv += ["--config", str(CertDir(args.secure).client_config(role))]
     return children
 
 
-def _print_recordings(record: Path) -> None:
+def _print_recordings(record: Path, robot: str = "") -> None:
     """Every file of this run's recording; a restarted recorder wrote NAME.1.mcap and so on."""
     from services.recorder.files import is_complete, run_files
 
     files = run_files(record)
-    print(f"moirs up: recorded {len(files)} file(s):", flush=True)
+    print(f"moirs up: {robot + ' ' if robot else ''}recorded {len(files)} file(s):", flush=True)
     for path in files:
         state = (
             "complete"
@@ -340,14 +267,17 @@ def _recording_bytes(record: Path) -> int:
     return total
 
 
-def _stop_all(supervisor: Supervisor, record: Path | None) -> None:
-    """Stop every child, saying how long the recorder takes to finish its file."""
+def _stop_all(supervisor: Supervisor, records: dict[str, Path]) -> None:
+    """Stop every child, saying how long each recorder takes to finish its file.
+
+    ``records``: each recorder's file by its child's :attr:`~Child.robot`."""
 
     def on_wait(child: Child, elapsed_s: float) -> None:
-        what = f"{child.name} to stop"
+        what = f"{child.label} to stop"
+        record = records.get(child.robot)
         if child.name == "record" and record is not None:
             size_mb = _recording_bytes(record) / 1e6
-            what = f"the recorder to finish its file ({size_mb:.1f} MB so far)"
+            what = f"the recorder{_of(child)} to finish its file ({size_mb:.1f} MB so far)"
         print(
             f"moirs up: waiting {elapsed_s:.0f} s for {what}; Ctrl-C again cuts it off",
             flush=True,
@@ -355,26 +285,86 @@ def _stop_all(supervisor: Supervisor, record: Path | None) -> None:
 
     took = supervisor.stop(on_wait)
     for child in supervisor.children:
-        if child.name != "record" or child.name not in took:
+        if child.name != "record" or child.label not in took:
             continue
-        if child.killed:
-            print(f"moirs up: the recorder was killed after {took['record']:.1f} s", flush=True)
-        else:
-            print(f"moirs up: the recorder finished its file in {took['record']:.1f} s", flush=True)
+        how = "was killed after" if child.killed else "finished its file in"
+        print(f"moirs up: the recorder{_of(child)} {how} {took[child.label]:.1f} s", flush=True)
+
+
+def _of(child: Child) -> str:
+    return f" of {child.robot}" if child.robot else ""
+
+
+def _story(
+    stack: contextlib.ExitStack, router: zenoh.Session, cell: Cell, children: list[Child]
+) -> tuple[UpConsole, StatusBoard]:
+    """One cell's console and the status board it reads; its own status (service ``up``:
+    ready once every child is) and, with a recorder, the recent messages that a restarted
+    recorder catches up from. All of them close with ``stack``."""
+    from common.fabric.lifecycle import StatusReporter
+    from common.fabric.readiness import StatusBoard
+    from common.fabric.service import Service
+    from moirs.commands.up_story import UpConsole
+    from services.recorder.cache import RecentCache
+
+    def emit(line: str) -> None:
+        print(f"[{cell.robot}] {line}" if cell.in_fleet else line, flush=True)
+
+    console = UpConsole((c.name for c in children), emit=emit)
+    if cell.record is not None:
+        stack.enter_context(RecentCache(router, cell.robot))
+    own = stack.enter_context(Service(router, cell.robot, "up", handle_signals=False))
+    board = stack.enter_context(StatusBoard(router, cell.robot, on_change=console.on_change))
+    console.reporter = StatusReporter(own)
+    return console, board
+
+
+def _print_banner(
+    args: argparse.Namespace, endpoint: str, fleet: list[Cell], by_cell: dict[str, list[Child]]
+) -> None:
+    from services.recorder.files import part_path
+
+    def say(line: str) -> None:
+        print(line, flush=True)
+
+    first = fleet[0]
+    if first.in_fleet:
+        say(f"moirs up: Zenoh router on {endpoint} (a fleet of {len(fleet)} cells)")
+    else:
+        say(f"moirs up: Zenoh router on {endpoint} (robot {first.robot!r})")
+    if args.secure is not None:
+        say(f"  secure: mTLS only, ACL on; certificates in {args.secure}")
+    for cell in fleet:
+        who = f"  {cell.robot}: " if cell.in_fleet else "  "
+        say(f"{who}simulated arm: {cell.sequence}")
+        say(f"{who}logs: {cell.log_dir}/<service>.log")
+        if cell.record is not None:
+            after = part_path(cell.record, 1).name
+            say(f"{who}recording: {cell.record} (after a recorder restart: {after}, ...)")
+    names = [c.name for c in by_cell[first.robot]]
+    say(f"  services{' of each cell' if first.in_fleet else ''}: {', '.join(names)}")
+    if args.view:
+        say(
+            f"  view: http://127.0.0.1:8080/ (if taken, the next free port: see "
+            f"{first.log_dir}/view.log{' and the other cells' if first.in_fleet else ''})"
+        )
+    say("  Ctrl-C stops everything")
 
 
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from common.fabric.zenoh_conf import make_config
-    from common.model.sequence import parse_sequence
     from moirs.cli import COMMANDS
-    from services.recorder.files import part_path
 
-    parse_sequence(args.sequence)  # a bad sequence fails here, with its message, exit 2
-    args.log_dir.mkdir(parents=True, exist_ok=True)
-    if args.record is None:
-        args.record = args.log_dir / time.strftime("moirs-%Y%m%d-%H%M%S.mcap")
+    try:
+        # a bad sequence, robot name or flag fails here, with its message, exit 2
+        fleet = cells(args)
+    except ValueError as exc:
+        print(f"moirs up: error: {exc}", file=sys.stderr)
+        return 2
+    for cell in fleet:
+        cell.log_dir.mkdir(parents=True, exist_ok=True)
     endpoint = args.listen
     router_conf = make_config(mode="router", listen=[endpoint], connect=[])
     if args.secure is not None:
@@ -392,7 +382,9 @@ def run(args: argparse.Namespace) -> int:
     except zenoh.ZError as exc:
         print(f"moirs up: error: cannot listen on {endpoint}: {exc}", file=sys.stderr)
         return 2
-    supervisor = Supervisor(_children(args, endpoint, set(COMMANDS)))
+    installed = set(COMMANDS)
+    by_cell = {cell.robot: _children(args, endpoint, installed, cell) for cell in fleet}
+    supervisor = Supervisor([child for children in by_cell.values() for child in children])
     stop = threading.Event()
     interrupted = threading.Event()  # a Ctrl-C, not a SIGTERM: exit 130, as every command
 
@@ -406,58 +398,36 @@ def run(args: argparse.Namespace) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, on_signal)
 
-    from common.fabric.readiness import StatusBoard
-    from moirs.commands.up_story import UpConsole
-
-    console = UpConsole(c.name for c in supervisor.children)
-    from services.recorder.cache import RecentCache  # a restarted recorder catches up from it
-
-    _cache = None if args.no_record else RecentCache(router, args.robot)
-    from common.fabric.lifecycle import StatusReporter
-    from common.fabric.service import Service
-
-    with (
-        router,
-        Service(router, args.robot, "up", handle_signals=False) as own,
-        StatusBoard(router, args.robot, on_change=console.on_change) as board,
-    ):
-        console.reporter = StatusReporter(own)  # "up": ready once every child is
-        print(f"moirs up: Zenoh router on {endpoint} (robot {args.robot!r})", flush=True)
-        if args.secure is not None:
-            print(f"  secure: mTLS only, ACL on; certificates in {args.secure}", flush=True)
-        print(f"  simulated arm: {args.sequence}", flush=True)
-        print(f"  logs: {args.log_dir}/<service>.log", flush=True)
-        if not args.no_record:
-            print(
-                f"  recording: {args.record} (after a recorder restart: "
-                f"{part_path(args.record, 1).name}, ...)",
-                flush=True,
-            )
-        print(f"  services: {', '.join(c.name for c in supervisor.children)}", flush=True)
-        if args.view:
-            print(
-                f"  view: http://127.0.0.1:8080/ (if taken, the next free port: see "
-                f"{args.log_dir}/view.log)",
-                flush=True,
-            )
-        print("  Ctrl-C stops everything", flush=True)
+    with router, contextlib.ExitStack() as stack:
+        stories = [_story(stack, router, cell, by_cell[cell.robot]) for cell in fleet]
+        consoles = [console for console, _ in stories]
+        _print_banner(args, endpoint, fleet, by_cell)
         supervisor.start()
-        console.attach(board)
+        for console, board in stories:
+            console.attach(board)
         deadline = None if args.duration is None else time.monotonic() + args.duration
         try:
             while not stop.wait(0.2):
                 for note in supervisor.poll():
                     print(f"moirs up: {note}", flush=True)
-                console.tick()
+                for console in consoles:
+                    console.tick()
                 if deadline is not None and time.monotonic() >= deadline:
                     break
         finally:
-            console.stopping = True
-            lag = console.recorder_lag()
-            print(f"moirs up: stopping{f' (recorder: {lag})' if lag else ''}", flush=True)
-            _stop_all(supervisor, None if args.no_record else Path(args.record))
-    if not args.no_record:
-        _print_recordings(Path(args.record))
+            lags = []
+            for cell, console in zip(fleet, consoles, strict=True):
+                console.stopping = True
+                lag = console.recorder_lag()
+                if lag:
+                    lags.append(f"{cell.robot}: {lag}" if cell.in_fleet else lag)
+            said = f" (recorder: {'; '.join(lags)})" if lags else ""
+            print(f"moirs up: stopping{said}", flush=True)
+            records = {(c.robot if c.in_fleet else ""): c.record for c in fleet if c.record}
+            _stop_all(supervisor, records)
+    for cell in fleet:
+        if cell.record is not None:
+            _print_recordings(cell.record, cell.robot if cell.in_fleet else "")
     print("moirs up: stopped", flush=True)
     if interrupted.is_set():
         # after the story of the stop: a Ctrl-C ends as it does for every command (cli.md)

@@ -1,0 +1,205 @@
+"""The supervisor of ``moirs up``: starts its children, restarts a crashed one with back-off,
+and stops them in reverse start order, waiting for one that is still finishing its work.
+
+A :class:`Child` is one process (``python -m moirs <command> ...``) with its log file; in a
+fleet (``moirs up --fleet N``) each child also names the robot (cell) it serves.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from common.fabric.service import SUPERVISOR_ENV
+
+__all__ = ["WAIT_NOTE_S", "Child", "Supervisor"]
+
+#: seconds between the lines that say a clean stop is still waiting for a child
+WAIT_NOTE_S = 5.0
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when ``moirs up`` dies, even by SIGKILL (Linux).
+
+    A clean stop never needs it; it is what keeps a killed supervisor from leaving orphans.
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
+
+
+@dataclass
+class Child:
+    """One supervised process. ``restarts`` counts crashes it was restarted after."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    process: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+    next_start_s: float = 0.0
+    started_s: float = 0.0  # monotonic time of the last start
+    #: a value that changes while the child makes progress (the recorder: its file's size);
+    #: a clean stop waits for such a child as long as it keeps changing
+    progress: Callable[[], object] | None = None
+    #: the last stop had to SIGKILL it
+    killed: bool = False
+    #: the robot (cell) it serves in a fleet; "" when ``moirs up`` runs one robot
+    robot: str = ""
+    _log: IO[bytes] | None = field(default=None, repr=False)
+
+    @property
+    def label(self) -> str:
+        """``name``, or ``robot/name`` in a fleet: unique among one supervisor's children."""
+        return f"{self.robot}/{self.name}" if self.robot else self.name
+
+    def start(self) -> None:
+        self.started_s = time.monotonic()
+        log = self.log_path.open("ab")
+        self._log = log
+        self.process = subprocess.Popen(
+            self.argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            # Own process group: a terminal's Ctrl-C reaches only us, and we stop the
+            # children in order; killpg also takes any grandchildren.
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+            # A child whose death signal is lost, or whose clean stop hangs without its
+            # router, still goes (common.fabric.service: SUPERVISOR_ENV).
+            env={**os.environ, SUPERVISOR_ENV: str(os.getpid())},
+        )
+
+    def stop(
+        self,
+        timeout_s: float,
+        *,
+        force: threading.Event | None = None,
+        on_wait: Callable[[Child, float], None] | None = None,
+    ) -> float:
+        """SIGTERM, then SIGKILL after ``timeout_s`` without progress; returns the seconds it took.
+
+        A child without a :attr:`progress` probe gets ``timeout_s`` in all. One with a probe
+        (the recorder) is waited for as long as the probe's value keeps changing: a recorder
+        with a long backlog is finishing its file, and killing it would cut the file off.
+        ``force`` (a second Ctrl-C) kills at once; ``on_wait(child, elapsed_s)`` is called
+        every :data:`WAIT_NOTE_S` while the wait goes on.
+        """
+        proc = self.process
+        t0 = time.monotonic()
+        self.killed = False
+        if proc is None:
+            return 0.0
+        if proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGTERM)
+            seen = self._progress_value()
+            last_change = next_note = t0
+            while True:
+                try:
+                    proc.wait(0.2)
+                    break
+                except subprocess.TimeoutExpired:
+                    pass
+                now = time.monotonic()
+                value = self._progress_value()
+                if value != seen:
+                    seen, last_change = value, now
+                if (force is not None and force.is_set()) or now - last_change >= timeout_s:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
+                    self.killed = True
+                    break
+                if on_wait is not None and now >= next_note + WAIT_NOTE_S:
+                    next_note = now
+                    on_wait(self, now - t0)
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(proc.pid, signal.SIGKILL)  # grandchildren left behind, if any
+        if self._log is not None:
+            self._log.close()
+        return time.monotonic() - t0
+
+    def _progress_value(self) -> object:
+        """What the probe says now, with the child's CPU time: both still moving is progress."""
+        if self.progress is None:
+            return None
+        return (self.progress(), _cpu_ticks(self.process.pid if self.process else None))
+
+
+def _cpu_ticks(pid: int | None) -> int | None:
+    """User + system CPU ticks of ``pid`` (Linux ``/proc``), or None where unknown."""
+    if pid is None:
+        return None
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15 of stat)
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class Supervisor:
+    """Starts children in order, restarts crashed ones with back-off, stops them in reverse."""
+
+    BACKOFF_S = (0.5, 1.0, 2.0, 5.0)
+    #: a child that ran this long since its last start is healthy: its back-off starts over
+    HEALTHY_S = 30.0
+    STOP_TIMEOUT_S = 8.0
+
+    def __init__(self, children: list[Child]) -> None:
+        self.children = children
+        self.stopping = threading.Event()
+        #: kill whatever is still stopping (a second Ctrl-C)
+        self.force = threading.Event()
+
+    def start(self) -> None:
+        for child in self.children:
+            child.start()
+
+    def poll(self) -> list[str]:
+        """Restart whatever died; returns notes for the user."""
+        notes = []
+        now = time.monotonic()
+        for child in self.children:
+            proc = child.process
+            running = proc is not None and proc.poll() is None
+            if running and child.restarts and now - child.started_s >= self.HEALTHY_S:
+                child.restarts = 0
+            if proc is None or proc.poll() is None or self.stopping.is_set():
+                continue
+            if child.next_start_s == 0.0:
+                delay = self.BACKOFF_S[min(child.restarts, len(self.BACKOFF_S) - 1)]
+                child.next_start_s = now + delay
+                notes.append(
+                    f"{child.label} exited with status {proc.returncode}; restarting in "
+                    f"{delay:g} s (see {child.log_path})"
+                )
+            elif now >= child.next_start_s:
+                child.restarts += 1
+                child.next_start_s = 0.0
+                child.start()
+        return notes
+
+    def stop(self, on_wait: Callable[[Child, float], None] | None = None) -> dict[str, float]:
+        """Stop every child, last started first; returns each one's seconds to stop, by label.
+
+        A child with a progress probe is not killed while it makes progress (see
+        :meth:`Child.stop`); :attr:`force` (set by a second Ctrl-C) kills what is left.
+        """
+        self.stopping.set()
+        return {
+            child.label: child.stop(self.STOP_TIMEOUT_S, force=self.force, on_wait=on_wait)
+            for child in reversed(self.children)
+        }
