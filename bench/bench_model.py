@@ -11,13 +11,18 @@ planner and collision checker, in process: ``tests/test_arm_sweep.py``) or is re
 assembly with its parts named (goal 100 %), and the extra time of the self-clearance and the
 rest pose in the complete model (goal <= 10 ms).
 
-Run: ``python bench/bench_model.py [--repeat 20] [--arms 100]``.
+Last, issue 23's cold figure: the first and the second build of issue 13's arm in a fresh
+process (the model service builds each new sequence once per process), in 3 fresh
+subprocesses.
+
+Run: ``python bench/bench_model.py [--repeat 20] [--arms 100]`` (``--arms 0``: no sweep).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -92,7 +97,44 @@ def main() -> None:
             lambda s=seq: dh_to_sequence(sequence_to_dh(s), continuous=True), args.repeat
         )
         print(f"    {'dh2seq of its own DH table':<34} median {med:7.2f} ms  best {best:7.2f} ms")
-    sweep(args.arms, args.seed)
+    if args.arms > 0:
+        sweep(args.arms, args.seed)
+    cold()
+
+
+#: run in a fresh interpreter: import, then two builds of issue 13's arm, timed
+_COLD = """
+import sys, time
+sys.path.insert(0, sys.argv[1])
+t0 = time.perf_counter()
+from common.model.model import build_complete_model
+from common.model.sequence import parse_sequence
+t1 = time.perf_counter()
+times = []
+for _ in range(2):
+    t = time.perf_counter()
+    build_complete_model(parse_sequence(sys.argv[2]))
+    times.append(time.perf_counter() - t)
+print((t1 - t0) * 1e3, times[0] * 1e3, times[1] * 1e3)
+"""
+
+
+def cold(runs: int = 3) -> None:
+    """Issue 23's cold figure: the first builds in a fresh process, import apart."""
+    root = str(Path(__file__).resolve().parents[1])
+    print(f"\nfresh process, {ARMS[0]} (issue 23):")
+    for run in range(1, runs + 1):
+        out = subprocess.run(
+            [sys.executable, "-c", _COLD, root, ARMS[0]],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+        imp, first, second = (float(x) for x in out.split())
+        print(
+            f"  run {run}: first build {first:7.2f} ms, second {second:7.2f} ms  "
+            f"(import {imp:.0f} ms)"
+        )
 
 
 def _percentile(values: list[float], p: float) -> float:

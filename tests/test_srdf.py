@@ -198,3 +198,31 @@ def test_batched_filters_keep_the_matrix_identical(text: str) -> None:
     fingerprint = "\n".join(f"{p.link1} {p.link2} {p.reason}" for p in m.disabled)
     fingerprint += "|" + " ".join(f"{a}-{b}" for a, b in m.enabled)
     assert hashlib.sha256(fingerprint.encode()).hexdigest()[:16] == MATRIX_BEFORE_BATCHING[text]
+
+
+@pytest.mark.parametrize("text", [FOLDING[0], "H1-H4(pivot=90)-H4(port=90)-L1-L4(port=90)-L2"])
+def test_link_sphere_filter_equals_the_full_test_where_it_is_looked_at(text: str) -> None:
+    """Issue 23: the filter skips the samples of a link's body-mates past the home pose (they
+    never move relative to it); every other entry must equal the full sphere test, bit for bit."""
+    from common.model.algorithm.dynamics import batch_joint_placements
+    from common.model.srdf import _near_mask, _place
+
+    robot = build_robot(parse_sequence(text))
+    model, objects = robot.model, robot.collision_model.geometryObjects
+    q = sample_configurations(model, 300, 3)
+    rot, pos = batch_joint_placements(model, q)
+    centre = np.array([o.placement.translation for o in objects])
+    radius = np.array([0.01 + 0.02 * (k % 3) for k in range(len(objects))])
+    body = np.array([o.parentJoint for o in objects], dtype=np.int64)
+    rows = _place(rot, pos, body, centre)
+    bodies = [int(b) for b in body]
+    for i in range(len(objects)):
+        mask = _near_mask(rows, radius, 0.005, i, bodies)
+        for j in range(i + 1, len(objects)):
+            diff = rows[j] - rows[i]
+            reach = radius[j] + radius[i] + 0.005
+            full = (diff * diff).sum(axis=0) < reach * reach
+            if bodies[j] == bodies[i]:
+                assert mask[j - i - 1, 0] == full[0] and not mask[j - i - 1, 1:].any()
+            else:
+                assert np.array_equal(mask[j - i - 1], full)

@@ -10,6 +10,7 @@ This is the fast path for everything numeric (FK, Jacobians, dynamics, collision
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,13 +38,21 @@ class Robot:
     model: pin.Model
     data: pin.Data
     collision_model: pin.GeometryModel
-    visual_model: pin.GeometryModel
     tool_frame_id: int
     joint_frame_ids: tuple[int, ...]
 
     @property
     def nq(self) -> int:
         return int(self.model.nq)
+
+    @functools.cached_property
+    def visual_model(self) -> pin.GeometryModel:
+        """Built on first use: the model service never needs it, and it is a third parse of
+        the URDF (3 ms of a 6-DoF arm's build, issue 23). Every part's visual has a collision
+        twin, so an arm built without geometry has no visual either."""
+        if self.collision_model.ngeoms == 0:
+            return pin.GeometryModel()
+        return pin.buildGeomFromUrdfString(self.model, self.urdf, pin.GeometryType.VISUAL)
 
 
 def build_robot(
@@ -59,9 +68,8 @@ def build_robot(
     model = pin.buildModelFromXML(urdf)
     if geometry:
         collision = pin.buildGeomFromUrdfString(model, urdf, pin.GeometryType.COLLISION)
-        visual = pin.buildGeomFromUrdfString(model, urdf, pin.GeometryType.VISUAL)
     else:
-        collision, visual = pin.GeometryModel(), pin.GeometryModel()
+        collision = pin.GeometryModel()
     kin = build_model(sequence, cat)
     return Robot(
         sequence=sequence,
@@ -71,7 +79,6 @@ def build_robot(
         model=model,
         data=model.createData(),
         collision_model=collision,
-        visual_model=visual,
         tool_frame_id=int(model.getFrameId(TOOL_FRAME)),
         joint_frame_ids=tuple(int(model.getJointId(n)) for n in kin.joint_names),
     )

@@ -19,16 +19,14 @@ The disabled collision pairs are found the way MoveIt's set-up assistant finds t
 Unlike MoveIt, a pair in collision at the zero pose (MoveIt's ``Default``) is *not*
 disabled for that reason alone; it is reported in :attr:`CollisionMatrix.home_collisions`.
 
-Speed: pairs of links on one rigid body are tested once. Others go through a bounding-sphere
-pre-filter over all samples at once (numpy: the sphere centres as (part, xyz, sample) rows
-from three small matrix products per body; each link against every later link in one array
-operation, so that a pair that never comes near costs nothing more), then the narrow phase
-(coal signed distance),
-and a *certificate*: a distance ``d`` measured at sample ``s`` proves that every sample
-``s'`` with ``sum_k rho_k |q_k(s') - q_k(s)| < d - padding`` is free too, where ``rho_k``
-bounds how fast a point of the distal part moves per radian of joint ``k``. So a pair with
-clearance costs a handful of distance queries, not 2,000. A pair stops being tested as
-soon as its status is known.
+Speed (issues 13, 23): pairs on one rigid body are tested once, at the home pose. Others
+go through bounding spheres over all samples at once (numpy: centres as (part, xyz, sample)
+rows, each link against every later link in one array operation), then the narrow phase
+(coal signed distance) with a *certificate*: a distance ``d`` at sample ``s`` proves every
+sample ``s'`` with ``sum_k rho_k |q_k(s') - q_k(s)| < d - padding`` free too, ``rho_k``
+bounding how fast a point of the distal part moves per radian of joint ``k``. So a pair with
+clearance costs a handful of distance queries, not 2,000; a pair stops being tested as soon
+as its status is known. Any change here must leave the matrix identical, query for query.
 """
 
 from __future__ import annotations
@@ -40,6 +38,7 @@ from xml.sax.saxutils import quoteattr
 import coal
 import numpy as np
 import pinocchio as pin
+from numpy.random import default_rng  # numpy imports it lazily: 10 ms at the first build
 from numpy.typing import NDArray
 
 from common.model.algorithm.dynamics import batch_joint_placements
@@ -61,6 +60,8 @@ GROUP = "arm"
 HOME = "home"
 REST = "rest"
 _Array = NDArray[np.float64]
+_Bools = NDArray[np.bool_]
+_Ints = NDArray[np.int64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,7 +95,7 @@ class CollisionMatrix:
 
 def sample_configurations(model: pin.Model, samples: int, seed: int) -> _Array:
     """``samples`` configurations, uniform within the joint limits, from ``seed``: (samples, nq)."""
-    rng = np.random.default_rng(seed)
+    rng = default_rng(seed)
     return rng.uniform(model.lowerPositionLimit, model.upperPositionLimit, (samples, model.nq))
 
 
@@ -135,17 +136,10 @@ def _roundness(robot: Robot) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     return own, nxt
 
 
-def _spins_in_place(
-    round_own: NDArray[np.bool_],
-    round_next: NDArray[np.bool_],
-    lo: NDArray[np.int64],
-    hi: NDArray[np.int64],
-    b_lo: int,
-    b_hi: int,
-) -> bool:
+def _spins_in_place(own: _Bools, nxt: _Bools, lo: _Ints, hi: _Ints, b_lo: int, b_hi: int) -> bool:
     """True if links on bodies b_lo < b_hi = b_lo + 1 move only by a spin about joint b_hi's
     axis that leaves their distance alone: one of them is round about that axis."""
-    return b_hi == b_lo + 1 and (bool(round_own[hi].all()) or bool(round_next[lo].all()))
+    return b_hi == b_lo + 1 and (bool(own[hi].all()) or bool(nxt[lo].all()))
 
 
 def _link_parents(model: pin.Model, geometric: set[str]) -> dict[str, str]:
@@ -174,30 +168,30 @@ class _Checker:
         self.model, self.geometry = robot.model, robot.collision_model
         self.data, self.geometry_data = robot.model.createData(), pin.GeometryData(self.geometry)
         self.objects = self.geometry.geometryObjects
+        # boost.python wraps anew on every attribute access (1 µs each): fetch the shapes once.
+        self.shapes = [o.geometry for o in self.objects]
+        self.placements = self.geometry_data.oMg
         self.q = q
         self.sample = -1
         self.request = coal.DistanceRequest()
         self.queries = 0
 
     def distance(self, g: int, h: int, s: int) -> float:
-        if s != self.sample:  # about 1 µs: FK and every geometry placement
+        if s != self.sample:  # about 1.5 µs: FK and every geometry placement
             pin.updateGeometryPlacements(
                 self.model, self.data, self.geometry, self.geometry_data, self.q[s]
             )
             self.sample = s
         self.queries += 1
-        placements = self.geometry_data.oMg
+        placements, shapes = self.placements, self.shapes
         result = coal.DistanceResult()  # a reused result keeps its old minimum
         return float(
-            coal.distance(
-                self.objects[g].geometry,
-                placements[g],
-                self.objects[h].geometry,
-                placements[h],
-                self.request,
-                result,
-            )
+            coal.distance(shapes[g], placements[g], shapes[h], placements[h], self.request, result)
         )
+
+
+_NONE = np.zeros(0, dtype=np.int64)
+_HOME = np.zeros(1, dtype=np.int64)
 
 
 def collision_matrix(
@@ -215,8 +209,11 @@ def collision_matrix(
     model, objects = robot.model, robot.collision_model.geometryObjects
     link_of = [model.frames[o.parentFrame].name for o in objects]
     body_of = np.array([o.parentJoint for o in objects], dtype=np.int64)
-    links = tuple(dict.fromkeys(link_of))
-    geoms = [np.array([g for g, n in enumerate(link_of) if n == name]) for name in links]
+    by_link: dict[str, list[int]] = {}
+    for g, name in enumerate(link_of):
+        by_link.setdefault(name, []).append(g)
+    links = tuple(by_link)
+    geoms = [np.array(gs) for gs in by_link.values()]
     adjacent = {frozenset(p) for p in _link_parents(model, set(links)).items()}
 
     q = sample_configurations(model, samples, seed)
@@ -235,50 +232,40 @@ def collision_matrix(
     )
     link_body = body_of[[gs[0] for gs in geoms]]
     link_rows = _place(rot, pos, link_body, link_centre)
+    round_own, round_next = _roundness(robot)
+    checker = _Checker(robot, q)
     offsets = np.array(
         [np.linalg.norm(model.jointPlacements[j].translation) for j in range(model.njoints)]
     )
-    round_own, round_next = _roundness(robot)
-    ctx = _Context(
-        _Checker(robot, q), q, world_rows, radius, offsets, body_of, padding_m, round_next
-    )
+    ctx = _Context(checker, q, world_rows, radius, offsets, body_of, padding_m, round_next)
     trials = min(always_trials, samples)
-
-    # Each link against every later one at once: (later links, samples) squared distances of
-    # the link spheres' centres, one array operation per link instead of one per pair.
-    near_mask = []
-    for i in range(len(links)):
-        diff = link_rows[i + 1 :] - link_rows[i]
-        d2 = (diff * diff).sum(axis=1)
-        reach = link_radius[i + 1 :] + link_radius[i] + padding_m
-        near_mask.append(d2 < (reach * reach)[:, None])
 
     disabled: list[DisabledPair] = []
     enabled: list[tuple[str, str]] = []
     home: list[tuple[str, str]] = []
+    bodies = [int(b) for b in link_body]
     for i, l1 in enumerate(links):
+        near_mask = _near_mask(link_rows, link_radius, padding_m, i, bodies)
+        hit = np.logical_or.reduce(near_mask, axis=1).tolist()
         for j in range(i + 1, len(links)):
             l2 = links[j]
-            mask = near_mask[i][j - i - 1]
-            if not mask.any():  # never near: no sample to look at, nothing touches
-                reason_far = "Adjacent" if frozenset((l1, l2)) in adjacent else "Never"
-                disabled.append(DisabledPair(l1, l2, reason_far))
-                continue
-            near = np.flatnonzero(mask)
-            g1, g2 = (geoms[i], geoms[j]) if link_body[i] <= link_body[j] else (geoms[j], geoms[i])
             is_adjacent = frozenset((l1, l2)) in adjacent
+            if not hit[j - i - 1]:  # never near: no sample to look at, nothing touches
+                disabled.append(DisabledPair(l1, l2, "Adjacent" if is_adjacent else "Never"))
+                continue
+            b1, b2 = bodies[i], bodies[j]
+            g1, g2 = (geoms[i], geoms[j]) if b1 <= b2 else (geoms[j], geoms[i])
             # One rigid body, or one joint between and a link round about that joint's axis:
             # the distance is the same in every pose, so the home pose decides.
-            same_body = link_body[i] == link_body[j] or _spins_in_place(
-                round_own,
-                round_next,
-                g1,
-                g2,
-                int(min(link_body[i], link_body[j])),
-                int(max(link_body[i], link_body[j])),
+            same_body = b1 == b2 or _spins_in_place(
+                round_own, round_next, g1, g2, min(b1, b2), max(b1, b2)
             )
+            mask = near_mask[j - i - 1]
             # Adjacent and same-body pairs need only the home pose (sample 0).
-            events = ctx.events(g1, g2, near[near == 0] if is_adjacent or same_body else near)
+            if is_adjacent or same_body:
+                events = ctx.events(g1, g2, _HOME if mask[0] else _NONE)
+            else:
+                events = ctx.events(g1, g2, np.flatnonzero(mask))
             touching_home = ctx.touching(events, 0)
             if touching_home:
                 home.append((l1, l2))
@@ -305,13 +292,35 @@ def collision_matrix(
     )
 
 
+def _near_mask(rows: _Array, radius: _Array, pad: float, i: int, bodies: list[int]) -> _Bools:
+    """Link i against every later link at once: (later links, samples), whether their
+    spheres come within the padding. Of i's body-mates only sample 0 is ever looked at
+    (their distance is the same in every pose), so only that column is computed."""
+    later = len(bodies) - i - 1
+    other = i + 1  # links come body by body, so i's body-mates follow it directly
+    while other < len(bodies) and bodies[other] == bodies[i]:
+        other += 1
+    out = np.zeros((later, rows.shape[2]), dtype=bool)
+    reach = radius[i + 1 :] + radius[i] + pad
+    reach2 = reach * reach
+    if other > i + 1:  # the same arithmetic as below, so that the result is bit for bit
+        diff = rows[i + 1 : other, :, 0] - rows[i, :, 0]
+        d2 = (diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1]) + diff[:, 2] * diff[:, 2]
+        out[: other - i - 1, 0] = d2 < reach2[: other - i - 1]
+    if other < len(bodies):
+        diff = rows[other:] - rows[i]
+        d2 = (diff * diff).sum(axis=1)
+        out[other - i - 1 :] = d2 < reach2[other - i - 1 :, None]
+    return out
+
+
 def _place(rot: _Array, pos: _Array, body: NDArray[np.int64], local: _Array) -> _Array:
     """World positions of points ``local`` (k, 3) fixed on bodies ``body``, in all samples,
     as rows (k, 3, samples), from the body placements ``rot`` (samples, bodies, 3, 3) and
     ``pos``: three small matrix products per body rather than a gather per point."""
     n = rot.shape[0]
     out = np.empty((len(local), 3, n))
-    for b in np.unique(body):
+    for b in sorted(set(body.tolist())):  # np.unique would import numpy.ma: 20 ms, once
         idx = np.flatnonzero(body == b)
         by_entry = rot[:, b].reshape(n, 9).T  # row 3a + c: R[:, a, c] over the samples
         for axis in range(3):
@@ -330,21 +339,22 @@ class _Context:
     world_rows: _Array  # (geometry, 3, sample): bounding-sphere centres
     radius: _Array
     offsets: _Array
-    body_of: NDArray[np.int64]
+    body_of: _Ints
     padding_m: float
-    round_next: NDArray[np.bool_]
+    round_next: _Bools
 
-    def events(
-        self, g1: NDArray[np.int64], g2: NDArray[np.int64], near: NDArray[np.int64]
-    ) -> _Events:
+    def events(self, g1: _Ints, g2: _Ints, near: _Ints) -> _Events:
         if near.size == 0:
             return []
         # Every geometry pair of the two links in one array operation, (g1, g2, 3, samples):
         # one Python step per pair cost more than the arithmetic (issue 23).
         rows = self.world_rows
         all_samples = near.size == rows.shape[2]
-        a = rows[g1] if all_samples else rows[g1][:, :, near]
-        b = rows[g2] if all_samples else rows[g2][:, :, near]
+        # A link's geometries are consecutive: a slice, then take(), is 4x faster than
+        # rows[g][:, :, near], and copies the same numbers.
+        a, b = (rows[g[0] : g[-1] + 1] if g[-1] - g[0] == g.size - 1 else rows[g] for g in (g1, g2))
+        if not all_samples:
+            a, b = a.take(near, axis=2), b.take(near, axis=2)
         diff = a[:, None] - b[None]
         reach = self.radius[g1][:, None] + self.radius[g2][None] + self.padding_m
         close = np.einsum("ghks,ghks->ghs", diff, diff) < (reach * reach)[:, :, None]
@@ -368,9 +378,16 @@ class _Context:
             near[ev] = True
         need = math.ceil(always_fraction * trials)
         if near[:trials].sum() >= need:
+            # Which events see each of the first samples, as sets: a test per sample and
+            # event instead of an array operation.
+            seen = [set(ev[: np.searchsorted(ev, trials)].tolist()) for _, _, ev in events]
+            distance = self.checker.distance
             touching = free = 0
-            for s in np.flatnonzero(near[:trials]):
-                if self.touching([(g, h, ev[ev == s]) for g, h, ev in events], int(s)):
+            for s in np.flatnonzero(near[:trials]).tolist():
+                if any(
+                    s in sees and distance(g, h, s) <= CONTACT_TOL_M
+                    for (g, h, _), sees in zip(events, seen, strict=True)
+                ):
                     touching += 1
                 else:
                     free += 1
@@ -384,11 +401,10 @@ class _Context:
         return "Never"
 
 
-def _collides(ctx: _Context, g: int, h: int, ev: NDArray[np.int64]) -> bool:
+def _collides(ctx: _Context, g: int, h: int, ev: _Ints) -> bool:
     """True if geometries g (proximal) and h come within the padding at a sample in ``ev``."""
     a, b = int(ctx.body_of[g]), int(ctx.body_of[h])
-    obj = ctx.checker.objects[h]
-    c = obj.placement.translation
+    c = ctx.checker.objects[h].placement.translation
     # Joint k (a < k <= b) moves h's points by at most rho_k per radian: their distance from
     # joint k's axis, bounded by the chain of offsets from joint k's origin to h's farthest
     # point; for joint b itself, exactly by h's distance from that joint's z axis.
@@ -400,21 +416,22 @@ def _collides(ctx: _Context, g: int, h: int, ev: NDArray[np.int64]) -> bool:
         + [float(np.hypot(c[0], c[1])) + ctx.radius[h]]
     )
     # A proximal part round about joint a+1's axis does not see that joint turn at all.
-    model = ctx.checker.model
-    if ctx.round_next[g] and model.parents[a + 1] == a:
+    if ctx.round_next[g] and ctx.checker.model.parents[a + 1] == a:
         rho[0] = 0.0
-    qs = ctx.q[ev][:, a:b]  # q index k-1 is joint k
-    left = np.arange(ev.size)
-    while left.size:
-        first = left[0]
-        d = ctx.checker.distance(g, h, int(ev[first]))
-        if d < ctx.padding_m:
+    distance, padding = ctx.checker.distance, ctx.padding_m
+    qs = ctx.q[ev, a:b]  # q index k-1 is joint k
+    while True:  # the remaining samples are compacted, so that each step does less
+        d = distance(g, h, int(ev[0]))
+        if d < padding:
             return True
+        if ev.size == 1:
+            return False
         # Every sample within the certificate of this one is free as well.
-        keep = np.abs(qs[left] - qs[first]) @ rho >= d - ctx.padding_m
+        keep = np.abs(qs - qs[0]) @ rho >= d - padding
         keep[0] = False
-        left = left[keep]
-    return False
+        qs, ev = qs[keep], ev[keep]
+        if not ev.size:
+            return False
 
 
 def srdf_xml(
