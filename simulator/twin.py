@@ -37,9 +37,15 @@ starvation).
 **An arm at rest costs nothing.** Once the arm has not moved (position change under 1e-12 rad,
 speed under 1e-9 rad/s per step) for :data:`_STILL_STEPS` steps while its demand is constant,
 it is at its fixed point: the integration is skipped (time still advances) and the thread
-wakes every 5 ms instead of every 1 ms, until a demand that moves, a hold or a rebuild. The
-state then differs from an integrated one by less than 1e-9 rad, a thousandth of the
-drives' µrad resolution.
+wakes every 10 ms, until a demand that moves, a hold or a rebuild. The state then differs from
+an integrated one by less than 1e-9 rad, a thousandth of the drives' µrad resolution.
+
+**Few wakes.** A moving arm is still integrated in 1 ms steps, but the thread wakes every
+5 ms and integrates the steps due at once: what a drive reports is read at a SYNC, and a SYNC
+first integrates the twin up to its own time (:meth:`ArmTwin._command`), so nothing on the
+wire sees when the thread woke. At the next SYNC's time the thread does not poll for it, for
+the same reason. Waking at 1 kHz, and every 0.5 ms while waiting for a SYNC, cost more than
+the integration itself (issue 22: ``bench/bench_cpu.py``).
 """
 
 from __future__ import annotations
@@ -84,7 +90,8 @@ _SEQUENCE_CHECK_STEPS = 50
 _STILL_STEPS = 200  # steps without motion before the arm counts as at rest
 _STILL_DQ_RAD = 1e-12
 _STILL_V_RAD_S = 1e-9
-_STILL_WAKE_STEPS = 5  # at rest, wake every 5 steps
+_WAKE_STEPS = 5  # moving: wake every 5 steps and integrate them at once
+_STILL_WAKE_STEPS = 10  # at rest: every 10 steps
 
 
 @dataclass(frozen=True)
@@ -418,11 +425,11 @@ class ArmTwin(Closing):
             self._clock_ns = time.perf_counter_ns()
         while not self._stop.is_set():
             now = time.perf_counter_ns()
-            waited = self._advance(now) == 0 and now - self._clock_ns >= dt_ns
+            self._advance(now)
             self.busy_s += (time.perf_counter_ns() - now) / 1e9
-            # waiting for the next SYNC: look again in half a step
-            delay_ns = dt_ns // 2 if waited else self._clock_ns + dt_ns - time.perf_counter_ns()
-            if self._still >= _STILL_STEPS:
-                delay_ns += (_STILL_WAKE_STEPS - 1) * dt_ns  # caught up on waking
+            wake_ns = (_STILL_WAKE_STEPS if self._still >= _STILL_STEPS else _WAKE_STEPS) * dt_ns
+            # From the twin's clock: caught up, the next wake integrates wake_ns; held at the
+            # next SYNC's time, the SYNC integrates itself and this wake only looks again.
+            delay_ns = max(self._clock_ns + wake_ns, now + dt_ns) - time.perf_counter_ns()
             if delay_ns > 0:
                 time.sleep(delay_ns / 1e9)
