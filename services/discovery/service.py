@@ -1,7 +1,8 @@
 """The discovery service: keep the detected chain current and publish it (design.md §3).
 
 One worker thread owns the bus: every ``TICK`` it checks heartbeats (an unplug cuts the chain
-there), every ``PROBE_PERIOD`` it probes for a module after the last one (a plug at the end),
+there), every ``PROBE_PERIOD`` it probes for a module after the last one (a plug at the end;
+``SETTLED_PROBE_PERIOD`` once the chain has not changed for ``SETTLED_S``),
 and on any change it publishes. Publishing: a put of the
 :class:`~common.fabric.messages.Sequence` on
 ``moirs/{robot}/discovery/sequence`` (a delete when the chain becomes empty), a queryable for
@@ -73,7 +74,14 @@ class Discovery(Closing):
     """Discovery on ``bus``; publishes through ``service`` when given, and to ``listeners``."""
 
     TICK = 0.01
+    #: probe period while the chain is empty or changed within :attr:`SETTLED_S`: a chain
+    #: that powers up or takes a burst of plugs is chased at once
     PROBE_PERIOD = 0.02
+    #: probe period of a chain settled for :attr:`SETTLED_S`: a plug at its end waits up to
+    #: 0.1 s longer to be seen (the model behind it takes a second), and the idle bus carries
+    #: a third of the LSS frames (issue 22: 32 a second at 20 ms, each read by every module)
+    SETTLED_PROBE_PERIOD = 0.1
+    SETTLED_S = 2.0
     BUS_STATE_PERIOD = 1.0
     #: back-off after an unexpected error in the loop, so a broken bus is not hammered
     ERROR_BACKOFF = 0.2
@@ -125,6 +133,7 @@ class Discovery(Closing):
     # -- the loop ---------------------------------------------------------------------------
     def _run(self) -> None:
         next_probe = next_bus_check = 0.0
+        changed_s = time.monotonic()  # the last change of the chain (or the start)
         while not self._stop.is_set():
             try:
                 now = time.monotonic()
@@ -132,6 +141,7 @@ class Discovery(Closing):
                     # A cut is news at once: publish it before chasing the chain's end, which
                     # costs a full probe (3 x 10 ms) and is only needed if a module was added.
                     self._publish()
+                    changed_s = now
                 changed = False
                 if now >= next_probe:
                     # While modules keep turning up, chase the chain's end with full retries.
@@ -141,7 +151,11 @@ class Discovery(Closing):
                     ) is not None:
                         self._found.append(module)
                         changed = enumerating = True
-                    next_probe = time.monotonic() + self.PROBE_PERIOD
+                    if changed or self.latest is None:
+                        changed_s = now
+                    settled = now - changed_s >= self.SETTLED_S
+                    period = self.SETTLED_PROBE_PERIOD if settled else self.PROBE_PERIOD
+                    next_probe = time.monotonic() + period
                 if changed:
                     self._publish()
                 if now >= next_bus_check:
