@@ -170,7 +170,14 @@ def run_fleet(n: int, args: argparse.Namespace) -> bool:
     with tempfile.TemporaryDirectory(prefix="bench-fleet-") as tmp:
         t0 = time.monotonic()
         with UpProcess(Path(tmp), cells=cells) as fleet:
-            ids = {robot: fleet.wait_ready(timeout_s=600, robot=robot) for robot, _ in cells}
+            try:
+                ids = {robot: fleet.wait_ready(timeout_s=600, robot=robot) for robot, _ in cells}
+            except TimeoutError as exc:
+                # an overloaded machine: say which cell did not come up and what its logs say
+                print(f"\n{n} cells of {args.sequence}: not every cell came up: {exc}")
+                _print_log_tails(Path(tmp), cells)
+                print("  holds: NO")
+                return False
             ready_s = time.monotonic() - t0
             procs = processes(fleet)
             rss0 = {name: rss_mb(pid) for name, pid in procs.items()}
@@ -200,6 +207,16 @@ def run_fleet(n: int, args: argparse.Namespace) -> bool:
             rss1 = {name: rss_mb(pid) for name, pid in procs.items()}
             timing = {robot: bus_timing(fleet, robot) for robot, _ in cells}
     return report(n, args, ready_s, tallies, timing, cpu, (rss0, rss_warm, rss1), load)
+
+
+def _print_log_tails(log_dir: Path, cells: list[tuple[str, str]]) -> None:
+    """The last lines of discovery's and the bus's log of each cell that is not ready."""
+    for robot, _ in cells:
+        for name in ("discovery", "actuator-bus"):
+            path = log_dir / robot / f"{name}.log"
+            lines = path.read_text(errors="replace").splitlines()[-3:] if path.exists() else []
+            for line in lines:
+                print(f"  {robot}/{name}: {line[:160]}")
 
 
 def report(
