@@ -12,12 +12,14 @@ from tests.chaos_rig import run_chaos
 
 pytestmark = [pytest.mark.slow, pytest.mark.chaos]
 
-#: what the 2-minute runs still find (docs/benchmarks.md, 2026-12-18): real violations, kept
-#: visible as an expected failure until they are fixed, not hidden by a looser invariant.
-#: The overspeed of a starved simulator is fixed (0 `limits` in the last runs of seeds 6, 7)
+#: what the chaos runs still find (docs/benchmarks.md, 2026-12-24: seed 7 for 30 minutes; the
+#: 2-minute run of seed 6 found none that day): real violations, kept visible as an expected
+#: failure until they are fixed, not hidden by a looser invariant. Discovery's wrong or short
+#: chains of 2026-12-18 are gone (0 `sequence` in 35,727 checks)
 KNOWN = (
-    "seeds 6, 7: discovery published an empty or short chain for more than 1 s after false "
-    "heartbeat losses at load 4-8, and a killed service took up to 6 s to be ready again"
+    "a killed service is not ready again 3 s after the last event (13 of 230 checks in 30 "
+    "minutes: a Python service's restart takes longer), and a measured H-joint velocity 5-19 % "
+    "over its limit 0.6 s into an executed plan (6 of 175,088 checks)"
 )
 
 SEED = 6
