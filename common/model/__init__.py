@@ -12,6 +12,8 @@ Read in this order, which is the order of the paper:
 - :mod:`common.model.algorithm`: what is computed on a built arm: dynamics, torque margins,
   inverse kinematics, self-clearance and the rest pose.
 - :mod:`common.model.srdf`: the group, the home state and the collision matrix.
+  The matrix is computed in :mod:`common.model.self_collision` (MoveIt's rules) and
+  :mod:`common.model.self_collision_shapes` (spheres, symmetry, coal's distance).
 - :mod:`common.model.limits`: the limits and controller file.
 - :mod:`common.model.dh` and :mod:`common.model.dh_sequence`: DH tables, DH <-> sequence
   (the batched search in :mod:`common.model.dh_search`).
