@@ -56,9 +56,10 @@ bench: $(STAMP)
 # pyenv's 3.12 when `python3.12` is not on the PATH (pyenv shims refuse versions not selected).
 PYTHON312 ?= $(or $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'print(1)' >/dev/null 2>&1 && echo python3.12),$(lastword $(wildcard $(HOME)/.pyenv/versions/3.12*/bin/python3.12)),python3.12)
 VENV312 ?= .venv312
-FAST_TESTS_312 ?= tests/test_sequence.py tests/test_catalogue.py tests/test_assembly.py \
-	tests/test_urdf.py tests/test_limits.py tests/test_kinematics.py tests/test_messages.py \
-	tests/test_ros2_convert.py tests/test_cli_types.py
+FAST_TESTS_312 ?= tests/model/test_sequence.py tests/model/test_catalogue.py \
+	tests/model/test_assembly.py tests/model/test_urdf.py tests/model/test_limits.py \
+	tests/model/test_kinematics.py tests/fabric/test_messages.py tests/ros2/test_ros2_convert.py \
+	tests/cli/test_cli_types.py
 
 $(VENV312)/.installed: pyproject.toml
 	test -x $(VENV312)/bin/python || $(PYTHON312) -m venv $(VENV312)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.test_design
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.planner.test_design
 
 from common.model.scene import farm_cell_scene, scene_targets
 from common.model.sequence import parse_sequence
@@ -52,7 +52,7 @@ def gap(inventory: str) -> None:
     """The search against the tests' brute force (every assembly of every order the rules
     allow, no pruning), over seeded random targets."""
     from common.fabric.messages import Scene
-    from tests.test_design import PIVOTS, PORTS, _brute_force, _canonical, _fk
+    from tests.planner.test_design import PIVOTS, PORTS, _brute_force, _canonical, _fk
 
     rng = np.random.default_rng(7)
     gaps = []

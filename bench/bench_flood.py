@@ -1,7 +1,7 @@
 """Flood benchmark (issue 14 item 4): 10k/s invalid plug/unplug puts for 10 s, and what it costs.
 
 * ``moirs up --only sim,discovery,modelgen`` runs as a subprocess; a client floods
-  ``sim/plug`` and ``sim/unplug`` with the invalid commands of tests/test_flood.py (off the
+  ``sim/plug`` and ``sim/unplug`` with the invalid commands of tests/security/test_flood.py (off the
   chain, wrong type, not JSON, bad unit, 1e400, 10,000 deep, oversize) at ``--rate`` for
   ``--seconds``. Downtime is the time during which a module token was gone, the sequence was
   shorter or ``model/info`` was deleted; log growth is what ``sim.log`` gained.
@@ -33,7 +33,7 @@ from common.fabric.exceptions import CanProtocolError, MessageError
 from common.fabric.messages import Plug, Unplug
 from common.fabric.rejections import RejectionLog
 from moirs.harness import UpProcess
-from tests.test_flood import INVALID, flood
+from tests.security.test_flood import INVALID, flood
 
 
 class Downtime:

@@ -7,7 +7,7 @@ the part XML).
 
 Then issue 12 over ``--arms`` seeded random valid arms (2-6 units, on-grid twists): the
 share that moves from its power-up pose to a goal 0.3 rad away on every joint (real model,
-planner and collision checker, in process: ``tests/test_arm_sweep.py``) or is refused at
+planner and collision checker, in process: ``tests/model/test_arm_sweep.py``) or is refused at
 assembly with its parts named (goal 100 %), and the extra time of the self-clearance and the
 rest pose in the complete model (goal <= 10 ms).
 
@@ -143,7 +143,7 @@ def _percentile(values: list[float], p: float) -> float:
 
 def sweep(count: int, seed: int) -> None:
     """Issue 12's figures over ``count`` seeded random valid arms."""
-    from tests.test_arm_sweep import move_or_refuse
+    from tests.model.test_arm_sweep import move_or_refuse
 
     rng = np.random.default_rng(seed)
     outcomes: list[str] = []

@@ -31,7 +31,7 @@ stamp of the CAN sample, made as it was put), not when this process got to it; a
 SYNCs come, the twin integrates no further than the next SYNC's time, so a SYNC taken late
 still applies where it belongs. Before, a starved twin started each segment at its lagging
 clock, cut the one before it short, and its demand raced the setpoints (up to 2.4x the
-velocity limit measured in the chaos run; ``tests/test_sim_dynamics.py`` replays such a
+velocity limit measured in the chaos run; ``tests/can/test_sim_dynamics.py`` replays such a
 starvation).
 
 **An arm at rest costs nothing.** Once the arm has not moved (position change under 1e-12 rad,

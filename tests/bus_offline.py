@@ -3,7 +3,7 @@
 No timing thread, no drives: a python-can ``virtual`` bus that nobody listens to, the model
 put in place as a bring-up would, and :meth:`OfflineBus.cycle` calling the executor's own
 cycle. What the executor would send as RPDO1 targets is recorded, so that a test can check
-the stream of setpoints the drives would get (tests/test_bus_ratchet.py). The measured
+the stream of setpoints the drives would get (tests/bus/test_bus_ratchet.py). The measured
 position follows the setpoint two cycles late with a static sag, like the simulated servo.
 """
 

@@ -1,6 +1,6 @@
 """The actuator-bus test rig: router, simulated chain with its dynamics, the real discovery
 service, the actuator bus and a client, all in this process (real CAN frames on a python-can
-virtual bus, real Zenoh on loopback). Used by tests/test_actuator_bus.py and test_bus_*.py.
+virtual bus, real Zenoh on loopback). Used by tests/bus/test_actuator_bus.py and test_bus_*.py.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Power-ups of random arms under load, against discovery as a process (issue 21 item 3).
 
-Shared by ``tests/test_can_chain_powerups.py`` (a seeded few) and ``bench/bench_discovery.py``
+Shared by ``tests/can/test_can_chain_powerups.py`` (a seeded few) and ``bench/bench_discovery.py``
 (200, with figures). The parts are real: a Zenoh router, ``moirs discovery`` as a process on the
 ``zenoh`` CAN interface, and a :class:`~simulator.SimChain` in this process on its own Zenoh
 session (so across processes, as in ``moirs up``). Each power-up puts a fresh random valid arm

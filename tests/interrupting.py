@@ -1,6 +1,6 @@
 """Ctrl-C a ``moirs`` subprocess as a terminal does, and check that it ended cleanly.
 
-Used by tests/test_cli_interrupt.py and tests/test_cli_plan_execute.py.
+Used by tests/cli/test_cli_interrupt.py and tests/cli/test_cli_plan_execute.py.
 """
 
 from __future__ import annotations

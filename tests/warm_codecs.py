@@ -2,7 +2,7 @@
 
 A new venv compiles cydr's helper module and pyzeros's attachment codec: 25-40 s of C
 compiler on this machine, inside the first pyzeros test. ``make test`` runs this beside the
-linters instead, on the core they leave idle. The cache is the one tests/test_ros2_action.py
+linters instead, on the core they leave idle. The cache is the one tests/ros2/test_ros2_action.py
 names (``$CYDR_CACHE_DIR``, default ``~/.cache/cydr``).
 """
 

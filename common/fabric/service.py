@@ -584,7 +584,8 @@ class LatestValues:
                 data, encoding = encoded[key]
                 # Not blocking congestion control: these puts also run inside Zenoh callbacks
                 # (a status on a bad sample), where blocking stalled a flooded service's
-                # receive path (tests/test_fuzz.py); a late subscriber queries for the latest.
+                # receive path (tests/security/test_fuzz.py); a late subscriber queries for
+                # the latest.
                 self._service.session.put(
                     key, data, encoding=zenoh.Encoding(encoding), **self.put_options
                 )

@@ -109,7 +109,8 @@ def validate(name: str, obj: Any) -> None:
     error = best_match(_validator(name).iter_errors(obj))
     if error is None:
         # jsonschema accepts what jsonschema-rs refused: only a Python subtype (numpy.float64
-        # is a float) does that; over JSON input the two agree (tests/test_fuzz_validators.py).
+        # is a float) does that; over JSON input the two agree
+        # (tests/security/test_fuzz_validators.py).
         return
     expected = f"{error.validator} {error.validator_value!r}"
     raise MessageError(

@@ -6,7 +6,7 @@ Over numpy that cost 1-3 ms per batch of states (temporaries for every sphere, o
 state), most of a plan's time; here one compiled loop per state does the joint placements,
 the self-pair sphere distances and the sphere-to-box/cylinder/ball distances, with no
 temporaries: tens of microseconds per batch. The arithmetic is the numpy version's, so the
-bounds are the same numbers (``tests/test_planner.py`` holds them under coal's distances).
+bounds are the same numbers (``tests/planner/test_planner.py`` holds them under coal's distances).
 
 Joints are 1-DoF: kind 0 revolute about ``axis``, 1 prismatic along it (joint frame), read
 from pinocchio's motion subspace. Obstacle kinds: 0 box (half sides), 1 cylinder along z

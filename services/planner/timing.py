@@ -128,7 +128,7 @@ def _evaluate(traj: Trajectory, t_s: _Array) -> tuple[_Array, _Array, _Array]:
     A profile is 7 phases of constant jerk; ruckig integrates from the state at the start of
     the phase a time falls in (``upper_bound`` on the phase ends), and past the last phase it
     holds the final acceleration. One compiled loop over all samples and joints instead of
-    one binding call per sample (hundreds per plan); ``tests/test_planner_kernels.py``
+    one binding call per sample (hundreds per plan); ``tests/planner/test_planner_kernels.py``
     holds the two equal. A
     profile with a brake or acceleration pre-trajectory (a start outside the limits, which
     the planner never asks for) takes ``at_time``.

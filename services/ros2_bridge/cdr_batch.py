@@ -5,7 +5,7 @@ or a ``/tf`` message of a given arm always has the same layout (same names, same
 lengths), only its numbers change. :class:`CdrLayout` asks rosbags once for the CDR of a
 message whose numbers are distinct sentinels, finds where each sentinel landed, and then
 writes a whole batch of messages as copies of that template with the numbers put in place
-by numpy. The bytes are rosbags' own layout; ``tests/test_ros2_export.py`` checks them
+by numpy. The bytes are rosbags' own layout; ``tests/ros2/test_ros2_convert.py`` checks them
 against rosbags' serializer over seeded random batches.
 
 :func:`moving_quaternions` is the matching batch of ``/tf`` rotations: one Hamilton product

@@ -4,7 +4,7 @@ A timed trajectory is checked for torque at every sample: hundreds of states per
 ``pin.rnea`` call per state costs a binding call and a Python loop each (2-3 ms for 550
 six-joint states here); the compiled loop below (numba) runs the same Newton-Euler passes
 (Featherstone's RNEA, in each joint's own frame, as pinocchio does) over every state in one
-call: 0.3-0.6 ms for the same states. ``tests/test_batch_dynamics.py`` holds it equal to
+call: 0.3-0.6 ms for the same states. ``tests/planner/test_planner_kernels.py`` holds it equal to
 ``pin.rnea`` to 1e-9 N·m on the benchmark arms, with and without a payload body.
 
 Symbols as in pinocchio: for joint ``i`` with parent ``p``, ``liMi`` = placement · Rz(q_i);

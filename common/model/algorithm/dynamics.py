@@ -58,7 +58,7 @@ _F64 = np.dtype(np.float64)
 #: pinocchio's Python calls return a new array that owns its values (eigenpy converts the
 #: result), not a view of ``data``: a later call does not change an earlier result, so no
 #: copy is made here (a copy was 0.4-0.5 µs, a third of a gravity call).
-#: ``tests/test_dynamics.py`` holds pinocchio to that.
+#: ``tests/model/test_dynamics.py`` holds pinocchio to that.
 _FRESH = ("computeGeneralizedGravity", "rnea", "crba")
 
 

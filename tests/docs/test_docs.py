@@ -2,9 +2,9 @@
 
 Each fenced block is classified by :func:`kind_of`; a block no rule knows fails
 :func:`test_every_block_has_a_test`, so a new block in the docs needs a test. Blocks that need
-a running system run in ``tests/test_docs_live.py`` against one ``moirs up``; blocks that
+a running system run in ``tests/docs/test_docs_live.py`` against one ``moirs up``; blocks that
 cannot run here are listed in :data:`CANNOT_RUN` with the reason. ``docs/cli.md`` is generated
-from ``--help`` and checked by ``tests/test_cli_docs.py``.
+from ``--help`` and checked by ``tests/cli/test_cli_docs.py``.
 
 The checks are what a reader relies on (exit 0, the facts of the output), not the exact
 wording, which other commands' owners may improve.
@@ -27,7 +27,7 @@ import pytest
 from tests.conftest import MOIRS, REPO, run_moirs
 
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
-GENERATED = {REPO / "docs" / "cli.md"}  # checked against --help by tests/test_cli_docs.py
+GENERATED = {REPO / "docs" / "cli.md"}  # checked against --help by tests/cli/test_cli_docs.py
 _FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.S | re.M)
 _LINK = re.compile(r"(?<!\!)\[[^\]]*\]\(([^)\s]+)\)|!\[[^\]]*\]\(([^)\s]+)\)")
 
@@ -60,10 +60,10 @@ ALL_BLOCKS = [b for page in DOCS if page not in GENERATED for b in blocks(page)]
 #: blocks a test cannot run on this machine, by (page, first line's start): the reason
 CANNOT_RUN = {
     ("docs/ros2.md", "export RMW_IMPLEMENTATION"): "needs a ROS 2 Jazzy shell with rmw_zenoh "
-    "(the bridge's wire format is tested by tests/test_ros2*.py)",
+    "(the bridge's wire format is tested by tests/ros2/test_ros2*.py)",
     ("docs/ros2.md", "ros2 topic echo"): "needs a ROS 2 Jazzy shell with rmw_zenoh",
 }
-#: blocks that run in tests/test_docs_live.py against a live `moirs up`, by (page, first line)
+#: blocks that run in tests/docs/test_docs_live.py against a live `moirs up`, by (page, first line)
 LIVE = {
     ("README.md", "moirs up: Zenoh router"): "the banner of moirs up",
     ("README.md", "moirs plan --scene farm_cell"): "the tour, in its order",
@@ -76,20 +76,26 @@ LIVE = {
 #: blocks run by another test (a second, differently configured system, or a page's own
 #: example test): that test, and what it must hold to be running this block
 ELSEWHERE = {
-    ("docs/security.md", "moirs certs certs/"): ("tests/test_security_system.py", "secure="),
-    ("docs/architecture.md", "with UpProcess(log_dir)"): ("tests/test_system.py", "UpProcess("),
+    ("docs/security.md", "moirs certs certs/"): (
+        "tests/security/test_security_system.py",
+        "secure=",
+    ),
+    ("docs/architecture.md", "with UpProcess(log_dir)"): (
+        "tests/system/test_system.py",
+        "UpProcess(",
+    ),
     ("docs/testing.md", "@pytest.mark.moirs_system"): (
-        "tests/test_testing_example.py",
+        "tests/docs/test_testing_example.py",
         "moirs_system",
     ),
     ("docs/testing.md", "moirs up --record plug.mcap"): (
-        "tests/test_testing_example.py",
+        "tests/docs/test_testing_example.py",
         "record=path",
     ),
-    ("docs/testing.md", "import json"): ("tests/test_testing_example.py", "testing.md"),
+    ("docs/testing.md", "import json"): ("tests/docs/test_testing_example.py", "testing.md"),
 }
 #: blocks of a long search (minutes of CPU on 2 cores): their commands' flags are checked here
-#: and the search itself by tests/test_design.py on small inventories
+#: and the search itself by tests/planner/test_design.py on small inventories
 SEARCH = {
     ("README.md", "moirs design --scene farm_cell"),
     ("docs/design.md", "moirs design --scene farm_cell --inventory H:3,L:3,links:3\n"),
@@ -107,7 +113,10 @@ OUTPUT = {
 #: text that is not a command: grammar, equations, a directory tree, an excerpt of a file
 TEXT = {
     ("docs/sequence.md", "sequence := unit"): "the grammar: its examples parse (below)",
-    ("docs/sequence.md", "A_i(q_i) = Trans"): "the kinematics equations (tests/test_kinematics.py)",
+    (
+        "docs/sequence.md",
+        "A_i(q_i) = Trans",
+    ): "the kinematics equations (tests/model/test_kinematics.py)",
     ("docs/architecture.md", "services/<name>/"): "a directory layout: checked against services/",
     ("docs/architecture.md", "# services/<name>/service.py"): "a service skeleton: it compiles",
     ("docs/model.md", "<robot name="): "an SRDF excerpt: the generated SRDF has these elements",
@@ -186,7 +195,9 @@ def _block_text(page: str, start: str) -> str:
 
 def test_every_block_has_a_test() -> None:
     unknown = [b.name + ": " + b.first for b in ALL_BLOCKS if kind_of(b) is None]
-    assert not unknown, f"code blocks with no test (add a rule in tests/test_docs.py): {unknown}"
+    assert not unknown, (
+        f"code blocks with no test (add a rule in tests/docs/test_docs.py): {unknown}"
+    )
     assert len(ALL_BLOCKS) > 40  # the pages were read at all
 
 

@@ -6,8 +6,8 @@ through discovery → modelgen → planner → bus with the simulator: the test 
 the arm is with ``execute: true`` (naming the model it expects), and checks that the
 measured joints end there. The simulator must power the arm up where it can physically be:
 the ``power_up_rad`` that ``model/info`` reports (the rest pose where q = 0 is not clear).
-The in-process sweep over many more arms is ``tests/test_arm_sweep.py``; a module plugged
-on a running arm is ``tests/test_clearance.py``.
+The in-process sweep over many more arms is ``tests/model/test_arm_sweep.py``; a module plugged
+on a running arm is ``tests/model/test_clearance.py``.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from common.model.sequence import format_sequence, model_id, parse_sequence
 from moirs.harness import UpProcess, get_bytes
 from services.planner.collision import CollisionChecker
 from services.planner.model import load_model
-from tests.test_arm_sweep import nearby_goal
+from tests.model.test_arm_sweep import nearby_goal
 
 GOAL_TOLERANCE_RAD = 0.01
 SAG_RAD = 0.05

@@ -25,7 +25,7 @@ moirs_replay = _plugin.moirs_replay
 moirs_router = _plugin.moirs_router
 moirs_router_session = _plugin.moirs_router_session
 
-DOC = Path(__file__).parent.parent / "docs" / "testing.md"
+DOC = Path(__file__).parents[2] / "docs" / "testing.md"
 
 # --- example start
 import json  # noqa: E402, F811

@@ -35,7 +35,7 @@ from common.fabric.zenoh_conf import make_config, open_session
 from moirs.commands.up import SERVICES
 from moirs.commands.up_story import SILENT_S, STATUS_NAME
 from tests.conftest import MOIRS, REPO, wait_for
-from tests.test_docs import ALL_BLOCKS, command_lines
+from tests.docs.test_docs import ALL_BLOCKS, command_lines
 
 DEFAULT_ARM = "H1-L3(pivot=90,port=45)-L1"
 DEFAULT_MODEL = "mod3-e151ce71faf8"

@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_moirs, wait_for
 
 from common.fabric import keys
 from common.fabric.messages import JSON_ENCODING
 from moirs.harness import UpProcess, get_bytes
 from services.recorder.mcap_log import KIND_PUT, McapLog
 from services.recorder.replay import COMMAND, OTHER, STATE, key_class
+from tests.conftest import run_moirs, wait_for
 
 pytestmark = pytest.mark.slow
 STILL_RAD = 1e-3

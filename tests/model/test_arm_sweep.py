@@ -8,7 +8,7 @@ collision checker and ``plan_motion``. From the power-up pose, each arm must rea
 assembly with a reason that names its parts. Nothing may fail later than assembly.
 
 The same path through processes (discovery, modelgen, planner and bus, with the simulator)
-is ``tests/test_arm_sweep_system.py``, on 6 arms.
+is ``tests/model/test_arm_sweep_system.py``, on 6 arms.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from common.model.sequence import Sequence, format_sequence, parse_sequence
 from services.planner.collision import CollisionChecker
 from services.planner.model import PlanningModel, load_model
 from services.planner.motion import PlanOptions, plan_motion
-from tests.test_clearance import ISSUE_ARMS
+from tests.model.test_clearance import ISSUE_ARMS
 
 SWEEP_SEED = 20261215
 SWEEP_ARMS = 60

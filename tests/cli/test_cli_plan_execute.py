@@ -1,6 +1,6 @@
 """``moirs plan --execute`` returns when the motion has ended, with its outcome (issue 24 item 2).
 
-The whole chain in this process, as tests/test_bus_plan_execute.py has it: the simulated arm
+The whole chain in this process, as tests/bus/test_bus_plan_execute.py has it: the simulated arm
 with its dynamics, discovery, modelgen, the planner and the actuator bus on real Zenoh. The
 bus's own state when the command returns says whether it waited: idle with "trajectory
 done" after a wait, still executing after ``--no-wait``.

@@ -21,7 +21,7 @@ from common.fabric import keys
 from services.recorder.replay import replay
 from tests.conftest import MOIRS
 
-FIXTURE = Path(__file__).with_name("fixtures") / "plug_run.mcap"
+FIXTURE = Path(__file__).parents[1] / "fixtures" / "plug_run.mcap"
 
 
 def _recorded(topic: str) -> list[bytes]:

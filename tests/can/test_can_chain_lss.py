@@ -20,7 +20,7 @@ from common.canbus import objects as od
 from services.discovery.lss_master import LssMaster
 from services.discovery.scanner import ChainScanner
 from simulator import Faults, SimChain
-from tests.test_can_chain import Watch
+from tests.can.test_can_chain import Watch
 
 _channels = itertools.count()
 

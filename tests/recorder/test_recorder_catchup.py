@@ -16,13 +16,13 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import MOIRS, wait_for
 
 from common.fabric import keys
 from common.fabric.zenoh_conf import start_router
 from services.recorder.cache import RecentCache
 from services.recorder.files import run_files
 from services.recorder.replay import iter_recording
+from tests.conftest import MOIRS, wait_for
 
 pytestmark = pytest.mark.slow
 

@@ -15,8 +15,8 @@ from hypothesis import given, settings
 
 from common.fabric.exceptions import MessageError
 from common.fabric.validation import _fast_validator, _validator, decode_json
-from tests.test_fuzz import FUZZ, hostile_payloads
-from tests.test_messages import GOOD
+from tests.fabric.test_messages import GOOD
+from tests.security.test_fuzz import FUZZ, hostile_payloads
 
 
 @pytest.mark.parametrize("cls", list(GOOD), ids=lambda c: c.__name__)

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import MOIRS, run_moirs, wait_for
 from mcap.reader import SeekingReader
 
 from common.fabric import keys
@@ -24,6 +23,7 @@ from common.fabric.messages import (
     Unplug,
 )
 from common.fabric.service import ReplyError, Service, put, request, wait_subscribed
+from tests.conftest import MOIRS, run_moirs, wait_for
 
 INFO = ModelInfo(model_id="m1", dof=1, joint_names=("j1",))
 

@@ -1,7 +1,7 @@
 """The actuator bus's trajectory check and hardware limits (issue 11), without a bus.
 
 Each row of issue 11's table that a check must refuse is one case here (the same rows run end
-to end on the simulated arm in tests/test_bus_safety.py); a hypothesis sweep over random
+to end on the simulated arm in tests/bus/test_bus_safety.py); a hypothesis sweep over random
 trajectories checks that whatever is accepted streams setpoints within the limits.
 """
 

@@ -18,7 +18,6 @@ import can
 import numpy as np
 import pytest
 import zenoh
-from conftest import wait_for
 
 from common.canbus.objects import COB_EMCY
 from common.fabric import keys
@@ -26,6 +25,7 @@ from common.fabric.certs import CertDir, make_certs
 from common.fabric.messages import Trajectory
 from common.fabric.service import command
 from moirs.harness import UpProcess, get_bytes
+from tests.conftest import wait_for
 
 pytestmark = pytest.mark.slow
 STILL_RAD = 1e-3

@@ -14,7 +14,7 @@ import yaml
 
 from tests.conftest import run_moirs
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
 MOIRS_SERVICES = {
     name: svc for name, svc in COMPOSE["services"].items() if name not in ("zenohd", "certs")

@@ -4,7 +4,7 @@ traceback, and no process of the command left behind (design's workers included)
 Each command runs as a real subprocess in its own process group, as a shell runs a
 foreground job; once it has printed the line that says it is at work, SIGINT goes to the whole
 group, as a terminal's Ctrl-C does. ``moirs plan --execute`` is interrupted in
-tests/test_cli_plan_execute.py, where an arm moves.
+tests/cli/test_cli_plan_execute.py, where an arm moves.
 """
 
 from __future__ import annotations

@@ -210,7 +210,7 @@ def test_yaml_and_json_rows_equal_csv(tmp_path: Path) -> None:
 def test_four_decimal_angles_are_read_as_the_whole_degrees_they_mean() -> None:
     """π/2 written 1.5708 rad is 90.0002°, just outside the pivot slot: read as 90° (it once
     cost a reversed joint and a 0.116 m d error in --continuous where discrete was exact)."""
-    table = load_dh(Path(__file__).parents[1] / "examples" / "my_arm.csv")
+    table = load_dh(Path(__file__).parents[2] / "examples" / "my_arm.csv")
     exact = dh_to_sequence(table, continuous=True)
     assert str(exact.sequence).startswith("H1-H3(pivot=90,port=45.0001")
     assert max(max(r.error_a_m, r.error_d_m) for r in exact.rows) < 1e-9

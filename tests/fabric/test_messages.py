@@ -219,7 +219,7 @@ def test_docs_carry_the_current_schemas() -> None:
 
     from common.fabric.validation import schema_bytes
 
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "keys-and-messages.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "keys-and-messages.md").read_text()
     for name in schema_names():
         block = f"### `{name}.json`\n\n```json\n{schema_bytes(name).decode().rstrip()}\n```"
         assert block in doc, f"docs/keys-and-messages.md has a stale copy of {name}.json"

@@ -4,7 +4,7 @@ zenoh-python runs each key's callback on a thread of its own, so two commands pu
 on two keys can reach Python in either order. The router's timestamps keep the order
 (common/fabric/ordering.py). Here: the simulator's plug and unplug, put back to back, many
 times; real Zenoh sessions on the test router, a real simulated chain on a virtual CAN bus.
-The bus's stop and trajectory are tested in tests/test_bus_issue20.py.
+The bus's stop and trajectory are tested in tests/bus/test_bus_issue20.py.
 """
 
 from __future__ import annotations

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import MOIRS, wait_for
 from mcap.reader import SeekingReader, make_reader
 
 from common.fabric import keys
@@ -22,6 +21,7 @@ from services.recorder.files import is_complete, run_files
 from services.recorder.record import Recorder, RecorderOptions
 from services.recorder.recover import recover
 from services.recorder.replay import iter_recording, replay
+from tests.conftest import MOIRS, wait_for
 
 URDF = "<robot name='r'><link name='base_link'/></robot>"
 SEQUENCE = Sequence(sequence="H1-L1", model_id="m-1", modules=())

@@ -11,7 +11,6 @@ from pathlib import Path
 import jsonschema
 import pytest
 import zenoh
-from conftest import run_moirs, wait_for
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -22,6 +21,7 @@ from services.recorder.mcap_log import KIND_DELETE, McapLog
 from services.recorder.record import Recorder, RecorderOptions
 from services.recorder.recover import RecoverError, recover
 from services.recorder.replay import replay
+from tests.conftest import run_moirs, wait_for
 
 SEQUENCE = Sequence(sequence="H1-L1", model_id="m-1", modules=())
 INFO = ModelInfo(model_id="m-1", dof=2, joint_names=("joint_1", "joint_2"))

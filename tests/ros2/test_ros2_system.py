@@ -15,7 +15,7 @@ from zenoh_ros2_sdk import ROS2Publisher, ROS2Subscriber
 from common.fabric import keys
 from services.ros2_bridge import interfaces
 from tests.conftest import wait_for
-from tests.test_ros2_bridge import (
+from tests.ros2.test_ros2_bridge import (
     JOINTS,
     LATCHED,
     SEQUENCE,

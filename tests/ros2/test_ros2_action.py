@@ -34,7 +34,7 @@ from services.ros2_bridge import interfaces
 from services.ros2_bridge.action import ACTION_NAME, GoalStatus
 from services.ros2_bridge.service import Ros2Bridge
 from tests import ros2_pyterfaces_types as fjt
-from tests.test_ros2_bridge import (
+from tests.ros2.test_ros2_bridge import (
     JOINTS,
     LATCHED,
     Collector,
@@ -43,7 +43,7 @@ from tests.test_ros2_bridge import (
     sdk_session,
     use_shipped_definitions,
 )
-from tests.test_ros2_system import _bus_ready, wait_until
+from tests.ros2.test_ros2_system import _bus_ready, wait_until
 
 T = TypeVar("T")
 PREFIX = f"{ACTION_NAME}/_action"

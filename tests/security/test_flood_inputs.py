@@ -1,7 +1,7 @@
 """Hostile inputs of issue 14's table against a real planner over Zenoh: depth, size, scene.
 
 The planner runs in this process on real Zenoh sessions (the fixture of
-tests/test_planner_service.py, with a stand-in modelgen).
+tests/planner/test_planner_service.py, with a stand-in modelgen).
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from common.fabric import keys
 from common.fabric.messages import Scene
 from common.fabric.service import ReplyError, request
 from tests.conftest import wait_for
-from tests.test_planner_service import DEFAULT_ARM, ROBOT, _plan, _publish_model, system
+from tests.planner.test_planner_service import DEFAULT_ARM, ROBOT, _plan, _publish_model, system
 
-__all__ = ["system"]  # the fixture, shared with tests/test_planner_service.py
+__all__ = ["system"]  # the fixture, shared with tests/planner/test_planner_service.py
 
 GOAL = {"goal": {"joints": [0.3, -0.2, 0.4]}, "start": [0.0, 0.0, 0.0]}
 

@@ -1,7 +1,7 @@
 """A supervised service outlives no dead supervisor, even when no death signal reaches it
 and its clean stop hangs (common.fabric.service: SUPERVISOR_ENV, Service.ORPHAN_EXIT_S).
 
-``moirs up`` also asks the kernel for a SIGTERM when it dies (tests/test_system.py); this is
+``moirs up`` also asks the kernel for a SIGTERM when it dies (tests/system/test_system.py); this is
 the second line, tested alone: the "supervisor" here arms no death signal at all.
 """
 

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import run_moirs, wait_for
 from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.hazmat.primitives.serialization import load_pem_private_key
@@ -24,8 +23,9 @@ from common.fabric import keys
 from common.fabric.acl import acl_config
 from common.fabric.certs import ROLES, ROUTER, CertDir, CertError, client_settings, make_certs
 from common.fabric.zenoh_conf import Router, apply_settings, start_router
+from tests.conftest import run_moirs, wait_for
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EVERYONE = set(ROLES)
 #: issue 14: key -> the roles whose puts get through (discovery also sends CAN: LSS master)
 WRITERS: dict[str, set[str]] = {
