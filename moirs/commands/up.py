@@ -15,6 +15,7 @@ Each child is ``python -m moirs <command> --robot R --connect <router>``; its ou
 to ``<log-dir>/<command>.log``. With ``--secure DIR`` (docs/security.md) the router speaks
 mTLS only, with the generated ACL, and each child gets ``--config DIR/ROLE.json5``. A
 restarted recorder continues in ``NAME.1.mcap`` and so on; every file is printed at the end.
+Which cells and children, with which command lines, is :mod:`moirs.commands.up_cells`.
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
@@ -34,6 +34,10 @@ from typing import TYPE_CHECKING
 from common.fabric.cli_types import number
 from common.fabric.keys import DEFAULT_ROBOT
 from moirs.commands.supervisor import Child, Supervisor
+from moirs.commands.up_cells import ROLE_OF as ROLE_OF
+from moirs.commands.up_cells import SERVICES as SERVICES
+from moirs.commands.up_cells import SINGLE_ROBOT_ONLY as SINGLE_ROBOT_ONLY
+from moirs.commands.up_cells import Cell, _children, _recording_bytes, cells
 
 if TYPE_CHECKING:
     import zenoh
@@ -46,28 +50,6 @@ __all__ = ["DEFAULT_SEQUENCE", "Cell", "Child", "Supervisor", "add_arguments", "
 #: paper section 5.2: the 3-DoF vertical-farm cell arm
 DEFAULT_SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
-#: start order; a command that is not installed in COMMANDS is left out
-SERVICES = ("sim", "discovery", "modelgen", "planner", "actuator-bus")
-#: the certificate (role) of a child in --secure mode, where it is not the child's name
-ROLE_OF = {"record": "recorder", "view": "viewer", "foxglove": "viewer", "ros2": "operator"}
-#: bridges that bind one fixed port or topic set, so they serve one robot, not a fleet
-SINGLE_ROBOT_ONLY = ("ros2", "foxglove")
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One simulated arm and its services, under its own robot name (a fleet has several).
-
-    ``log_dir`` holds its services' logs (``LOG_DIR`` itself for a single robot,
-    ``LOG_DIR/<robot>`` in a fleet); ``record`` is its MCAP file, or None without a recorder.
-    """
-
-    robot: str
-    sequence: str
-    log_dir: Path
-    record: Path | None
-    #: one of several: its children's labels and console lines name the robot
-    in_fleet: bool = False
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -137,111 +119,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def cells(args: argparse.Namespace) -> list[Cell]:
-    """The cells that ``args`` ask for: one robot, ``--fleet N`` or each ``--cell``.
-
-    Raises ``ValueError`` naming a bad robot name, a bad sequence, a name given twice, or a
-    flag that serves one robot only."""
-    from common.fabric.keys import validate_robot
-    from common.model.sequence import parse_sequence
-
-    fleet = getattr(args, "fleet", None)
-    given = getattr(args, "cell", None)
-    if given:
-        pairs = []
-        for text in given:
-            name, sep, sequence = text.partition("=")
-            if not sep or not name.strip() or not sequence.strip():
-                raise ValueError(f"--cell {text!r}: expected NAME=SEQUENCE, e.g. cell1=H1-L4")
-            pairs.append((name.strip(), sequence.strip()))
-    elif fleet is not None:
-        pairs = [(f"{args.robot}{i}", args.sequence) for i in range(1, int(fleet) + 1)]
-    else:
-        pairs = [(args.robot, args.sequence)]
-    names = [name for name, _ in pairs]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        raise ValueError(f"--cell: robot name(s) {', '.join(twice)} given twice: expected one each")
-    many = len(pairs) > 1 or bool(given) or fleet is not None
-    if many:
-        bridges = [f"--{b}" for b in SINGLE_ROBOT_ONLY if getattr(args, b, False)]
-        if bridges:
-            raise ValueError(
-                f"{' '.join(bridges)} serve(s) one robot: expected no fleet with it; run "
-                f"`moirs {bridges[0][2:]} --robot NAME` beside the fleet for the cell you want"
-            )
-        if args.record is not None:
-            raise ValueError(
-                f"--record {args.record}: a fleet records each cell in LOG_DIR/<robot>/: "
-                "expected no --record with --fleet or --cell"
-            )
-    out = []
-    for name, sequence in pairs:
-        validate_robot(name)
-        try:
-            parse_sequence(sequence)
-        except ValueError as exc:
-            if not many:
-                raise
-            raise ValueError(f"robot {name}: {exc}") from None
-        log_dir = args.log_dir / name if many else args.log_dir
-        record = None
-        if not args.no_record:
-            record = (
-                Path(args.record)
-                if args.record is not None
-                else log_dir / time.strftime("moirs-%Y%m%d-%H%M%S.mcap")
-            )
-        out.append(Cell(name, sequence, log_dir, record, in_fleet=many))
-    return out
-
-
-def _children(
-    args: argparse.Namespace, endpoint: str, installed: set[str], cell: Cell | None = None
-) -> list[Child]:
-    """The processes of one cell (default: the one robot of ``args``), recorder first."""
-    if cell is None:
-        cell = cells(args)[0]
-    wanted = [s for s in SERVICES if s in installed]
-    if args.only:
-        only = [s.strip() for s in args.only.split(",") if s.strip()]
-        unknown = [s for s in only if s not in wanted]
-        if unknown:
-            raise SystemExit(
-                f"moirs up: error: --only {','.join(unknown)}: expected some of {','.join(wanted)}"
-            )
-        wanted = [s for s in wanted if s in only]
-    base = [sys.executable, "-m", "moirs"]
-    common = ["--robot", cell.robot, "--connect", endpoint]
-    tag = cell.robot if cell.in_fleet else ""
-    children = []
-
-    def child(name: str, extra: list[str] | None = None) -> Child:
-        argv = [*base, name, *common, *(extra or [])]
-        return Child(name, argv, cell.log_dir / f"{name}.log", robot=tag)
-
-    for name in wanted:
-        children.append(child(name, ["--sequence", cell.sequence] if name == "sim" else None))
-    if args.view and "view" in installed:
-        children.append(child("view"))
-    for extra_service in SINGLE_ROBOT_ONLY:  # issue 15: opt-in bridges
-        if getattr(args, extra_service) and extra_service in installed:
-            children.append(child(extra_service))
-    if cell.record is not None and "record" in installed:
-        record = cell.record
-        recorder = child("record", ["-o", str(record)])
-        # a recorder whose file still grows is finishing it: never cut it off
-        recorder.progress = lambda: _recording_bytes(record)
-        children.insert(0, recorder)
-    if args.secure is not None:
-        from common.fabric.certs import CertDir
-
-        for c in children:
-            role = ROLE_OF.get(c.name, c.name)
-            c.argv += ["--config", str(CertDir(args.secure).client_config(role))]
-    return children
-
-
 def _print_recordings(record: Path, robot: str = "") -> None:
     """Every file of this run's recording; a restarted recorder wrote NAME.1.mcap and so on."""
     from services.recorder.files import is_complete, run_files
@@ -255,16 +132,6 @@ def _print_recordings(record: Path, robot: str = "") -> None:
             else f"cut off by a crash: `moirs record --recover {path} OUT.mcap` indexes it"
         )
         print(f"  {path} ({state})", flush=True)
-
-
-def _recording_bytes(record: Path) -> int:
-    from services.recorder.files import run_files
-
-    total = 0
-    for path in run_files(record):
-        with contextlib.suppress(OSError):
-            total += path.stat().st_size
-    return total
 
 
 def _stop_all(supervisor: Supervisor, records: dict[str, Path]) -> None:
