@@ -28,7 +28,7 @@ from simulator.dynamics import ArmModel, ArmState, arm_model, with_payload
 if TYPE_CHECKING:
     from simulator.chain import SimChain
 
-__all__ = ["TwinModel"]
+__all__ = ["TwinModel", "_Prepared"]
 
 log = logging.getLogger("moirs.sim.twin")
 
