@@ -116,8 +116,9 @@ def make_rig(
         drive_factory=twin.drive_factory,
     )
     twin.bind(chain)
-    sessions = [zenoh.open(router.client_config()) for _ in range(3)]  # type: ignore[attr-defined]
-    disc_session, bus_session, client = sessions
+    sessions = [zenoh.open(router.client_config()) for _ in range(4)]  # type: ignore[attr-defined]
+    # the bus with its bulk session for trajectories, as `moirs actuator-bus` runs it
+    disc_session, bus_session, bulk_session, client = sessions
     rig = Rig(robot, chain, client, channel=channel)
 
     def on_status(sample: zenoh.Sample) -> None:
@@ -150,7 +151,9 @@ def make_rig(
             discovery = Discovery(can.Bus(interface="virtual", channel=channel), disc_svc).start()
             bus_can = can.Bus(interface="virtual", channel=channel)
             options = BusOptions(cycle_hz=cycle_hz, state_file=state_file)
-            rig.service = BusService(bus_svc, can_bus=bus_can, options=options).start()
+            rig.service = BusService(
+                bus_svc, can_bus=bus_can, options=options, bulk_session=bulk_session
+            ).start()
             try:
                 yield rig
             finally:

@@ -15,6 +15,11 @@ Both keys are served by raw subscribers and queryables whose callbacks do no dec
   a stop has cancelled, has the :class:`~.decoder.DecoderProcess` decode the rest off this
   process's GIL, and checks and starts them (:meth:`~.executor.ActuatorBus.execute`).
 
+Under ``moirs actuator-bus`` (a client of a router) ``bus/trajectory`` and ``bus/accepted``
+are declared on a second Zenoh session, the *bulk* session: a trajectory's bytes then travel
+on a link of their own, and the stop, the CAN frames and the statuses on the main session never
+queue behind them (:func:`~services.actuator_bus.service.main`).
+
 A query gets an :class:`~common.fabric.messages.Ack`: a trajectory's ``accepted`` (with
 ``duration_s``) or ``refused`` and why (with ``refusal``); a stop's ``accepted`` once the arm
 is stopping, with ``time_to_rest_s``. A put is answered on ``bus/status``, as before.
@@ -59,7 +64,12 @@ class CommandIntake:
     """Serves ``bus/trajectory`` and ``bus/stop`` of ``service``'s robot for ``bus``."""
 
     def __init__(
-        self, service: Service, bus: ActuatorBus, decoder: DecoderProcess | None = None
+        self,
+        service: Service,
+        bus: ActuatorBus,
+        decoder: DecoderProcess | None = None,
+        *,
+        bulk: zenoh.Session | None = None,
     ) -> None:
         self.service, self.bus, self.decoder = service, bus, decoder
         robot = service.robot
@@ -69,15 +79,18 @@ class CommandIntake:
         self._cond = threading.Condition()
         self._closed = False
         self._thread = threading.Thread(target=self._run, daemon=True, name="bus-check")
-        session = service.session
+        # Trajectories (up to 16 MiB each) come in, and go out again on bus/accepted, on the
+        # bulk session when there is one: its own link to the router, so that no stop, CAN
+        # frame or status waits behind a flood's bytes in the router's queue or a socket.
+        self._bulk = bulk = bulk or service.session
         self._accepted = service.track(
-            session.declare_publisher(
+            bulk.declare_publisher(
                 keys.bus_accepted(robot), congestion_control=zenoh.CongestionControl.BLOCK
             )
         )
-        for key, on_sample, on_query in (
-            (self._stop_key, self._on_stop_sample, self._on_stop_query),
-            (self._trajectory_key, self._on_trajectory_sample, self._on_trajectory_query),
+        for session, key, on_sample, on_query in (
+            (service.session, self._stop_key, self._on_stop_sample, self._on_stop_query),
+            (bulk, self._trajectory_key, self._on_trajectory_sample, self._on_trajectory_query),
         ):
             service.track(
                 session.declare_subscriber(key, service.guard(f"sample on {key}", on_sample))

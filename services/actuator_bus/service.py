@@ -11,8 +11,10 @@ the cycle timing in its details; watches for another master on the CAN bus (:mod
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +29,7 @@ from common.fabric.exceptions import MessageError, MoirsError
 from common.fabric.lifecycle import StatusReporter
 from common.fabric.messages import JSON_ENCODING, ModelInfo, Sequence, Status
 from common.fabric.service import ReplyError, Service, put, request
+from common.fabric.zenoh_conf import apply_settings, get_setting, zenoh_config_from_args
 from services.actuator_bus.check import DEFAULT_START_TOLERANCE_RAD
 from services.actuator_bus.decoder import DecoderProcess
 from services.actuator_bus.drives import interpolation_period
@@ -55,6 +58,7 @@ class BusService:
         can_bus: can.BusABC,
         options: BusOptions | None = None,
         decode_in_process: bool = True,
+        bulk_session: zenoh.Session | None = None,
     ) -> None:
         self.service = service
         robot = service.robot
@@ -82,6 +86,7 @@ class BusService:
         self.fatal: str | None = None
         self.report = StatusReporter(service)
         self._closed = threading.Event()
+        self._report_due = threading.Event()  # a new bus status for the bus-report thread
         self._ready_at = (0, 0)  # cycles, missed when the drives last came up
         self.bus = ActuatorBus(
             can_bus, self._put_status, self._joint_states.put, options, on_fatal=self._on_fatal
@@ -89,7 +94,7 @@ class BusService:
         # Neither the Zenoh callbacks (bus/stop must get through) nor the timing loop wait for
         # a trajectory to be decoded or checked (intake.py).
         self.decoder = DecoderProcess() if decode_in_process else None
-        self.intake = CommandIntake(service, self.bus, self.decoder)
+        self.intake = CommandIntake(service, self.bus, self.decoder, bulk=bulk_session)
         self.intruders = IntruderWatch(self.bus)
         service.subscribe(keys.model_info(robot), self._on_info, ModelInfo)
         service.subscribe(keys.discovery_sequence(robot), self._on_sequence, Sequence)
@@ -105,6 +110,7 @@ class BusService:
 
     def close(self) -> None:
         self._closed.set()
+        self._report_due.set()
         self.intruders.close()
         self.intake.close()
         self.bus.close()
@@ -122,7 +128,15 @@ class BusService:
         # LatestValues puts only changes, so a repeat goes out directly.
         if not self._status.publish({self._status_key: status}):
             put(self.service.session, self._status_key, status, **self._status.put_options)
-        self._report(status)
+        bus = getattr(self, "bus", None)
+        if bus is None:  # the bus's first word, from its constructor
+            self._report(status)
+            return
+        if status.reason.startswith("ready"):
+            self._ready_at = (bus.loop.stats.cycles, bus.loop.stats.missed)
+        # The service's status (with the timing's percentiles) is said by the bus-report
+        # thread, not here: this runs in the stop's path, which waits for nothing else.
+        self._report_due.set()
 
     def _report(self, status: Status) -> None:
         """The bus's state as a service: waiting (no model), loading (a model coming up),
@@ -141,8 +155,6 @@ class BusService:
             state = "fault"
         elif bus._ready and model_id is not None:
             state = "ready"
-            if status.reason.startswith("ready"):
-                self._ready_at = (bus.loop.stats.cycles, bus.loop.stats.missed)
         else:
             state = "waiting"
         reason = status.reason if state != "ready" else f"driving {status.model_id}"
@@ -167,9 +179,13 @@ class BusService:
         return out
 
     def _refresh_loop(self) -> None:
-        while not self._closed.wait(StatusReporter.REFRESH_PERIOD_S):
-            # A pending model change can end with no new bus status (the same model came
-            # back after a chain flap): say the state again from the last status too.
+        while True:
+            self._report_due.wait(StatusReporter.REFRESH_PERIOD_S)
+            self._report_due.clear()
+            if self._closed.is_set():
+                return
+            # On each new bus status, and also now and then: a pending model change can end
+            # with no new bus status (the same model came back after a chain flap).
             published = getattr(self.bus, "_published", None)
             if published is not None:
                 self._report(published)
@@ -286,6 +302,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 SWITCH_INTERVAL_S = 0.0005
 
 
+@contextlib.contextmanager
+def _bulk_session(args: argparse.Namespace) -> Iterator[zenoh.Session | None]:
+    """A second session of a client for ``bus/trajectory`` (:mod:`.intake`), or None.
+
+    Only a client gets one: it opens a second link to its router with the same flags and
+    config file (so the same certificate and ACL rights). A peer or router that listens
+    would listen twice, and a peer reaches its peers through its own links only.
+    """
+    conf = zenoh_config_from_args(args)
+    if get_setting(conf, "mode") != "client":
+        yield None
+        return
+    apply_settings(conf, {"listen/endpoints": []})
+    with zenoh.open(conf) as bulk:
+        yield bulk
+
+
 def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     options = BusOptions(
@@ -295,9 +328,14 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
         state_file=args.state_file
         or default_state_file(args.robot, repr((args.connect, args.listen, args.config))),
     )
-    with zenoh.open(conf) as session, Service(session, args.robot, SERVICE_NAME) as svc:
+    with (
+        zenoh.open(conf) as session,
+        _bulk_session(args) as bulk,
+        Service(session, args.robot, SERVICE_NAME) as svc,
+    ):
         can_bus = open_can_bus(args, session, functions=("nmt", "emcy", "pdo", "sdo"))
-        bus_service = BusService(svc, can_bus=can_bus, options=options).start()
+        bus_service = BusService(svc, can_bus=can_bus, options=options, bulk_session=bulk)
+        bus_service.start()
         stats = bus_service.bus.loop.stats
         try:
             cycles = stats.cycles

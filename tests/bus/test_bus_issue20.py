@@ -5,6 +5,7 @@ both command keys answer queries with an Ack. The tests run in order on one rig.
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from collections.abc import Iterator
@@ -18,8 +19,10 @@ from common.canbus.objects import COB_RPDO1, COB_SYNC, POSITION_UNITS_PER_RAD
 from common.fabric import keys
 from common.fabric.messages import ModelInfo, Sequence, ServiceStatus, Stop, Trajectory
 from common.fabric.service import command, request
+from common.fabric.zenoh_conf import free_tcp_port
 from common.model.sequence import model_id, parse_sequence
 from services.actuator_bus.limits import bus_model
+from services.actuator_bus.service import _bulk_session
 from tests.bus_rig import CYCLE_HZ, Rig, make_rig, ruckig_trajectory, wait_ready
 from tests.conftest import wait_for
 
@@ -231,6 +234,38 @@ def test_another_master_that_keeps_sending_is_held_by_quick_stop(rig: Rig) -> No
     t_move = time.monotonic()
     assert command(rig.client, keys.bus_trajectory(ROBOT), trajectory, timeout_s=10.0).accepted
     rig.wait_status(lambda s: s.reason == "trajectory done", 10.0, t_move)
+
+
+def test_trajectories_come_on_the_bulk_session_and_the_stop_on_the_main_one(rig: Rig) -> None:
+    """A flood's bytes travel on a link of their own (intake.py): the stop, the CAN frames and
+    the statuses never wait behind them in the router's queue or a socket."""
+    service = rig.service
+    main_zid = str(service.service.session.zid())
+    bulk = service.intake._bulk
+    assert bulk is not service.service.session
+    repliers = {}
+    for key in (keys.bus_trajectory(ROBOT), keys.bus_stop(ROBOT)):
+        # a malformed payload: answered with an error (and, for the stop, stopped anyway)
+        replies = list(rig.client.get(key, payload=b"{", timeout=5.0))
+        assert len(replies) == 1, (key, replies)
+        assert replies[0].err is not None, key
+        repliers[key] = str(replies[0].replier_id.zid)
+    assert repliers[keys.bus_trajectory(ROBOT)] == str(bulk.zid())
+    assert repliers[keys.bus_stop(ROBOT)] == main_zid
+    wait_ready(rig, 10.0)
+
+
+def test_only_a_client_opens_a_bulk_session(zenoh_router) -> None:
+    client = argparse.Namespace(mode="client", connect=[zenoh_router.endpoint], listen=None)
+    with _bulk_session(client) as bulk:
+        assert bulk is not None and not bulk.is_closed()
+    assert bulk.is_closed()
+    # a peer that listens would listen twice; a peer reaches its peers on its own links only
+    peer = argparse.Namespace(
+        mode="peer", connect=None, listen=[f"tcp/127.0.0.1:{free_tcp_port()}"]
+    )
+    with _bulk_session(peer) as none:
+        assert none is None
 
 
 def test_a_flood_of_large_trajectories_does_not_delay_the_stop(rig: Rig) -> None:
