@@ -88,6 +88,8 @@ def name_of(pid: int) -> str:
     except OSError:
         return "?"
     words = [a.decode() for a in argv if a]
+    if "-m" in words and words[words.index("-m") + 1].startswith("services."):
+        return words[words.index("-m") + 1].rsplit(".", 1)[-1]  # a service's child process
     if "-m" in words and len(words) > words.index("-m") + 2:
         return words[words.index("-m") + 2]
     return Path(words[0]).name if words else "?"
@@ -157,6 +159,9 @@ class Cell:
         procs = {"router (moirs up)": self.up.pid, "actuator-bus": self.bus.pid}
         for pid in children_of(self.up.pid):
             procs[name_of(pid)] = pid
+        # the bus's own children (its trajectory gateway, a decoder) are the bus's cost too
+        for pid in children_of(self.bus.pid):
+            procs[f"actuator-bus: {name_of(pid)}"] = pid
         return procs
 
     def status(self, key: str | None = None) -> dict[str, Any]:
@@ -288,13 +293,19 @@ def top_frames(raw: Path, n: int) -> list[str]:
     return lines
 
 
+def bus_and_discovery(shares: dict[str, float]) -> float:
+    """The bus (with its child processes) and discovery: the goal's pair."""
+    bus = sum(v for k, v in shares.items() if k.startswith("actuator-bus"))
+    return bus + shares.get("discovery", 0.0)
+
+
 def report(title: str, shares: dict[str, float], load: float, timing: dict[str, Any]) -> None:
     print(f"\n{title} (load average {load:.1f})")
     for name, share in sorted(shares.items(), key=lambda kv: -kv[1]):
         print(f"  {name:20s} {share:6.1%}")
     cell = sum(shares.values())
     no_sim = cell - shares.get("sim", 0.0)
-    bd = shares.get("actuator-bus", 0.0) + shares.get("discovery", 0.0)
+    bd = bus_and_discovery(shares)
     print(f"  {'total':20s} {cell:6.1%}   (without the simulator {no_sim:.1%})")
     print(f"  bus + discovery      {bd:6.1%}")
     if timing:
@@ -342,7 +353,7 @@ def _run(args: argparse.Namespace, idle_s: float) -> int:
                     shares, load = measure(procs, idle_s)
                     timing = cell.timing()
                     report(f"{SEQUENCE} idle at {hz:g} Hz{what}", shares, load, timing)
-                    bd = shares.get("actuator-bus", 0.0) + shares.get("discovery", 0.0)
+                    bd = bus_and_discovery(shares)
                     results.append((f"idle {hz:g} Hz{what}", bd, sim))
                     if sim:
                         cell.move(args.seconds + 5, hz)
@@ -352,7 +363,7 @@ def _run(args: argparse.Namespace, idle_s: float) -> int:
                             shares, load = measure(procs, args.seconds)
                         timing = cell.timing()
                         report(f"{SEQUENCE} moving at {hz:g} Hz", shares, load, timing)
-                        bd = shares.get("actuator-bus", 0.0) + shares.get("discovery", 0.0)
+                        bd = bus_and_discovery(shares)
                         results.append((f"moving {hz:g} Hz", bd, sim))
                         results.append((f"cell moving {hz:g} Hz", sum(shares.values()), sim))
                         rss = {n: round(rss_mb(p)) for n, p in procs.items()}

@@ -18,8 +18,8 @@ probe ever started; the bus's missed cycles (``status/actuator_bus``) over the r
 
 Goal (issue 20): the stop's status in <= 20 ms, deceleration starting within one cycle.
 
-Run: ``python bench/bench_stop_flood.py [--floods 10] [--port 21400] [--spin N]``
-(``--spin N``: N processes spinning on the cores meanwhile, for a busy machine).
+Run: ``python bench/bench_stop_flood.py [--floods 10] [--port 21400] [--spin N] [--spin-nice K]``
+(``--spin N``: N processes spinning on the cores meanwhile, for a busy machine, at niceness K).
 """
 
 from __future__ import annotations
@@ -56,7 +56,8 @@ FLOOD = 18
 POINTS = 50_000
 
 
-def _spin() -> None:
+def _spin(niceness: int = 0) -> None:
+    os.nice(niceness)
     while True:
         pass
 
@@ -206,8 +207,19 @@ def main() -> int:
     parser.add_argument("--floods", type=int, default=10)
     parser.add_argument("--port", type=int, default=21400)
     parser.add_argument("--spin", type=int, default=0, help="spinning processes meanwhile")
+    parser.add_argument(
+        "--spin-nice",
+        type=int,
+        default=0,
+        metavar="N",
+        help="the spinners' niceness (default 0, the cell's own: equal priority; 10: the "
+        "cell above the background load, as `nice` or systemd's Nice= would put it)",
+    )
     args = parser.parse_args()
-    spinners = [multiprocessing.Process(target=_spin, daemon=True) for _ in range(args.spin)]
+    spinners = [
+        multiprocessing.Process(target=_spin, args=(args.spin_nice,), daemon=True)
+        for _ in range(args.spin)
+    ]
     with tempfile.TemporaryDirectory(prefix="moirs-flood-") as tmp:
         cell = Cell(args.port, 100.0, True, Path(tmp))
         watch = Watch(cell.session)
@@ -236,7 +248,7 @@ def main() -> int:
     cycles = after.get("cycles", 0) - before.get("cycles", 0)
     print(
         f"# stop under a flood, separate processes, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
-        f"{SEQUENCE} at 100 Hz, {args.spin} spinning processes, load {load0:.1f} -> {load1:.1f}\n"
+        f"{SEQUENCE} at 100 Hz, {args.spin} spinning processes (nice {args.spin_nice}), load {load0:.1f} -> {load1:.1f}\n"
         f"{args.floods} floods of {FLOOD} x {len(_big('x')) / 1e6:.1f} MB, then bus/stop:\n"
         f"  stop's status at the client: median {np.median(status):.1f} ms, worst "
         f"{status.max():.1f} ms (goal <= {GOAL_STATUS_MS:g} ms: "

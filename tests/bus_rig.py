@@ -116,9 +116,8 @@ def make_rig(
         drive_factory=twin.drive_factory,
     )
     twin.bind(chain)
-    sessions = [zenoh.open(router.client_config()) for _ in range(4)]  # type: ignore[attr-defined]
-    # the bus with its bulk session for trajectories, as `moirs actuator-bus` runs it
-    disc_session, bus_session, bulk_session, client = sessions
+    sessions = [zenoh.open(router.client_config()) for _ in range(3)]  # type: ignore[attr-defined]
+    disc_session, bus_session, client = sessions
     rig = Rig(robot, chain, client, channel=channel)
 
     def on_status(sample: zenoh.Sample) -> None:
@@ -151,9 +150,12 @@ def make_rig(
             discovery = Discovery(can.Bus(interface="virtual", channel=channel), disc_svc).start()
             bus_can = can.Bus(interface="virtual", channel=channel)
             options = BusOptions(cycle_hz=cycle_hz, state_file=state_file)
+            # with its trajectory gateway, a child process, as `moirs actuator-bus` runs it
+            gateway = ["--connect", router.endpoint]  # type: ignore[attr-defined]
             rig.service = BusService(
-                bus_svc, can_bus=bus_can, options=options, bulk_session=bulk_session
+                bus_svc, can_bus=bus_can, options=options, gateway_args=gateway
             ).start()
+            rig.service.gateway.ready.wait(30.0)  # type: ignore[union-attr]
             try:
                 yield rig
             finally:

@@ -15,10 +15,11 @@ Both keys are served by raw subscribers and queryables whose callbacks do no dec
   a stop has cancelled, has the :class:`~.decoder.DecoderProcess` decode the rest off this
   process's GIL, and checks and starts them (:meth:`~.executor.ActuatorBus.execute`).
 
-Under ``moirs actuator-bus`` (a client of a router) ``bus/trajectory`` and ``bus/accepted``
-are declared on a second Zenoh session, the *bulk* session: a trajectory's bytes then travel
-on a link of their own, and the stop, the CAN frames and the statuses on the main session never
-queue behind them (:func:`~services.actuator_bus.service.main`).
+Under ``moirs actuator-bus`` (a client of a router), ``bus/trajectory`` is not served in this
+process at all but by its child, the gateway (:mod:`.gateway`), on a Zenoh session of its
+own: a trajectory's bytes never reach this process, nor this process's link to the router,
+and the child sends up only the decoded arrays. The checks, the latch and every verdict stay
+here, in the same code as for the in-process path above (:meth:`CommandIntake._check`).
 
 A query gets an :class:`~common.fabric.messages.Ack`: a trajectory's ``accepted`` (with
 ``duration_s``) or ``refused`` and why (with ``refusal``); a stop's ``accepted`` once the arm
@@ -28,8 +29,10 @@ is stopping, with ``time_to_rest_s``. A put is answered on ``bus/status``, as be
 from __future__ import annotations
 
 import collections
+import functools
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,9 +43,10 @@ from common.fabric.exceptions import MessageError, MoirsError
 from common.fabric.messages import JSON_ENCODING, Ack, ErrorReply, Stop, Trajectory
 from common.fabric.ordering import order_of
 from common.fabric.service import Service
-from services.actuator_bus.check import TrajectoryRefused
-from services.actuator_bus.decoder import DecoderProcess, decode_arrays
+from services.actuator_bus.check import TrajectoryArrays, TrajectoryRefused
+from services.actuator_bus.decoder import DecoderProcess, _decode_reply, decode_arrays
 from services.actuator_bus.executor import ActuatorBus
+from services.actuator_bus.gateway import GatewayProcess
 
 __all__ = ["MAX_WAITING", "CommandIntake"]
 
@@ -69,35 +73,45 @@ class CommandIntake:
         bus: ActuatorBus,
         decoder: DecoderProcess | None = None,
         *,
-        bulk: zenoh.Session | None = None,
+        gateway: GatewayProcess | None = None,
     ) -> None:
-        self.service, self.bus, self.decoder = service, bus, decoder
+        self.service, self.bus, self.decoder, self.gateway = service, bus, decoder, gateway
         robot = service.robot
         self._trajectory_key = keys.bus_trajectory(robot)
         self._stop_key = keys.bus_stop(robot)
         self._waiting: collections.deque[_Waiting] = collections.deque()
         self._cond = threading.Condition()
         self._closed = False
-        self._thread = threading.Thread(target=self._run, daemon=True, name="bus-check")
-        # Trajectories (up to 16 MiB each) come in, and go out again on bus/accepted, on the
-        # bulk session when there is one: its own link to the router, so that no stop, CAN
-        # frame or status waits behind a flood's bytes in the router's queue or a socket.
-        self._bulk = bulk = bulk or service.session
-        self._accepted = service.track(
-            bulk.declare_publisher(
-                keys.bus_accepted(robot), congestion_control=zenoh.CongestionControl.BLOCK
+        session = service.session
+        declared: list[tuple[str, Any, Any]] = [
+            (self._stop_key, self._on_stop_sample, self._on_stop_query)
+        ]
+        if gateway is None:
+            self._thread = threading.Thread(target=self._run, daemon=True, name="bus-check")
+            self._accepted = service.track(
+                session.declare_publisher(
+                    keys.bus_accepted(robot), congestion_control=zenoh.CongestionControl.BLOCK
+                )
             )
-        )
-        for session, key, on_sample, on_query in (
-            (service.session, self._stop_key, self._on_stop_sample, self._on_stop_query),
-            (bulk, self._trajectory_key, self._on_trajectory_sample, self._on_trajectory_query),
-        ):
+            declared.append(
+                (self._trajectory_key, self._on_trajectory_sample, self._on_trajectory_query)
+            )
+        else:
+            self._thread = threading.Thread(
+                target=self._run_gateway, daemon=True, name="bus-gateway"
+            )
+        for key, on_sample, on_query in declared:
             service.track(
                 session.declare_subscriber(key, service.guard(f"sample on {key}", on_sample))
             )
             service.track(
                 session.declare_queryable(key, service.guard(f"query on {key}", on_query))
             )
+
+    @property
+    def accepting(self) -> bool:
+        """Whether someone takes trajectories: always in process, once the gateway is up."""
+        return self.gateway is None or self.gateway.ready.is_set()
 
     def start(self) -> CommandIntake:
         self._thread.start()
@@ -107,7 +121,10 @@ class CommandIntake:
         with self._cond:
             self._closed = True
             self._cond.notify_all()
-        self._thread.join(timeout=2.0)
+        if self.gateway is not None:
+            self.gateway.close()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
 
     # -- bus/stop: in the callback -------------------------------------------------------------
     def _seq(self, timestamp: zenoh.Timestamp | None) -> int:
@@ -123,7 +140,10 @@ class CommandIntake:
             except MessageError as exc:
                 bad = str(exc)
                 reason = "a malformed stop"
-        return self.bus.stop(reason, seq), bad
+        rest_s = self.bus.stop(reason, seq)
+        if self.gateway is not None:  # after the stop's status: nothing before it is decoded
+            self.gateway.send({"op": "stop", "seq": self.bus.stop_seq})
+        return rest_s, bad
 
     def _on_stop_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
@@ -197,40 +217,79 @@ class CommandIntake:
                 self._refuse(item.query, TrajectoryRefused(f"refused: internal error: {exc!r}"))
 
     def _handle(self, item: _Waiting) -> None:
-        if item.seq < self.bus.stop_seq:  # cancelled: not even decoded
-            self._refuse(
-                item.query,
-                TrajectoryRefused("refused: cancelled by a bus/stop that came after it"),
+        def decode() -> TrajectoryArrays:
+            payload = item.payload.to_bytes()
+            return (decode_arrays if self.decoder is None else self.decoder.decode)(payload)
+
+        ack, error, accepted = self._check(item.seq, item.query is not None, decode)
+        if item.query is not None:
+            if error is not None:
+                self._reply_error(item.query, error)
+            elif ack is not None:
+                self._reply(item.query, ack)
+        if accepted:  # as sent, for the recorder and the viewer: a query reaches its owner alone
+            self._accepted.put(item.payload, encoding=zenoh.Encoding(JSON_ENCODING))
+
+    def _check(
+        self, seq: int, query: bool, decode: Callable[[], TrajectoryArrays]
+    ) -> tuple[Ack | None, str | None, bool]:
+        """Decide on trajectory number ``seq``: start it or refuse it (said on bus/status).
+        Returns the Ack for a ``query`` (or None), an error reply instead (a malformed
+        query), and whether it was accepted."""
+        if seq < self.bus.stop_seq:  # cancelled: not even decoded
+            return self._refusal(
+                query, TrajectoryRefused("refused: cancelled by a bus/stop that came after it")
             )
-            return
-        payload = item.payload.to_bytes()
         try:
-            decode = decode_arrays if self.decoder is None else self.decoder.decode
-            arrays = decode(payload)
+            arrays = decode()
         except MoirsError as exc:
             self.service._reject(f"sample on {self._trajectory_key}", exc)
-            if item.query is not None and isinstance(exc, MessageError):
-                self._reply_error(item.query, str(exc))
-                return
-            self._refuse(item.query, TrajectoryRefused(f"refused: {exc}"))
-            return
+            if query and isinstance(exc, MessageError):
+                return None, str(exc), False
+            return self._refusal(query, TrajectoryRefused(f"refused: {exc}"))
         try:
-            duration_s = self.bus.execute(arrays, item.seq)
+            duration_s = self.bus.execute(arrays, seq)
         except TrajectoryRefused as exc:  # put on bus/status by execute
             log.warning("%s", exc)
-            if item.query is not None:
-                self._reply(item.query, _refusal_ack(exc))
-            return
-        if item.query is not None:
-            self._reply(item.query, Ack("accepted", self.bus.reason, {"duration_s": duration_s}))
-        # as sent, for the recorder and the viewer: a query reaches its owner alone
-        self._accepted.put(item.payload, encoding=zenoh.Encoding(JSON_ENCODING))
+            return (_refusal_ack(exc) if query else None), None, False
+        ack = Ack("accepted", self.bus.reason, {"duration_s": duration_s}) if query else None
+        return ack, None, True
+
+    def _refusal(self, query: bool, exc: TrajectoryRefused) -> tuple[Ack | None, str | None, bool]:
+        self.bus.refuse(exc)
+        return (_refusal_ack(exc) if query else None), None, False
+
+    # -- the bus-gateway thread ------------------------------------------------------------------
+    def _run_gateway(self) -> None:
+        assert self.gateway is not None
+        for header, body in self.gateway.frames():
+            query, seq = bool(header.get("query")), self.bus.observe_seq(int(header["seq"]))
+            try:
+                if header["op"] == "refused":
+                    verdict = self._refusal(query, TrajectoryRefused(header["reason"]))
+                else:
+                    verdict = self._check(seq, query, functools.partial(_decode_reply, body))
+            except Exception as exc:  # a bug in the check: refuse, never die
+                log.exception("checking a trajectory failed")
+                verdict = self._refusal(
+                    query, TrajectoryRefused(f"refused: internal error: {exc!r}")
+                )
+            ack, error, accepted = verdict
+            self.gateway.send(
+                {
+                    "op": "answer",
+                    "id": header["id"],
+                    "ack": None if ack is None else ack.to_json().decode(),
+                    "error": error,
+                    "accepted": accepted,
+                }
+            )
 
     # -- answers ---------------------------------------------------------------------------------
     def _refuse(self, query: zenoh.Query | None, exc: TrajectoryRefused) -> None:
-        self.bus.refuse(exc)
-        if query is not None:
-            self._reply(query, _refusal_ack(exc))
+        ack, _, _ = self._refusal(query is not None, exc)
+        if query is not None and ack is not None:
+            self._reply(query, ack)
 
     def _reply(self, query: zenoh.Query, ack: Ack) -> None:
         try:

@@ -11,10 +11,9 @@ the cycle timing in its details; watches for another master on the CAN bus (:mod
 from __future__ import annotations
 
 import argparse
-import contextlib
+import collections.abc
 import sys
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,11 +28,12 @@ from common.fabric.exceptions import MessageError, MoirsError
 from common.fabric.lifecycle import StatusReporter
 from common.fabric.messages import JSON_ENCODING, ModelInfo, Sequence, Status
 from common.fabric.service import ReplyError, Service, put, request
-from common.fabric.zenoh_conf import apply_settings, get_setting, zenoh_config_from_args
+from common.fabric.zenoh_conf import get_setting, zenoh_config_from_args
 from services.actuator_bus.check import DEFAULT_START_TOLERANCE_RAD
 from services.actuator_bus.decoder import DecoderProcess
 from services.actuator_bus.drives import interpolation_period
 from services.actuator_bus.executor import ActuatorBus, BusOptions
+from services.actuator_bus.gateway import GatewayProcess
 from services.actuator_bus.intake import CommandIntake
 from services.actuator_bus.intruder import IntruderWatch
 from services.actuator_bus.limits import BusModel, LimitsRefused, bus_model
@@ -58,7 +58,7 @@ class BusService:
         can_bus: can.BusABC,
         options: BusOptions | None = None,
         decode_in_process: bool = True,
-        bulk_session: zenoh.Session | None = None,
+        gateway_args: collections.abc.Sequence[str] | None = None,
     ) -> None:
         self.service = service
         robot = service.robot
@@ -93,8 +93,15 @@ class BusService:
         )
         # Neither the Zenoh callbacks (bus/stop must get through) nor the timing loop wait for
         # a trajectory to be decoded or checked (intake.py).
-        self.decoder = DecoderProcess() if decode_in_process else None
-        self.intake = CommandIntake(service, self.bus, self.decoder, bulk=bulk_session)
+        # With ``gateway_args`` (the Zenoh flags of a client), bus/trajectory is served by a
+        # child process on a session of its own (gateway.py): its bytes never come here.
+        self.gateway = (
+            None
+            if gateway_args is None
+            else GatewayProcess(robot, gateway_args, on_ready=lambda _: self._report_due.set())
+        )
+        self.decoder = DecoderProcess() if decode_in_process and self.gateway is None else None
+        self.intake = CommandIntake(service, self.bus, self.decoder, gateway=self.gateway)
         self.intruders = IntruderWatch(self.bus)
         service.subscribe(keys.model_info(robot), self._on_info, ModelInfo)
         service.subscribe(keys.discovery_sequence(robot), self._on_sequence, Sequence)
@@ -148,16 +155,19 @@ class BusService:
             )
             return
         model_id = status.model_id or None
+        reason = ""
         if bus.model_change_pending or status.reason.startswith("bringing up the drives"):
             wanted = bus._wanted
             state, model_id = "loading", wanted.model_id if wanted is not None else model_id
         elif status.state == "fault":
             state = "fault"
+        elif bus._ready and model_id is not None and not self.intake.accepting:
+            state, reason = "loading", "the trajectory gateway is starting"
         elif bus._ready and model_id is not None:
             state = "ready"
         else:
             state = "waiting"
-        reason = status.reason if state != "ready" else f"driving {status.model_id}"
+        reason = reason or (status.reason if state != "ready" else f"driving {status.model_id}")
         self.report.report(state, model_id, reason, **self.timing())
 
     def timing(self) -> dict[str, Any]:
@@ -302,21 +312,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 SWITCH_INTERVAL_S = 0.0005
 
 
-@contextlib.contextmanager
-def _bulk_session(args: argparse.Namespace) -> Iterator[zenoh.Session | None]:
-    """A second session of a client for ``bus/trajectory`` (:mod:`.intake`), or None.
+def gateway_args(args: argparse.Namespace) -> list[str] | None:
+    """The Zenoh flags for the trajectory gateway (:mod:`.gateway`), or None to serve
+    ``bus/trajectory`` in this process.
 
-    Only a client gets one: it opens a second link to its router with the same flags and
-    config file (so the same certificate and ACL rights). A peer or router that listens
-    would listen twice, and a peer reaches its peers through its own links only.
+    Only a client has one: the child opens a second link to the same router with the same
+    flags and config file (so the same certificate and ACL rights). A peer or router that
+    listens would listen twice, and a peer reaches its peers through its own links only.
     """
-    conf = zenoh_config_from_args(args)
-    if get_setting(conf, "mode") != "client":
-        yield None
-        return
-    apply_settings(conf, {"listen/endpoints": []})
-    with zenoh.open(conf) as bulk:
-        yield bulk
+    if get_setting(zenoh_config_from_args(args), "mode") != "client":
+        return None
+    flags = ["--mode", "client"]
+    for endpoint in args.connect or ():
+        flags += ["--connect", endpoint]
+    if args.config:
+        flags += ["--config", str(args.config)]
+    return flags
 
 
 def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
@@ -328,14 +339,11 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
         state_file=args.state_file
         or default_state_file(args.robot, repr((args.connect, args.listen, args.config))),
     )
-    with (
-        zenoh.open(conf) as session,
-        _bulk_session(args) as bulk,
-        Service(session, args.robot, SERVICE_NAME) as svc,
-    ):
+    with zenoh.open(conf) as session, Service(session, args.robot, SERVICE_NAME) as svc:
         can_bus = open_can_bus(args, session, functions=("nmt", "emcy", "pdo", "sdo"))
-        bus_service = BusService(svc, can_bus=can_bus, options=options, bulk_session=bulk)
-        bus_service.start()
+        bus_service = BusService(
+            svc, can_bus=can_bus, options=options, gateway_args=gateway_args(args)
+        ).start()
         stats = bus_service.bus.loop.stats
         try:
             cycles = stats.cycles

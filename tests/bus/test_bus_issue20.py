@@ -22,7 +22,7 @@ from common.fabric.service import command, request
 from common.fabric.zenoh_conf import free_tcp_port
 from common.model.sequence import model_id, parse_sequence
 from services.actuator_bus.limits import bus_model
-from services.actuator_bus.service import _bulk_session
+from services.actuator_bus.service import gateway_args
 from tests.bus_rig import CYCLE_HZ, Rig, make_rig, ruckig_trajectory, wait_ready
 from tests.conftest import wait_for
 
@@ -236,36 +236,60 @@ def test_another_master_that_keeps_sending_is_held_by_quick_stop(rig: Rig) -> No
     rig.wait_status(lambda s: s.reason == "trajectory done", 10.0, t_move)
 
 
-def test_trajectories_come_on_the_bulk_session_and_the_stop_on_the_main_one(rig: Rig) -> None:
-    """A flood's bytes travel on a link of their own (intake.py): the stop, the CAN frames and
-    the statuses never wait behind them in the router's queue or a socket."""
-    service = rig.service
-    main_zid = str(service.service.session.zid())
-    bulk = service.intake._bulk
-    assert bulk is not service.service.session
-    repliers = {}
+def test_trajectories_come_to_the_gateway_and_the_stop_to_the_bus(rig: Rig) -> None:
+    """A flood's bytes go to the bus's child process, on a Zenoh link of its own (gateway.py):
+    the stop, the CAN frames and the statuses never wait behind them, nor for the GIL."""
+    main_zid = str(rig.service.service.session.zid())
+    repliers, errors = {}, {}
     for key in (keys.bus_trajectory(ROBOT), keys.bus_stop(ROBOT)):
         # a malformed payload: answered with an error (and, for the stop, stopped anyway)
         replies = list(rig.client.get(key, payload=b"{", timeout=5.0))
         assert len(replies) == 1, (key, replies)
         assert replies[0].err is not None, key
         repliers[key] = str(replies[0].replier_id.zid)
-    assert repliers[keys.bus_trajectory(ROBOT)] == str(bulk.zid())
+        errors[key] = replies[0].err.payload.to_string()
     assert repliers[keys.bus_stop(ROBOT)] == main_zid
+    assert repliers[keys.bus_trajectory(ROBOT)] != main_zid
+    # the child's answer is the bus's: the decoder's error, which names what is wrong
+    assert "bad_request" in errors[keys.bus_trajectory(ROBOT)]
+    assert "JSON" in errors[keys.bus_trajectory(ROBOT)], errors
     wait_ready(rig, 10.0)
 
 
-def test_only_a_client_opens_a_bulk_session(zenoh_router) -> None:
-    client = argparse.Namespace(mode="client", connect=[zenoh_router.endpoint], listen=None)
-    with _bulk_session(client) as bulk:
-        assert bulk is not None and not bulk.is_closed()
-    assert bulk.is_closed()
+def test_only_a_client_has_a_gateway(zenoh_router) -> None:
+    endpoint = zenoh_router.endpoint
+    client = argparse.Namespace(mode="client", connect=[endpoint], listen=None, config=None)
+    assert gateway_args(client) == ["--mode", "client", "--connect", endpoint]
     # a peer that listens would listen twice; a peer reaches its peers on its own links only
-    peer = argparse.Namespace(
-        mode="peer", connect=None, listen=[f"tcp/127.0.0.1:{free_tcp_port()}"]
+    listen = [f"tcp/127.0.0.1:{free_tcp_port()}"]
+    peer = argparse.Namespace(mode="peer", connect=None, listen=listen, config=None)
+    assert gateway_args(peer) is None
+
+
+def test_a_gateway_that_dies_is_started_again_and_the_bus_says_so(rig: Rig) -> None:
+    gateway = rig.service.gateway
+    assert gateway is not None and gateway.ready.is_set()
+    old = gateway._process
+    assert old is not None
+    old.kill()
+    wait_for(lambda: gateway._process is not old and gateway.ready.is_set(), 30.0, "a new one")
+    # and it serves: a malformed query is answered by the new child
+    replies = list(rig.client.get(keys.bus_trajectory(ROBOT), payload=b"[]", timeout=5.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    status = request(
+        rig.client, keys.service_status(ROBOT, "actuator_bus"), ServiceStatus, timeout_s=5.0
     )
-    with _bulk_session(peer) as none:
-        assert none is None
+    wait_for(
+        lambda: (
+            request(
+                rig.client, keys.service_status(ROBOT, "actuator_bus"), ServiceStatus, timeout_s=5.0
+            ).state
+            == "ready"
+        ),
+        10.0,
+        "ready again",
+    )
+    assert status.state in ("ready", "loading")
 
 
 def test_a_flood_of_large_trajectories_does_not_delay_the_stop(rig: Rig) -> None:
