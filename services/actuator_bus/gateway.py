@@ -38,6 +38,7 @@ import contextlib
 import json
 import logging
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -302,6 +303,11 @@ def _main(argv: Sequence[str] | None = None) -> int:  # pragma: no cover (the ch
     args = parser.parse_args(argv)
     logging.basicConfig(level="WARNING", format="%(asctime)s %(name)s %(levelname)s %(message)s")
     os.nice(CHILD_NICE)
+    # The bus ends this process (it closes the pipe, then kills it if need be); a signal to
+    # the whole group (the supervisor's SIGTERM, a terminal's Ctrl-C) must not end it first,
+    # or the bus, still running, would see its gateway die and start another
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
     down, up = sys.stdin.buffer, sys.stdout.buffer
     with zenoh.open(zenoh_config_from_args(args)) as session:
         child = _Child(session, args.robot, up)
