@@ -71,6 +71,14 @@ def test_the_bus_reports_ready_with_its_cycle_timing(rig: Rig) -> None:
     assert {"cycles", "missed_cycles", "lateness_p50_us", "lateness_p99_us"} <= set(status.details)
     assert status.details["cycle_hz"] == CYCLE_HZ
 
+    # since bring-up, not since the last refresh (each refresh started the count again)
+    def cycles() -> int:
+        key = keys.service_status(ROBOT, "actuator_bus")
+        return int(request(rig.client, key, ServiceStatus, timeout_s=5.0).details["cycles"])
+
+    first = cycles()
+    wait_for(lambda: cycles() >= first + 3 * CYCLE_HZ, 20.0, "three seconds of cycles counted")
+
 
 def test_both_commands_answer_a_query_with_an_ack(rig: Rig) -> None:
     trajectory, path = _move(rig, 0.4)
