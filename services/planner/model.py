@@ -27,6 +27,7 @@ from common.model.srdf import build_srdf
 from common.model.urdf import sequence_to_urdf
 
 __all__ = [
+    "SERVO_HEADROOM",
     "JointLimits",
     "PlanningModel",
     "invariant_pairs",
@@ -36,6 +37,11 @@ __all__ = [
 ]
 
 TOOL_FRAME = "tool"
+#: the planner times motions at this fraction of each joint's rated velocity: a servo that
+#: tracks a trajectory lags it and then overshoots a velocity peak (the simulated KA-75+ at
+#: the paper's gains: 1.352-1.389 rad/s measured for a 1.278 rad/s peak, 6-9 %, in the chaos
+#: runs of 2026-12-25), and the arm's measured speed must stay within the rated one
+SERVO_HEADROOM = 0.9
 
 LinkPair = tuple[str, str]
 
@@ -198,7 +204,7 @@ def load_model(
     limits = JointLimits(
         lower_rad=np.array(model.lowerPositionLimit, dtype=float),
         upper_rad=np.array(model.upperPositionLimit, dtype=float),
-        velocity_rad_s=np.array(model.velocityLimit, dtype=float),
+        velocity_rad_s=SERVO_HEADROOM * np.array(model.velocityLimit, dtype=float),
         acceleration_rad_s2=accel,
         jerk_rad_s3=jerk,
         effort_nm=np.array(model.effortLimit, dtype=float),

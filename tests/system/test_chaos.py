@@ -18,8 +18,10 @@ pytestmark = [pytest.mark.slow, pytest.mark.chaos]
 #: chains of 2026-12-18 are gone (0 `sequence` in 35,727 checks)
 KNOWN = (
     "a killed service is not ready again 3 s after the last event (13 of 230 checks in 30 "
-    "minutes: a Python service's restart takes longer), and a measured H-joint velocity 5-19 % "
-    "over its limit 0.6 s into an executed plan (6 of 175,088 checks)"
+    "minutes: a Python service's restart takes longer; 3 of 20 in 3 minutes of seed 7 on "
+    "2026-12-25). The measured H-joint velocity over its limit (the servo's overshoot of a "
+    "peak planned at the rated speed: 4 of 17,964 checks in that run) is gone since the "
+    "planner keeps 10 % headroom (0 of 17,982, same seed)"
 )
 
 SEED = 6
