@@ -158,7 +158,10 @@ class Cell:
     def processes(self) -> dict[str, int]:
         procs = {"router (moirs up)": self.up.pid, "actuator-bus": self.bus.pid}
         for pid in children_of(self.up.pid):
-            procs[name_of(pid)] = pid
+            # a warm spare (moirs.standby) waits on its stdin pipe: its memory is a cost, its
+            # CPU none; named apart so that it never stands in for the service it replaces
+            spare = os.readlink(f"/proc/{pid}/fd/0").startswith("pipe:")
+            procs[f"{name_of(pid)} (spare)" if spare else name_of(pid)] = pid
         # the bus's own children (its trajectory gateway, a decoder) are the bus's cost too
         for pid in children_of(self.bus.pid):
             procs[f"actuator-bus: {name_of(pid)}"] = pid

@@ -29,6 +29,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from moirs.exits import EXIT_TABLE, ExitCode, error_document, exit_code_of
+from moirs.standby import is_spare, wait_for_turn
 
 __all__ = ["COMMANDS", "build_parser", "main", "version"]
 
@@ -138,7 +139,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         if name == only:
             module = importlib.import_module(module_path)
             module.add_arguments(cmd_parser)
-            cmd_parser.set_defaults(_run=module.run)
+            # prepare(args): what a warm spare can do before its turn (moirs.standby)
+            cmd_parser.set_defaults(_run=module.run, _prepare=getattr(module, "prepare", None))
     return parser
 
 
@@ -171,6 +173,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.print_help(sys.stderr)
             return ExitCode.USAGE
         args = parser.parse_args(argv)
+        if is_spare():
+            if args._prepare is not None:
+                args._prepare(args)
+            if not wait_for_turn():
+                return ExitCode.OK  # a spare the supervisor no longer needs (moirs.standby)
         return _run(args)
     except KeyboardInterrupt:
         return _interrupted()

@@ -76,8 +76,9 @@ class _Truth:
         return "-".join(self.units)
 
 
-def _children(pid: int) -> list[tuple[int, str]]:
-    """(pid, moirs command) of the direct children of ``pid``."""
+def _children(pid: int, *, spares: bool = False) -> list[tuple[int, str]]:
+    """(pid, moirs command) of the direct children of ``pid``: its services, or (``spares``)
+    the warm spares waiting for a turn, whose stdin is still the supervisor's pipe."""
     out = []
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -85,9 +86,10 @@ def _children(pid: int) -> list[tuple[int, str]]:
         try:
             stat = Path(f"/proc/{entry}/stat").read_text()
             argv = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
+            waiting = os.readlink(f"/proc/{entry}/fd/0").startswith("pipe:")
         except OSError:
             continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) != pid:
+        if int(stat.rsplit(")", 1)[1].split()[1]) != pid or waiting != spares:
             continue
         words = [w.decode(errors="replace") for w in argv]
         name = words[words.index("moirs") + 1] if "moirs" in words[:-1] else "?"

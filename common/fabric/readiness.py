@@ -152,6 +152,9 @@ class StatusBoard(Closing):
             else:
                 self._alive.discard(name)
                 self._alive_since.pop(name, None)
+                # its status was said by the session that just ended: a restarted service
+                # is ready when it says so again, not because its predecessor was
+                self._statuses.pop(name, None)
         self._notify(Change("alive", name, alive))
 
     def _on_chain(self, sample: zenoh.Sample, initial: bool = False) -> None:

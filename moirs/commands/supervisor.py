@@ -2,7 +2,11 @@
 and stops them in reverse start order, waiting for one that is still finishing its work.
 
 A :class:`Child` is one process (``python -m moirs <command> ...``) with its log file; in a
-fleet (``moirs up --fleet N``) each child also names the robot (cell) it serves.
+fleet (``moirs up --fleet N``) each child also names the robot (cell) it serves. Once a
+child has run :attr:`Supervisor.SPARE_AFTER_S`, the supervisor keeps a warm spare of it
+(:mod:`moirs.standby`: imported and waiting, with no Zenoh session), and a crash is replaced
+by that spare instead of a cold start: the interpreter and the imports are what take a
+restarted service seconds on a busy computer.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from pathlib import Path
 from typing import IO
 
 from common.fabric.service import SUPERVISOR_ENV
+from moirs.standby import GO, STANDBY_ENV
 
 __all__ = ["WAIT_NOTE_S", "Child", "Supervisor"]
 
@@ -57,7 +62,12 @@ class Child:
     killed: bool = False
     #: the robot (cell) it serves in a fleet; "" when ``moirs up`` runs one robot
     robot: str = ""
+    #: a warm spare waiting for its turn (:mod:`moirs.standby`), or None
+    spare: subprocess.Popen[bytes] | None = None
+    #: how many of the starts were a spare's promotion rather than a cold start
+    promotions: int = 0
     _log: IO[bytes] | None = field(default=None, repr=False)
+    _spare_log: IO[bytes] | None = field(default=None, repr=False)
 
     @property
     def label(self) -> str:
@@ -65,22 +75,65 @@ class Child:
         return f"{self.robot}/{self.name}" if self.robot else self.name
 
     def start(self) -> None:
+        """Start the child: its spare takes over if it has one, else a cold start."""
         self.started_s = time.monotonic()
-        log = self.log_path.open("ab")
-        self._log = log
-        self.process = subprocess.Popen(
+        spare, self.spare = self.spare, None
+        if spare is not None and spare.poll() is None and spare.stdin is not None:
+            try:
+                spare.stdin.write(GO)
+                spare.stdin.close()
+            except OSError:  # it died just now: start cold
+                pass
+            else:
+                self.process, self._log, self._spare_log = spare, self._spare_log, None
+                self.promotions += 1
+                return
+        self._drop(spare, self._spare_log)
+        self._spare_log = None
+        self._log = self.log_path.open("ab")
+        self.process = self._popen(self._log, standby=False)
+
+    def start_spare(self) -> None:
+        """Start a spare for the next crash (a no-op while one is waiting)."""
+        if self.spare is not None and self.spare.poll() is None:
+            return
+        self._drop(self.spare, self._spare_log)
+        self._spare_log = self.log_path.open("ab")
+        self.spare = self._popen(self._spare_log, standby=True)
+
+    def drop_spare(self) -> None:
+        self._drop(self.spare, self._spare_log)
+        self.spare, self._spare_log = None, None
+
+    def _popen(self, log: IO[bytes], *, standby: bool) -> subprocess.Popen[bytes]:
+        # A child whose death signal is lost, or whose clean stop hangs without its
+        # router, still goes (common.fabric.service: SUPERVISOR_ENV).
+        env = {**os.environ, SUPERVISOR_ENV: str(os.getpid())}
+        if standby:
+            env[STANDBY_ENV] = "1"
+        return subprocess.Popen(
             self.argv,
             stdout=log,
             stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.PIPE if standby else subprocess.DEVNULL,
             # Own process group: a terminal's Ctrl-C reaches only us, and we stop the
             # children in order; killpg also takes any grandchildren.
             start_new_session=True,
             preexec_fn=_die_with_parent,
-            # A child whose death signal is lost, or whose clean stop hangs without its
-            # router, still goes (common.fabric.service: SUPERVISOR_ENV).
-            env={**os.environ, SUPERVISOR_ENV: str(os.getpid())},
+            env=env,
         )
+
+    @staticmethod
+    def _drop(spare: subprocess.Popen[bytes] | None, log: IO[bytes] | None) -> None:
+        if spare is not None:
+            if spare.stdin is not None:
+                with contextlib.suppress(OSError):
+                    spare.stdin.close()  # its EOF: a spare that reads it ends quietly
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(spare.pid, signal.SIGKILL)
+            spare.wait()
+        if log is not None:
+            log.close()
 
     def stop(
         self,
@@ -97,6 +150,7 @@ class Child:
         ``force`` (a second Ctrl-C) kills at once; ``on_wait(child, elapsed_s)`` is called
         every :data:`WAIT_NOTE_S` while the wait goes on.
         """
+        self.drop_spare()
         proc = self.process
         t0 = time.monotonic()
         self.killed = False
@@ -153,13 +207,20 @@ def _cpu_ticks(pid: int | None) -> int | None:
 class Supervisor:
     """Starts children in order, restarts crashed ones with back-off, stops them in reverse."""
 
-    BACKOFF_S = (0.5, 1.0, 2.0, 5.0)
+    #: the delays before each restart in a row; a child healthy since its last start gets
+    #: the first one, a crash loop the longer ones
+    BACKOFF_S = (0.0, 1.0, 2.0, 5.0)
     #: a child that ran this long since its last start is healthy: its back-off starts over
-    HEALTHY_S = 30.0
+    HEALTHY_S = 10.0
     STOP_TIMEOUT_S = 8.0
+    #: a child's spare is started this long after the child, so never beside a cold start
+    #: (the whole system's bring-up, or a crash loop's restarts)
+    SPARE_AFTER_S = 10.0
 
-    def __init__(self, children: list[Child]) -> None:
+    def __init__(self, children: list[Child], *, spares: bool = True) -> None:
         self.children = children
+        #: keep a warm spare of each child (``moirs up --no-spares`` turns it off)
+        self.spares = spares
         self.stopping = threading.Event()
         #: kill whatever is still stopping (a second Ctrl-C)
         self.force = threading.Event()
@@ -177,16 +238,28 @@ class Supervisor:
             running = proc is not None and proc.poll() is None
             if running and child.restarts and now - child.started_s >= self.HEALTHY_S:
                 child.restarts = 0
+            if child.spare is not None and child.spare.poll() is not None:
+                notes.append(f"{child.label}'s spare exited with status {child.spare.returncode}")
+                child.drop_spare()
+            if (
+                running
+                and self.spares
+                and child.spare is None
+                and not self.stopping.is_set()
+                and now - child.started_s >= self.SPARE_AFTER_S
+            ):
+                child.start_spare()
             if proc is None or proc.poll() is None or self.stopping.is_set():
                 continue
             if child.next_start_s == 0.0:
                 delay = self.BACKOFF_S[min(child.restarts, len(self.BACKOFF_S) - 1)]
                 child.next_start_s = now + delay
+                how = "its spare takes over" if child.spare is not None else "restarting"
                 notes.append(
-                    f"{child.label} exited with status {proc.returncode}; restarting in "
+                    f"{child.label} exited with status {proc.returncode}; {how} in "
                     f"{delay:g} s (see {child.log_path})"
                 )
-            elif now >= child.next_start_s:
+            if now >= child.next_start_s:
                 child.restarts += 1
                 child.next_start_s = 0.0
                 child.start()

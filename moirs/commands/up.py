@@ -82,6 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="mTLS only, with the generated ACL: the router and every service use the "
         "certificates `moirs certs DIR` made (docs/security.md)",
     )
+    parser.add_argument(
+        "--no-spares",
+        action="store_true",
+        help="keep no warm spare of each service: a crashed one starts cold, slower on a "
+        "busy computer, and the spares' memory is saved",
+    )
     parser.add_argument("--view", action="store_true", help="also serve the 3-D view")
     parser.add_argument(
         "--ros2", action="store_true", help="also serve the ROS 2 topics (moirs ros2, domain 0)"
@@ -251,7 +257,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     installed = set(COMMANDS)
     by_cell = {cell.robot: _children(args, endpoint, installed, cell) for cell in fleet}
-    supervisor = Supervisor([child for children in by_cell.values() for child in children])
+    supervisor = Supervisor(
+        [child for children in by_cell.values() for child in children], spares=not args.no_spares
+    )
     stop = threading.Event()
     interrupted = threading.Event()  # a Ctrl-C, not a SIGTERM: exit 130, as every command
 

@@ -50,9 +50,20 @@ def _exercise(pm: PlanningModel) -> None:
 def warm_up(pm: PlanningModel | None = None) -> float:
     """Compile (once per machine) or load (once per process) the IK, collision and RNEA loops.
 
-    Returns the seconds spent waiting for another process's compilation."""
+    Returns the seconds spent waiting for another process's compilation. Without ``pm``, a
+    second call in the same process (a warm spare's service, which warmed before its turn)
+    returns at once."""
+    global _warmed
+    if pm is None and _warmed:
+        return 0.0
     model = pm if pm is not None else model_from_sequence(WARM_UP_ARM)
-    return compile_once(DISPATCHERS, lambda: _exercise(model))
+    waited = compile_once(DISPATCHERS, lambda: _exercise(model))
+    _warmed = True
+    return waited
+
+
+#: warm_up() has run in this process
+_warmed = False
 
 
 def main() -> int:

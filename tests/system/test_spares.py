@@ -1,0 +1,135 @@
+"""``moirs up``'s warm spares (issue 21 item 6, the chaos run's ``ready`` invariant): a crashed
+service is replaced by a spare that has already started its interpreter and imported its
+modules, and that held no Zenoh session while it waited.
+
+Real processes (``python -m moirs modelgen``), a real router in this process, real signals.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import zenoh
+
+from common.fabric import keys
+from common.fabric.readiness import StatusBoard
+from moirs.commands.supervisor import Child, Supervisor
+from moirs.standby import STANDBY_ENV
+from tests.conftest import wait_for
+
+
+def _sockets(pid: int) -> list[str]:
+    links = []
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        with contextlib.suppress(OSError):  # an fd closed meanwhile
+            links.append(os.readlink(f"/proc/{pid}/fd/{fd}"))
+    return [link for link in links if link.startswith("socket:")]
+
+
+def _waiting(proc: subprocess.Popen[bytes]) -> bool:
+    """Blocked reading its stdin pipe: imported, parsed and waiting for its turn."""
+    try:
+        return "pipe_read" in Path(f"/proc/{proc.pid}/wchan").read_text()
+    except OSError:
+        return False
+
+
+def _modelgen(router: object, tmp_path: Path) -> Child:
+    argv = [sys.executable, "-m", "moirs", "modelgen", "--connect", router.endpoint]  # type: ignore[attr-defined]
+    return Child("modelgen", argv, tmp_path / "modelgen.log")
+
+
+def test_a_killed_service_is_replaced_by_its_spare(
+    zenoh_router: object, subprocess_env: dict[str, str], tmp_path: Path, monkeypatch
+) -> None:
+    for name, value in subprocess_env.items():
+        monkeypatch.setenv(name, value)
+    session = zenoh.open(zenoh_router.client_config())  # type: ignore[attr-defined]
+    child = _modelgen(zenoh_router, tmp_path)
+    supervisor = Supervisor([child])
+    supervisor.SPARE_AFTER_S = 0.0  # type: ignore[misc]
+    board = StatusBoard(session, keys.DEFAULT_ROBOT)
+    try:
+        supervisor.start()
+        wait_for(lambda: "modelgen" in board.statuses(), 60, "modelgen's first status")
+        first = child.process
+        assert first is not None
+        wait_for(
+            lambda: (
+                (supervisor.poll() or True) and child.spare is not None and _waiting(child.spare)
+            ),
+            60,
+            "a spare waiting for its turn",
+        )
+        spare = child.spare
+        assert spare is not None and spare.pid != first.pid
+        # a waiting spare is not on the network: no socket, so no session and no token
+        assert _sockets(spare.pid) == [], _sockets(spare.pid)
+        assert "modelgen" in board.alive()
+
+        first.send_signal(signal.SIGKILL)
+        first.wait()
+        # the dead session's status goes with its token: nobody is told the dead one is ready
+        wait_for(lambda: "modelgen" not in board.alive(), 10, "the token's end")
+        assert "modelgen" not in board.statuses()
+        notes: list[str] = []
+        wait_for(
+            lambda: bool(notes.extend(supervisor.poll()) or child.promotions), 10, "a take-over"
+        )
+        assert child.process is spare and child.promotions == 1
+        assert any("its spare takes over" in note for note in notes), notes
+        wait_for(  # a service now, not a spare: its stdin is /dev/null as a cold start's
+            lambda: os.readlink(f"/proc/{spare.pid}/fd/0") == os.devnull, 10, "stdin /dev/null"
+        )
+        wait_for(lambda: "modelgen" in board.statuses(), 30, "the spare's status as the service")
+        assert "modelgen" in board.alive() and _sockets(spare.pid)
+        assert child.restarts == 1
+    finally:
+        supervisor.stop()
+        board.close()
+        session.close()
+    assert child.spare is None
+    assert child.process is not None and child.process.poll() is not None
+
+
+def test_a_spare_that_is_not_needed_ends_quietly(
+    zenoh_router: object, subprocess_env: dict[str, str], tmp_path: Path
+) -> None:
+    argv = _modelgen(zenoh_router, tmp_path).argv
+    env = {**subprocess_env, STANDBY_ENV: "1"}
+    proc = subprocess.Popen(
+        argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env
+    )
+    try:
+        wait_for(lambda: _waiting(proc), 60, "the spare waiting")
+        assert _sockets(proc.pid) == []
+        out, _ = proc.communicate(b"", timeout=30)  # an EOF: the supervisor went away
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    assert b"modelgen up" not in out and b"Traceback" not in out, out
+
+
+def test_no_spares_means_cold_restarts(tmp_path: Path) -> None:
+    child = Child(
+        "sleeper", [sys.executable, "-c", "import time; time.sleep(60)"], tmp_path / "s.log"
+    )
+    supervisor = Supervisor([child], spares=False)
+    supervisor.SPARE_AFTER_S = 0.0  # type: ignore[misc]
+    try:
+        supervisor.start()
+        for _ in range(5):
+            supervisor.poll()
+        assert child.spare is None
+        assert child.process is not None
+        child.process.kill()
+        child.process.wait()
+        wait_for(lambda: (supervisor.poll() or True) and child.restarts == 1, 10, "a restart")
+        assert child.promotions == 0
+    finally:
+        supervisor.stop()
