@@ -42,6 +42,7 @@ from common.fabric.messages import JSON_ENCODING, Ack, ErrorReply, Message
 from common.fabric.ordering import in_order
 from common.fabric.rejections import RejectionLog
 from common.fabric.session import RouterUnreachable, open_client, server_of, service_cli
+from common.fabric.state_sender import StateSender
 
 __all__ = [
     "COMMAND_SUFFIXES",
@@ -287,6 +288,8 @@ class Service:
         self._lock = threading.Lock()
         self._supervisor = _supervisor()
         self._signalled = False
+        #: state keys (statuses, models, the sequence) go out through it: never dropped
+        self.states = StateSender(session, name)
 
     # -- lifetime ---------------------------------------------------------------------------
     def __enter__(self) -> Service:
@@ -304,6 +307,7 @@ class Service:
         tb: TracebackType | None,
     ) -> None:
         self.stop_event.set()
+        self.states.close()  # the last statuses first, while the session still carries them
         for entity in reversed(self._entities):
             with contextlib.suppress(zenoh.ZError):  # already gone with a closed session
                 entity.undeclare()
@@ -553,10 +557,13 @@ class LatestValues:
     ) -> None:
         self._service = service
         #: put options: a ``priority`` above the data's lets a state overtake a flood of data
-        #: (the bus's status during a flood of trajectories), and goes out unbatched
+        #: (the bus's status during a flood of trajectories), and goes out unbatched, put
+        #: by the caller at once; without one, values go through the service's
+        #: :class:`~common.fabric.state_sender.StateSender`, which never drops them
         self.put_options: dict[str, Any] = (
             {} if priority is None else {"priority": priority, "express": True}
         )
+        self._direct = priority is not None
         self._query_key = zenoh.KeyExpr(query_key)
         self._empty = ErrorReply(empty_kind, empty_message)
         self._lock = threading.Lock()
@@ -582,13 +589,15 @@ class LatestValues:
             # Puts happen under the lock, so that two publishes cannot interleave their puts.
             for key in changed:
                 data, encoding = encoded[key]
-                # Not blocking congestion control: these puts also run inside Zenoh callbacks
-                # (a status on a bad sample), where blocking stalled a flooded service's
-                # receive path (tests/security/test_fuzz.py); a late subscriber queries for
-                # the latest.
-                self._service.session.put(
-                    key, data, encoding=zenoh.Encoding(encoding), **self.put_options
-                )
+                if self._direct:
+                    # Not blocking congestion control: these puts also run inside Zenoh
+                    # callbacks, where blocking stalled a flooded service's receive path
+                    # (tests/security/test_fuzz.py); a late subscriber queries for the latest.
+                    self._service.session.put(
+                        key, data, encoding=zenoh.Encoding(encoding), **self.put_options
+                    )
+                else:
+                    self._service.states.put(key, data, encoding=zenoh.Encoding(encoding))
         return changed
 
     def clear(self) -> list[str]:
@@ -600,7 +609,10 @@ class LatestValues:
             gone = list(self._snapshot)
             self._snapshot = {}
             for key in gone:
-                self._service.session.delete(key)
+                if self._direct:
+                    self._service.session.delete(key)
+                else:
+                    self._service.states.delete(key)
         return gone
 
     def get(self, key: str) -> tuple[bytes, str] | None:

@@ -66,6 +66,8 @@ class Child:
     spare: subprocess.Popen[bytes] | None = None
     #: how many of the starts were a spare's promotion rather than a cold start
     promotions: int = 0
+    #: monotonic time before which no spare is started (set after a spare died by itself)
+    spare_due_s: float = 0.0
     _log: IO[bytes] | None = field(default=None, repr=False)
     _spare_log: IO[bytes] | None = field(default=None, repr=False)
 
@@ -77,6 +79,9 @@ class Child:
     def start(self) -> None:
         """Start the child: its spare takes over if it has one, else a cold start."""
         self.started_s = time.monotonic()
+        if self._log is not None:
+            self._log.close()  # the previous process's handle; it has exited
+            self._log = None
         spare, self.spare = self.spare, None
         if spare is not None and spare.poll() is None and spare.stdin is not None:
             try:
@@ -216,6 +221,8 @@ class Supervisor:
     #: a child's spare is started this long after the child, so never beside a cold start
     #: (the whole system's bring-up, or a crash loop's restarts)
     SPARE_AFTER_S = 10.0
+    #: a spare that exited by itself (it could not start) is tried again this much later
+    SPARE_RETRY_S = 30.0
 
     def __init__(self, children: list[Child], *, spares: bool = True) -> None:
         self.children = children
@@ -241,12 +248,13 @@ class Supervisor:
             if child.spare is not None and child.spare.poll() is not None:
                 notes.append(f"{child.label}'s spare exited with status {child.spare.returncode}")
                 child.drop_spare()
+                child.spare_due_s = now + self.SPARE_RETRY_S  # one that cannot start: no loop
             if (
                 running
                 and self.spares
                 and child.spare is None
                 and not self.stopping.is_set()
-                and now - child.started_s >= self.SPARE_AFTER_S
+                and now >= max(child.started_s + self.SPARE_AFTER_S, child.spare_due_s)
             ):
                 child.start_spare()
             if proc is None or proc.poll() is None or self.stopping.is_set():

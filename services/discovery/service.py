@@ -239,14 +239,15 @@ class Discovery(Closing):
         )
         self._report()
         if self.service is not None:
-            session, key = self.service.session, keys.discovery_sequence(self.service.robot)
+            states, key = self.service.states, keys.discovery_sequence(self.service.robot)
             # the modules' tokens first: a client that got the sequence finds them (they
-            # reach the router before it, on the same link)
+            # reach the router before it, on the same link); the sequence goes through the
+            # service's state sender, which no full queue drops it from
             self._update_tokens(serials)
             if message is None:
-                session.delete(key)
+                states.delete(key)
             else:
-                session.put(key, message.to_json(), encoding=zenoh.Encoding(JSON_ENCODING))
+                states.put(key, message.to_json(), encoding=zenoh.Encoding(JSON_ENCODING))
         for listener in self.listeners:
             listener(message)
 

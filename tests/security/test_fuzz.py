@@ -41,6 +41,7 @@ from common.fabric.messages import (
     Unplug,
 )
 from common.fabric.service import Service, request
+from moirs.harness import get_bytes
 from services.modelgen.service import Modelgen
 from services.planner.service import Planner
 from simulator.chain import SimChain
@@ -409,6 +410,22 @@ def test_fuzz_subscribed_key(system: System, suffix: str) -> None:
             assert svc.rejected - rejected0 >= bad
     if suffix.startswith("sim/"):
         assert str(system.rig.chain.sequence) == SEQUENCE
+    if suffix == "discovery/sequence":
+        # The hostile sequences that parse made modelgen build other models, or withdraw its
+        # model for one it cannot build, and which came last depends on how its worker
+        # coalesced them. Discovery's own word comes last, as on a real chain: re-put what
+        # its queryable serves, and the planner is back on the chain's model.
+        real = get_bytes(system.rig.client, key, timeout_s=10.0)
+        assert real is not None
+        system.rig.client.put(key, real, congestion_control=zenoh.CongestionControl.BLOCK)
+        wait_for(
+            lambda: (
+                system.planner.model is not None
+                and system.planner.model.model_id == system.model_id
+            ),
+            timeout_s=60,
+            what="the planner back on the chain's model",
+        )
     _still(system, started)
 
 

@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import zenoh
@@ -131,5 +132,28 @@ def test_no_spares_means_cold_restarts(tmp_path: Path) -> None:
         child.process.wait()
         wait_for(lambda: (supervisor.poll() or True) and child.restarts == 1, 10, "a restart")
         assert child.promotions == 0
+    finally:
+        supervisor.stop()
+
+
+def test_a_spare_that_cannot_start_is_not_retried_in_a_loop(tmp_path: Path) -> None:
+    # a child that runs as a service but exits 3 as a spare (as a broken install would)
+    code = (
+        "import os, sys, time\n"
+        f"sys.exit(3) if os.environ.get({STANDBY_ENV!r}) else time.sleep(60)\n"
+    )
+    child = Child("odd", [sys.executable, "-c", code], tmp_path / "odd.log")
+    supervisor = Supervisor([child])
+    supervisor.SPARE_AFTER_S = 0.0  # type: ignore[misc]
+    notes: list[str] = []
+    try:
+        supervisor.start()
+        wait_for(lambda: bool(notes.extend(supervisor.poll()) or notes), 20, "the spare's end")
+        for _ in range(20):  # a few seconds of polls: no second spare
+            notes.extend(supervisor.poll())
+            time.sleep(0.05)
+        assert notes == ["odd's spare exited with status 3"], notes
+        assert child.spare is None and child.process is not None
+        assert child.process.poll() is None  # the service itself runs on
     finally:
         supervisor.stop()
