@@ -68,6 +68,8 @@ class Child:
     promotions: int = 0
     #: monotonic time before which no spare is started (set after a spare died by itself)
     spare_due_s: float = 0.0
+    #: the last start was a spare's promotion: the child is up, its next spare may come soon
+    promoted: bool = False
     _log: IO[bytes] | None = field(default=None, repr=False)
     _spare_log: IO[bytes] | None = field(default=None, repr=False)
 
@@ -92,9 +94,11 @@ class Child:
             else:
                 self.process, self._log, self._spare_log = spare, self._spare_log, None
                 self.promotions += 1
+                self.promoted = True
                 return
         self._drop(spare, self._spare_log)
         self._spare_log = None
+        self.promoted = False
         self._log = self.log_path.open("ab")
         self.process = self._popen(self._log, standby=False)
 
@@ -221,6 +225,9 @@ class Supervisor:
     #: a child's spare is started this long after the child, so never beside a cold start
     #: (the whole system's bring-up, or a crash loop's restarts)
     SPARE_AFTER_S = 10.0
+    #: after a spare took over, the next one follows this soon: the new child started warm,
+    #: and a second crash within seconds (the chaos run's kills) finds a spare again
+    SPARE_AGAIN_S = 2.0
     #: a spare that exited by itself (it could not start) is tried again this much later
     SPARE_RETRY_S = 30.0
 
@@ -254,7 +261,7 @@ class Supervisor:
                 and self.spares
                 and child.spare is None
                 and not self.stopping.is_set()
-                and now >= max(child.started_s + self.SPARE_AFTER_S, child.spare_due_s)
+                and now >= max(child.started_s + self._spare_after(child), child.spare_due_s)
             ):
                 child.start_spare()
             if proc is None or proc.poll() is None or self.stopping.is_set():
@@ -272,6 +279,9 @@ class Supervisor:
                 child.next_start_s = 0.0
                 child.start()
         return notes
+
+    def _spare_after(self, child: Child) -> float:
+        return self.SPARE_AGAIN_S if child.promoted else self.SPARE_AFTER_S
 
     def stop(self, on_wait: Callable[[Child, float], None] | None = None) -> dict[str, float]:
         """Stop every child, last started first; returns each one's seconds to stop, by label.

@@ -90,6 +90,15 @@ def test_a_killed_service_is_replaced_by_its_spare(
         wait_for(lambda: "modelgen" in board.statuses(), 30, "the spare's status as the service")
         assert "modelgen" in board.alive() and _sockets(spare.pid)
         assert child.restarts == 1
+        # after a take-over the next spare comes soon (SPARE_AGAIN_S), not SPARE_AFTER_S later
+        supervisor.SPARE_AFTER_S, supervisor.SPARE_AGAIN_S = 3600.0, 0.0  # type: ignore[misc]
+        wait_for(
+            lambda: (
+                (supervisor.poll() or True) and child.spare is not None and _waiting(child.spare)
+            ),
+            60,
+            "the next spare",
+        )
     finally:
         supervisor.stop()
         board.close()
