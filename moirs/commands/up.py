@@ -83,10 +83,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "certificates `moirs certs DIR` made (docs/security.md)",
     )
     parser.add_argument(
-        "--no-spares",
-        action="store_true",
-        help="keep no warm spare of each service: a crashed one starts cold, slower on a "
-        "busy computer, and the spares' memory is saved",
+        "--spares",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="keep a warm spare of each service, so that a crashed one is replaced in a "
+        "fraction of a second (default: on for one cell, off for a fleet, where the spares' "
+        "memory, about 450 MB a cell, counts)",
     )
     parser.add_argument("--view", action="store_true", help="also serve the 3-D view")
     parser.add_argument(
@@ -258,7 +260,8 @@ def run(args: argparse.Namespace) -> int:
     installed = set(COMMANDS)
     by_cell = {cell.robot: _children(args, endpoint, installed, cell) for cell in fleet}
     supervisor = Supervisor(
-        [child for children in by_cell.values() for child in children], spares=not args.no_spares
+        [child for children in by_cell.values() for child in children],
+        spares=args.spares if args.spares is not None else not fleet[0].in_fleet,
     )
     stop = threading.Event()
     interrupted = threading.Event()  # a Ctrl-C, not a SIGTERM: exit 130, as every command
