@@ -17,11 +17,12 @@ pytestmark = [pytest.mark.slow, pytest.mark.chaos]
 #: failure until they are fixed, not hidden by a looser invariant. Discovery's wrong or short
 #: chains of 2026-12-18 are gone (0 `sequence` in 35,727 checks)
 KNOWN = (
-    "a killed service is not ready again 3 s after the last event (13 of 230 checks in 30 "
-    "minutes: a Python service's restart takes longer; 3 of 20 in 3 minutes of seed 7 on "
-    "2026-12-25). The measured H-joint velocity over its limit (the servo's overshoot of a "
-    "peak planned at the rated speed: 4 of 17,964 checks in that run) is gone since the "
-    "planner keeps 10 % headroom (0 of 17,982, same seed)"
+    "a service killed three times within seconds is not ready again 3 s after the last event "
+    "(2 of 230 checks in 30 minutes of seed 7 on 2026-12-25: the planner killed at 609.9, "
+    "616.9 and 618.6 s met the supervisor's back-off for a crash loop). Since warm spares, "
+    "state keys with blocking congestion control and a board that forgets a dead session's "
+    "status: 0 of 76 in 10 minutes and 0 of 20 in 3 minutes of seed 7; limits, sequence, "
+    "trajectory and recording 0 in every run"
 )
 
 SEED = 6
