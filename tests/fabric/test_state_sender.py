@@ -17,6 +17,15 @@ from common.fabric.service import Service
 from tests.conftest import wait_for
 
 
+def _routed(listener: zenoh.Session, own: zenoh.Session) -> None:
+    """Wait until ``own``'s puts under ``moirs/sender/`` reach ``listener``'s subscriptions
+    (a declaration takes a moment to reach the router: a put before it vanishes)."""
+    seen = threading.Event()
+    sub = listener.declare_subscriber("moirs/sender/probe", lambda _s: seen.set())
+    wait_for(lambda: own.put("moirs/sender/probe", b"") or seen.is_set(), 10, "a routed put")
+    sub.undeclare()
+
+
 def test_statuses_go_out_in_order_with_blocking_congestion_control(
     zenoh_session: Callable[[], zenoh.Session],
 ) -> None:
@@ -31,17 +40,30 @@ def test_statuses_go_out_in_order_with_blocking_congestion_control(
             if "status" in str(sample.key_expr):
                 said.append(json.loads(sample.payload.to_bytes())["reason"])
 
-    sub = listener.declare_subscriber("moirs/sender/**", on_sample)
+    sub = listener.declare_subscriber("moirs/sender/status/**", on_sample)
+    values_sub = listener.declare_subscriber("moirs/sender/values/**", on_sample)
+    _routed(listener, own)
     with Service(own, "sender", "probe", handle_signals=False) as svc:
         status = StatusReporter(svc)  # "waiting" from its constructor
         reasons = [f"step {i}" for i in range(50)]
 
+        said_once = threading.Event()
+
         def say(_sample: zenoh.Sample) -> None:  # as a service does on a bad sample
+            if said_once.is_set():
+                return
+            said_once.set()
             for reason in reasons:
                 status.report("fault", None, reason)
 
         trigger = own.declare_subscriber("moirs/sender/trigger", say)
-        listener.put("moirs/sender/trigger", b"")
+        # until the trigger's subscription has reached the router, a put of it vanishes
+        wait_for(
+            lambda: listener.put("moirs/sender/trigger", b"") or said_once.is_set(),
+            10,
+            "the trigger's callback",
+            poll_s=0.05,
+        )
         key = keys.service_status("sender", "probe")
         wait_for(lambda: len([s for s in seen if s[0] == key]) >= 51, 10, "51 statuses")
         trigger.undeclare()
@@ -50,6 +72,7 @@ def test_statuses_go_out_in_order_with_blocking_congestion_control(
         latest.clear()
         wait_for(lambda: sum(1 for s in seen if "values" in s[0]) == 2, 10, "put, then delete")
     sub.undeclare()
+    values_sub.undeclare()
     with lock:
         statuses = [s for s in seen if s[0] == key]
         values = [s for s in seen if "values" in s[0]]
@@ -65,6 +88,7 @@ def test_the_last_status_is_sent_before_the_service_ends(
     got: list[bytes] = []
     key = keys.service_status("sender", "last")
     sub = listener.declare_subscriber(key, lambda s: got.append(s.payload.to_bytes()))
+    _routed(listener, own)
     with Service(own, "sender", "last", handle_signals=False) as svc:
         status = StatusReporter(svc)
         status.report("ready", None, "the last word")
