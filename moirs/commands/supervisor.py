@@ -70,8 +70,18 @@ class Child:
     spare_due_s: float = 0.0
     #: the last start was a spare's promotion: the child is up, its next spare may come soon
     promoted: bool = False
+    #: monotonic time its service last said ``ready`` (``moirs up`` sets it from the status
+    #: board; 0.0 where nobody tells): a child that got there is not in a crash loop
+    ready_s: float = 0.0
+    #: monotonic times of its recent exits (the last :attr:`Supervisor.LOOP_EXITS`)
+    exits_s: list[float] = field(default_factory=list)
     _log: IO[bytes] | None = field(default=None, repr=False)
     _spare_log: IO[bytes] | None = field(default=None, repr=False)
+
+    @property
+    def ready_since_start(self) -> bool:
+        """Its service said ``ready`` since the last start."""
+        return self.ready_s >= self.started_s > 0.0
 
     @property
     def label(self) -> str:
@@ -216,17 +226,24 @@ def _cpu_ticks(pid: int | None) -> int | None:
 class Supervisor:
     """Starts children in order, restarts crashed ones with back-off, stops them in reverse."""
 
-    #: the delays before each restart in a row; a child healthy since its last start gets
-    #: the first one, a crash loop the longer ones
+    #: the delays before each restart in a row; a child healthy since its last start (it ran
+    #: :attr:`HEALTHY_S`, or said ``ready``) gets the first one, a crash loop the longer ones.
+    #: A SIGKILL from outside looks like a crash, so readiness is what tells them apart: a
+    #: service killed three times in 9 s (the chaos run's) is restarted at once each time.
     BACKOFF_S = (0.0, 1.0, 2.0, 5.0)
     #: a child that ran this long since its last start is healthy: its back-off starts over
     HEALTHY_S = 10.0
+    #: this many exits within :attr:`LOOP_WINDOW_S` are a crash loop even for a child that
+    #: said ``ready`` each time (a request that crashes it): then the back-off holds
+    LOOP_EXITS = 6
+    LOOP_WINDOW_S = 60.0
     STOP_TIMEOUT_S = 8.0
     #: a child's spare is started this long after the child, so never beside a cold start
     #: (the whole system's bring-up, or a crash loop's restarts)
     SPARE_AFTER_S = 10.0
-    #: after a spare took over, the next one follows this soon: the new child started warm,
-    #: and a second crash within seconds (the chaos run's kills) finds a spare again
+    #: after a spare took over, the next one follows once the new child is ready, or this
+    #: soon at the latest: a second crash within seconds (the chaos run's kills) finds a
+    #: spare again, if only one still importing, which is a head start on a cold start
     SPARE_AGAIN_S = 2.0
     #: a spare that exited by itself (it could not start) is tried again this much later
     SPARE_RETRY_S = 30.0
@@ -267,7 +284,7 @@ class Supervisor:
             if proc is None or proc.poll() is None or self.stopping.is_set():
                 continue
             if child.next_start_s == 0.0:
-                delay = self.BACKOFF_S[min(child.restarts, len(self.BACKOFF_S) - 1)]
+                delay = self._restart_delay(child, now)
                 child.next_start_s = now + delay
                 how = "its spare takes over" if child.spare is not None else "restarting"
                 notes.append(
@@ -280,8 +297,20 @@ class Supervisor:
                 child.start()
         return notes
 
+    def _restart_delay(self, child: Child, now: float) -> float:
+        """The back-off before restarting ``child``, which exited at ``now``."""
+        child.exits_s = [*child.exits_s, now][-self.LOOP_EXITS :]
+        looping = (
+            len(child.exits_s) == self.LOOP_EXITS and now - child.exits_s[0] <= self.LOOP_WINDOW_S
+        )
+        if child.ready_since_start and not looping:
+            child.restarts = 0  # it was up and serving: killed, not a crash loop
+        return self.BACKOFF_S[min(child.restarts, len(self.BACKOFF_S) - 1)]
+
     def _spare_after(self, child: Child) -> float:
-        return self.SPARE_AGAIN_S if child.promoted else self.SPARE_AFTER_S
+        if not child.promoted:
+            return self.SPARE_AFTER_S
+        return 0.0 if child.ready_since_start else self.SPARE_AGAIN_S
 
     def stop(self, on_wait: Callable[[Child, float], None] | None = None) -> dict[str, float]:
         """Stop every child, last started first; returns each one's seconds to stop, by label.

@@ -177,9 +177,9 @@ def _story(
     ready once every child is) and, with a recorder, the recent messages that a restarted
     recorder catches up from. All of them close with ``stack``."""
     from common.fabric.lifecycle import StatusReporter
-    from common.fabric.readiness import StatusBoard
+    from common.fabric.readiness import Change, StatusBoard
     from common.fabric.service import Service
-    from moirs.commands.up_story import UpConsole
+    from moirs.commands.up_story import STATUS_NAME, UpConsole
     from services.recorder.cache import RecentCache
 
     def emit(line: str) -> None:
@@ -189,7 +189,17 @@ def _story(
     if cell.record is not None:
         stack.enter_context(RecentCache(router, cell.robot))
     own = stack.enter_context(Service(router, cell.robot, "up", handle_signals=False))
-    board = stack.enter_context(StatusBoard(router, cell.robot, on_change=console.on_change))
+    by_status = {STATUS_NAME.get(c.name, c.name): c for c in children}
+
+    def on_change(change: Change) -> None:
+        # the supervisor tells a killed service from a crash loop by this (Child.ready_s)
+        if change.what == "status" and getattr(change.value, "state", None) == "ready":
+            child = by_status.get(change.service)
+            if child is not None:
+                child.ready_s = time.monotonic()
+        console.on_change(change)
+
+    board = stack.enter_context(StatusBoard(router, cell.robot, on_change=on_change))
     console.reporter = StatusReporter(own)
     return console, board
 

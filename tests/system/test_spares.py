@@ -166,3 +166,52 @@ def test_a_spare_that_cannot_start_is_not_retried_in_a_loop(tmp_path: Path) -> N
         assert child.process.poll() is None  # the service itself runs on
     finally:
         supervisor.stop()
+
+
+def _kill_and_note(supervisor: Supervisor, child: Child, *, said_ready: bool) -> str:
+    """SIGKILL ``child``'s process and return the supervisor's note on it, once restarted."""
+    assert child.process is not None and child.process.poll() is None
+    if said_ready:
+        child.ready_s = time.monotonic()  # what moirs up does when its status says ready
+    old = child.process
+    old.kill()
+    old.wait()
+    notes: list[str] = []
+
+    def restarted() -> bool:
+        notes.extend(supervisor.poll())
+        return child.process is not old
+
+    wait_for(restarted, 10, "the restart")
+    return notes[0]
+
+
+def test_a_service_killed_after_it_was_ready_is_restarted_at_once(tmp_path: Path) -> None:
+    """Readiness tells a SIGKILL from outside from a crash loop: no back-off for the first,
+    the back-off (1 s, 2 s) for the second, and for a child that says ready but exits again
+    and again (:attr:`Supervisor.LOOP_EXITS` times within a minute)."""
+    child = Child(
+        "sleeper", [sys.executable, "-c", "import time; time.sleep(60)"], tmp_path / "s.log"
+    )
+    supervisor = Supervisor([child], spares=False)
+    supervisor.LOOP_EXITS = 4  # type: ignore[misc]
+    try:
+        supervisor.start()
+        ready = [_kill_and_note(supervisor, child, said_ready=True) for _ in range(3)]
+        assert all(" in 0 s " in note for note in ready), ready
+        looping = _kill_and_note(supervisor, child, said_ready=True)
+        assert " in 1 s " in looping, looping  # the 4th exit within a minute: a loop
+        assert child.ready_since_start is False  # restarted; nothing said ready since
+    finally:
+        supervisor.stop()
+    child = Child(
+        "crasher", [sys.executable, "-c", "import time; time.sleep(60)"], tmp_path / "c.log"
+    )
+    supervisor = Supervisor([child], spares=False)
+    try:
+        supervisor.start()
+        never_ready = [_kill_and_note(supervisor, child, said_ready=False) for _ in range(3)]
+        delays = [note.split(" in ")[1].split(" s ")[0] for note in never_ready]
+        assert delays == ["0", "1", "2"], never_ready
+    finally:
+        supervisor.stop()
