@@ -18,8 +18,10 @@ and SIGTERM into a clean stop, and wraps every callback so that an exception or 
 is logged as a rejection (or answered with an :class:`~common.fabric.messages.ErrorReply`) and the
 service goes on. A flood costs little: a payload over its message type's ``MAX_BYTES`` is dropped
 before it is decoded, and rejections are logged at most once per key per second, with the count
-of those the line stands for (:class:`RejectionLog`). :class:`LatestValues` is the "put on change,
-queryable for the latest" idiom of discovery, modelgen and the scene.
+of those the line stands for (:class:`RejectionLog`). :meth:`Service.latest` makes a
+:class:`~common.fabric.latest.LatestValues`, the "put on change, queryable for the latest"
+idiom. The client's calls (:func:`put`, :func:`request`, :func:`command`, ...) live in
+:mod:`common.fabric.session` and are re-exported here.
 """
 
 from __future__ import annotations
@@ -30,18 +32,33 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from types import FrameType, TracebackType
-from typing import Any, TypeVar
+from typing import Any
 
 import zenoh
 
 from common.fabric import keys
 from common.fabric.exceptions import MessageError, MoirsError
+from common.fabric.latest import LatestValues
 from common.fabric.messages import JSON_ENCODING, Ack, ErrorReply, Message
 from common.fabric.ordering import in_order
 from common.fabric.rejections import RejectionLog
-from common.fabric.session import RouterUnreachable, open_client, server_of, service_cli
+from common.fabric.session import (
+    COMMAND_SUFFIXES,
+    NoAnswerError,
+    Outgoing,
+    ReplyError,
+    RouterUnreachable,
+    command,
+    encode_payload,
+    open_client,
+    put,
+    request,
+    service_cli,
+    wait_answering,
+    wait_subscribed,
+)
 from common.fabric.state_sender import StateSender
 
 __all__ = [
@@ -66,119 +83,6 @@ __all__ = [
 
 log = logging.getLogger("moirs.service")
 
-M = TypeVar("M", bound=Message)
-#: what a service sends: a message (JSON), or raw ``(payload, encoding)``, e.g. URDF as
-#: ``(xml_text, "application/xml")``
-Outgoing = Message | tuple[bytes | str, str]
-
-
-class ReplyError(MoirsError):
-    """A queryable answered with an :class:`ErrorReply`, or nobody answered."""
-
-    def __init__(self, kind: str, message: str) -> None:
-        super().__init__(f"{kind}: {message}")
-        self.kind = kind
-        self.message = message
-
-
-class NoAnswerError(ReplyError):
-    """Nobody answered a query in time (kind ``timeout``); ``moirs`` exits with status 1."""
-
-    exit_status = 1
-
-    def __init__(self, message: str) -> None:
-        super().__init__("timeout", message)
-
-    def __str__(self) -> str:
-        return self.message
-
-
-def encode_payload(payload: Outgoing) -> tuple[bytes, str]:
-    """``(bytes, encoding)`` of an outgoing payload."""
-    if isinstance(payload, Message):
-        return payload.to_json(), JSON_ENCODING
-    data, encoding = payload
-    return (data.encode() if isinstance(data, str) else bytes(data)), encoding
-
-
-#: key suffixes (after ``moirs/{robot}/``) of the command keys: a put of one of them blocks
-#: rather than being dropped when a link is congested, and each also answers a query
-COMMAND_SUFFIXES = frozenset({"bus/trajectory", "bus/stop", "sim/plug", "sim/unplug", "scene"})
-
-
-def _is_command(key: str) -> bool:
-    parts = keys.split(key)
-    return parts is not None and parts[1] in COMMAND_SUFFIXES
-
-
-def put(session: zenoh.Session, key: str, payload: Outgoing, **options: Any) -> None:
-    """Put ``payload`` on ``key`` with its encoding (``options`` go to ``Session.put``).
-
-    Command keys are put with blocking congestion control: Zenoh's default drops a sample
-    for a congested link, which would turn a trajectory or a stop into a best-effort one.
-    They carry the time they were sent (a Zenoh timestamp), which orders them at their owner;
-    a stop goes at real-time priority, past trajectories still in the queues.
-    """
-    data, encoding = encode_payload(payload)
-    if _is_command(key):
-        options.setdefault("congestion_control", zenoh.CongestionControl.BLOCK)
-        # Stamped when sent: the owner applies a client's commands in the order it sent them
-        # (common/fabric/ordering.py), whatever the path or priority each took
-        options.setdefault("timestamp", session.new_timestamp())
-        if key.endswith("/bus/stop"):
-            # ahead of any trajectory still on its way: the stamp keeps it after them
-            options.setdefault("priority", zenoh.Priority.REAL_TIME)
-            options.setdefault("express", True)
-    session.put(key, data, encoding=zenoh.Encoding(encoding), **options)
-
-
-def wait_answering(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) -> bool:
-    """Wait until some queryable matches ``key``, as the router sees it; False on timeout:
-    :func:`wait_subscribed` for queries (a query sent before the declaration of its
-    queryable reached the router gets no answer at all)."""
-    querier = session.declare_querier(key)
-    try:
-        deadline = time.monotonic() + timeout_s
-        while not getattr(querier.matching_status, "matching", False):
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.01)
-        return True
-    finally:
-        querier.undeclare()
-
-
-def wait_subscribed(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) -> bool:
-    """Wait until some subscriber matches ``key``, as the router sees it; False on timeout.
-
-    A put reaches only the subscribers the router knows of: a service that has just come up
-    may have declared its subscriber without the declaration having reached the router yet
-    (its liveliness token is no proof). A client that must not lose a put waits here, or
-    sends the command as a query (:func:`command`), whose answer proves it arrived.
-    """
-    publisher = session.declare_publisher(key)
-    try:
-        deadline = time.monotonic() + timeout_s
-        # a MatchingStatus object at run time (zenoh's stubs say bool)
-        while not getattr(publisher.matching_status, "matching", False):
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.01)
-        return True
-    finally:
-        publisher.undeclare()
-
-
-def command(session: zenoh.Session, key: str, message: Message, *, timeout_s: float = 2.0) -> Ack:
-    """Send a command as a query and return its owner's :class:`Ack`.
-
-    The put form of a command says nothing back; the query form tells accepted from refused,
-    and no reply at all means nobody is listening (:class:`NoAnswerError`). A refused command
-    is returned, not raised: look at ``ack.accepted``. A bad payload raises
-    :class:`ReplyError` of kind ``bad_request``.
-    """
-    return request(session, key, Ack, message, timeout_s=timeout_s)
-
 
 def acknowledge(handler: Callable[[Any], Ack], message: Message) -> Ack:
     """``handler(message)``, with a :class:`MoirsError` it raises as a refusal naming it.
@@ -192,40 +96,6 @@ def acknowledge(handler: Callable[[Any], Ack], message: Message) -> Ack:
         raise
     except MoirsError as exc:
         return Ack("refused", str(exc))
-
-
-def request(
-    session: zenoh.Session,
-    key: str,
-    reply_type: type[M],
-    payload: Outgoing | None = None,
-    *,
-    timeout_s: float = 2.0,
-) -> M:
-    """Query ``key`` and decode the first reply as ``reply_type``.
-
-    Raises :class:`ReplyError` with the error reply's kind, or :class:`NoAnswerError` (kind
-    ``timeout``, naming the service that should answer) when no queryable answered;
-    :class:`MessageError` when the reply does not match its schema.
-    """
-    options: dict[str, Any] = {"timeout": timeout_s}
-    if payload is not None:
-        data, encoding = encode_payload(payload)
-        options.update(payload=data, encoding=zenoh.Encoding(encoding))
-    for reply in session.get(key, **options):
-        if reply.ok is not None:
-            return reply_type.from_json(reply.ok.payload.to_bytes())
-        if reply.err is not None:
-            try:
-                err = ErrorReply.from_json(reply.err.payload.to_bytes())
-            except MessageError:  # Zenoh's own "Timeout": the queryable did not finish in time
-                break
-            raise ReplyError(err.kind, err.message)
-    who = server_of(key)
-    raise NoAnswerError(
-        f"no {who} answered on {key} within {timeout_s:g} s: is the {who} running? "
-        "(`moirs up` starts it)"
-    )
 
 
 def _error_for(exc: BaseException) -> ErrorReply:
@@ -535,96 +405,3 @@ class Service:
         return LatestValues(
             self, query_key, empty_kind=empty_kind, empty_message=empty_message, priority=priority
         )
-
-
-class LatestValues:
-    """Put on change, and answer queries with the latest values, for one or more keys.
-
-    :meth:`publish` replaces several keys in one step: a query on ``query_key`` (say
-    ``moirs/arm/model/*``) is answered from one snapshot, so a client that gets the URDF and
-    the info in one query never sees two models mixed. Before the first publish, queries get
-    an ``ErrorReply`` of ``empty_kind``.
-    """
-
-    def __init__(
-        self,
-        service: Service,
-        query_key: str,
-        *,
-        empty_kind: str = "no_model",
-        empty_message: str = "nothing published yet",
-        priority: zenoh.Priority | None = None,
-    ) -> None:
-        self._service = service
-        #: put options: a ``priority`` above the data's lets a state overtake a flood of data
-        #: (the bus's status during a flood of trajectories), and goes out unbatched, put
-        #: by the caller at once; without one, values go through the service's
-        #: :class:`~common.fabric.state_sender.StateSender`, which never drops them
-        self.put_options: dict[str, Any] = (
-            {} if priority is None else {"priority": priority, "express": True}
-        )
-        self._direct = priority is not None
-        self._query_key = zenoh.KeyExpr(query_key)
-        self._empty = ErrorReply(empty_kind, empty_message)
-        self._lock = threading.Lock()
-        self._snapshot: dict[str, tuple[bytes, str]] = {}
-        service.track(
-            service.session.declare_queryable(
-                query_key, service.guard(f"query on {query_key}", self._on_query)
-            )
-        )
-
-    def publish(self, values: Mapping[str, Outgoing]) -> list[str]:
-        """Replace the values of ``values``' keys at once; put those that changed.
-
-        Returns the keys that were put. Every key must lie within ``query_key``.
-        """
-        encoded = {key: encode_payload(value) for key, value in values.items()}
-        for key in encoded:
-            if not self._query_key.includes(key):
-                raise ValueError(f"key {key!r} is outside {str(self._query_key)!r}")
-        with self._lock:
-            changed = [key for key, value in encoded.items() if self._snapshot.get(key) != value]
-            self._snapshot = {**self._snapshot, **encoded}
-            # Puts happen under the lock, so that two publishes cannot interleave their puts.
-            for key in changed:
-                data, encoding = encoded[key]
-                if self._direct:
-                    # Not blocking congestion control: these puts also run inside Zenoh
-                    # callbacks, where blocking stalled a flooded service's receive path
-                    # (tests/security/test_fuzz.py); a late subscriber queries for the latest.
-                    self._service.session.put(
-                        key, data, encoding=zenoh.Encoding(encoding), **self.put_options
-                    )
-                else:
-                    self._service.states.put(key, data, encoding=zenoh.Encoding(encoding))
-        return changed
-
-    def clear(self) -> list[str]:
-        """Forget every value and delete its key, so subscribers see the model go away.
-
-        Returns the keys that were deleted; queries get the ``empty_kind`` error again.
-        """
-        with self._lock:
-            gone = list(self._snapshot)
-            self._snapshot = {}
-            for key in gone:
-                if self._direct:
-                    self._service.session.delete(key)
-                else:
-                    self._service.states.delete(key)
-        return gone
-
-    def get(self, key: str) -> tuple[bytes, str] | None:
-        with self._lock:
-            return self._snapshot.get(key)
-
-    def _on_query(self, query: zenoh.Query) -> None:
-        with self._lock:
-            snapshot = self._snapshot
-        matching = [(k, v) for k, v in snapshot.items() if query.key_expr.intersects(k)]
-        if not matching:
-            query.reply_err(self._empty.to_json(), encoding=JSON_ENCODING)
-            return
-        for key, (data, encoding) in matching:
-            query.reply(key, data, encoding=zenoh.Encoding(encoding))

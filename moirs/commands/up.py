@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import signal
 import sys
 import threading
@@ -32,8 +31,8 @@ from types import FrameType
 from typing import TYPE_CHECKING
 
 from common.fabric.cli_types import number
-from common.fabric.keys import DEFAULT_ROBOT
 from moirs.commands.supervisor import Child, Supervisor
+from moirs.commands.up_cells import DEFAULT_SEQUENCE as DEFAULT_SEQUENCE
 from moirs.commands.up_cells import ROLE_OF as ROLE_OF
 from moirs.commands.up_cells import SERVICES as SERVICES
 from moirs.commands.up_cells import SINGLE_ROBOT_ONLY as SINGLE_ROBOT_ONLY
@@ -47,17 +46,19 @@ if TYPE_CHECKING:
 
 __all__ = ["DEFAULT_SEQUENCE", "Cell", "Child", "Supervisor", "add_arguments", "cells", "run"]
 
-#: paper section 5.2: the 3-DoF vertical-farm cell arm
-DEFAULT_SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--sequence", default=DEFAULT_SEQUENCE, help="the simulated arm")
+    # None: not given (resolved in cells()), so that --cell can refuse them rather than
+    # ignore them
+    parser.add_argument(
+        "--sequence", help=f"the simulated arm (default: {DEFAULT_SEQUENCE}; not with --cell)"
+    )
     parser.add_argument(
         "--robot",
-        default=os.environ.get("MOIRS_ROBOT", DEFAULT_ROBOT),
-        help="robot name, the {robot} of every key (default: $MOIRS_ROBOT or arm)",
+        help="robot name, the {robot} of every key (default: $MOIRS_ROBOT or arm; with "
+        "--fleet, the prefix of the cells' names; not with --cell)",
     )
     parser.add_argument(
         "--listen",

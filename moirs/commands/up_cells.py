@@ -13,14 +13,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from common.fabric.keys import DEFAULT_ROBOT
 from moirs.commands.supervisor import Child
 
 __all__ = [
+    "DEFAULT_SEQUENCE",
     "ROLE_OF",
     "SERVICES",
     "SINGLE_ROBOT_ONLY",
@@ -30,6 +33,8 @@ __all__ = [
     "cells",
 ]
 
+#: paper section 5.2: the 3-DoF vertical-farm cell arm
+DEFAULT_SEQUENCE = "H1-L3(pivot=90,port=45)-L1"
 #: start order; a command that is not installed in COMMANDS is left out
 SERVICES = ("sim", "discovery", "modelgen", "planner", "actuator-bus")
 #: the certificate (role) of a child in --secure mode, where it is not the child's name
@@ -64,7 +69,15 @@ def cells(args: argparse.Namespace) -> list[Cell]:
 
     fleet = getattr(args, "fleet", None)
     given = getattr(args, "cell", None)
+    robot = args.robot or os.environ.get("MOIRS_ROBOT") or DEFAULT_ROBOT
+    sequence = args.sequence or DEFAULT_SEQUENCE
     if given:
+        both = [f"--{f} {getattr(args, f)}" for f in ("robot", "sequence") if getattr(args, f)]
+        if both:
+            raise ValueError(
+                f"{' and '.join(both)}: each --cell names its robot and its arm "
+                "(NAME=SEQUENCE): expected no --robot or --sequence with --cell"
+            )
         pairs = []
         for text in given:
             name, sep, sequence = text.partition("=")
@@ -72,9 +85,9 @@ def cells(args: argparse.Namespace) -> list[Cell]:
                 raise ValueError(f"--cell {text!r}: expected NAME=SEQUENCE, e.g. cell1=H1-L4")
             pairs.append((name.strip(), sequence.strip()))
     elif fleet is not None:
-        pairs = [(f"{args.robot}{i}", args.sequence) for i in range(1, int(fleet) + 1)]
+        pairs = [(f"{robot}{i}", sequence) for i in range(1, int(fleet) + 1)]
     else:
-        pairs = [(args.robot, args.sequence)]
+        pairs = [(robot, sequence)]
     names = [name for name, _ in pairs]
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:

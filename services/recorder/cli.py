@@ -7,7 +7,7 @@ import argparse
 from common.fabric.service import service_cli
 from services.recorder import record
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["add_arguments", "prepare", "run"]
 
 add_arguments, _run_service = service_cli(record.main, record.add_arguments)
 
@@ -27,3 +27,9 @@ def run(args: argparse.Namespace) -> int:
         )
         return 0
     return _run_service(args)
+
+
+def prepare(_args: argparse.Namespace) -> None:
+    """What a warm spare does before its turn (moirs.standby): import the URDF parser, which
+    the first URDF needs at once (services/ros2_bridge/frames.py imports it lazily)."""
+    import yourdfpy  # noqa: F401

@@ -12,13 +12,16 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
-import yourdfpy
 from numpy.typing import NDArray
 
 from common.fabric.exceptions import MessageError
+
+if TYPE_CHECKING:
+    import yourdfpy
 
 __all__ = [
     "LinkTree",
@@ -124,6 +127,11 @@ def _part(link: str, visual: yourdfpy.Visual, rgba: tuple[float, ...]) -> Part |
 
 def link_tree(urdf_text: str) -> LinkTree:
     """Parse a URDF; raises :class:`MessageError` naming what is wrong with it."""
+    # Imported here: yourdfpy brings trimesh and scipy (0.7 s), which the recorder, the ROS 2
+    # bridge and Foxglove's server need only once a URDF comes, not to start (a restarted
+    # recorder records sooner; its warm spare imports it beforehand, services/recorder/cli.py)
+    import yourdfpy
+
     try:
         urdf = yourdfpy.URDF.load(
             io.StringIO(urdf_text), build_scene_graph=False, load_meshes=False

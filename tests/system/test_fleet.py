@@ -78,6 +78,8 @@ def test_cells_name_their_own_arms(tmp_path: Path) -> None:
         (("--cell", "a/b=L1"), "not a single Zenoh key chunk"),
         (("--fleet", "2", "--ros2"), "--ros2 serve(s) one robot"),
         (("--fleet", "2", "--record", "x.mcap"), "--record x.mcap: a fleet records each cell"),
+        (("--cell", "a=L1", "--sequence", "H1-L4"), "--sequence H1-L4: each --cell names"),
+        (("--robot", "x", "--cell", "a=L1"), "--robot x: each --cell names its robot"),
     ],
 )
 def test_a_bad_fleet_is_refused_with_its_value(argv: tuple[str, ...], says: str) -> None:
