@@ -176,7 +176,14 @@ def _max_depth(data: bytes) -> int:
     """How deep arrays and objects nest in valid JSON ``data``: C-speed, no Python walk."""
     if b"\\" in data:
         data = _ESCAPE.sub(b"", data)  # an escaped quote must not end a string
-    brackets = _STRING.sub(b"", data.translate(None, _NOT_STRUCTURE))
+    structure = data.translate(None, _NOT_STRUCTURE)
+    # A string without a bracket in it is a pair of adjacent quotes now: dropping those pairs
+    # is a C-speed pass (the regex took 0.3 of the 0.4 ms of a plan reply's check). A quote
+    # left over means some string holds a bracket (in a left-to-right pass, the first such
+    # string's opening quote ends an odd run of quotes): then cut the strings out exactly.
+    brackets = structure.replace(b'""', b"")
+    if b'"' in brackets:
+        brackets = _STRING.sub(b"", structure)
     if not brackets:
         return 0
     codes = np.frombuffer(brackets, np.uint8)

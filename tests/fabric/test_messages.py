@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from common.fabric import messages
 from common.fabric.exceptions import MessageError
 from common.fabric.messages import (
     ErrorReply,
@@ -19,10 +23,11 @@ from common.fabric.messages import (
     Status,
     Stop,
     Trajectory,
+    TrajectoryPoint,
     Unplug,
     message_type_for_key,
 )
-from common.fabric.validation import schema_names, schema_of
+from common.fabric.validation import _max_depth, schema_names, schema_of
 
 GOOD = {
     Sequence: {
@@ -300,3 +305,73 @@ def test_a_10000_obstacle_scene_with_a_duplicate_is_refused_by_name() -> None:
     with pytest.raises(MessageError, match=r"\['o42'\] are not unique"):
         Scene.from_json(json.dumps({"obstacles": obstacles}))
     assert len(Scene.from_json(json.dumps({"obstacles": obstacles[:-1]})).obstacles) == 10_000
+
+
+def _depth(value: object) -> int:
+    if isinstance(value, dict):
+        return 1 + max((_depth(v) for v in value.values()), default=0)
+    if isinstance(value, list):
+        return 1 + max((_depth(v) for v in value), default=0)
+    return 0
+
+
+_JSON = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.text(alphabet='[]{}"\\ab,:'),
+    lambda children: (
+        st.lists(children, max_size=4)
+        | st.dictionaries(st.text(alphabet='[]{}"\\ab', max_size=3), children, max_size=4)
+    ),
+    max_leaves=40,
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(_JSON)
+def test_the_depth_check_counts_the_brackets_of_the_structure_only(value: object) -> None:
+    # strings full of brackets, quotes and escapes: only the arrays and objects count
+    data = json.dumps(value, ensure_ascii=False).encode()
+    assert _max_depth(data) == _depth(value)
+
+
+def test_a_large_message_is_decoded_with_the_collector_paused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A plan reply's thousands of acyclic containers trigger no collection while it is
+    decoded (collections cost more the larger the client's heap), one young one at most
+    after; the collector's own state is left as it was."""
+    n = 2_000
+    data = Trajectory(
+        "m",
+        ("a", "b"),
+        TrajectoryPoint.many(
+            [0.01 * i for i in range(n)], [[0.0, 1.0]] * n, [[0.0, 0.0]] * n, [[0.0, 0.0]] * n
+        ),
+    ).to_json()
+    collections: list[int] = []
+
+    def on_gc(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            collections.append(info["generation"])
+
+    def decode() -> int:
+        collections.clear()
+        assert len(Trajectory.from_json(data).points) == n
+        return len(collections)
+
+    threshold = gc.get_threshold()
+    gc.callbacks.append(on_gc)
+    try:
+        gc.set_threshold(100)  # a young collection every 100 allocations, while it is on
+        paused = decode()
+        assert gc.isenabled()
+        monkeypatch.setattr(messages, "_GC_PAUSE_BYTES", len(data) + 1)  # as before
+        running = decode()
+        assert paused <= 2 < 20 < running, (paused, running)
+        monkeypatch.undo()
+        gc.disable()
+        decode()
+        assert not gc.isenabled()  # a collector that was off stays off
+    finally:
+        gc.enable()
+        gc.set_threshold(*threshold)
+        gc.callbacks.remove(on_gc)
