@@ -21,8 +21,8 @@ import zenoh
 
 from common.canbus.objects import COB_RPDO1, POSITION_UNITS_PER_RAD
 from common.fabric import keys
-from common.fabric.messages import Status, Trajectory, TrajectoryPoint
-from common.fabric.service import Service, put
+from common.fabric.messages import ServiceStatus, Status, Trajectory, TrajectoryPoint
+from common.fabric.service import Service, put, request
 from services.actuator_bus.executor import BusOptions
 from services.actuator_bus.service import BusService
 from services.discovery.service import Discovery
@@ -155,7 +155,8 @@ def make_rig(
             rig.service = BusService(
                 bus_svc, can_bus=bus_can, options=options, gateway_args=gateway
             ).start()
-            rig.service.gateway.ready.wait(30.0)  # type: ignore[union-attr]
+            gateway_up = rig.service.gateway.ready.wait(30.0)  # type: ignore[union-attr]
+            assert gateway_up, "the bus's trajectory gateway did not come up in 30 s"
             try:
                 yield rig
             finally:
@@ -191,6 +192,26 @@ def ruckig_trajectory(
 
 
 def wait_ready(rig: Rig, timeout_s: float = 5.0, after: float = 0.0) -> Status:
-    return rig.wait_status(
+    """The bus's status once it says ``ready``, and its service ready on that model too.
+
+    The two are not the same moment: ``bus/status`` says the drives are up, while the
+    service (``status/actuator_bus``, what a client's readiness means) says ``loading``
+    until its trajectory gateway, a child process, is up as well.
+    """
+    deadline = time.monotonic() + timeout_s
+    status = rig.wait_status(
         lambda s: s.state == "idle" and s.reason.startswith("ready"), timeout_s, after
     )[1]
+    key = keys.service_status(rig.robot, "actuator_bus")
+    while True:
+        service = request(
+            rig.client, key, ServiceStatus, timeout_s=max(deadline - time.monotonic(), 0.5)
+        )
+        if service.state == "ready" and service.model_id == status.model_id:
+            return status
+        if time.monotonic() >= deadline:
+            raise AssertionError(
+                f"the bus said {status.reason!r}, but its service is still {service.state}: "
+                f"{service.reason} after {timeout_s:g} s"
+            )
+        time.sleep(0.02)
