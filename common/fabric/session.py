@@ -205,16 +205,7 @@ def wait_answering(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) 
     """Wait until some queryable matches ``key``, as the router sees it; False on timeout:
     :func:`wait_subscribed` for queries (a query sent before the declaration of its
     queryable reached the router gets no answer at all)."""
-    querier = session.declare_querier(key)
-    try:
-        deadline = time.monotonic() + timeout_s
-        while not getattr(querier.matching_status, "matching", False):
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.01)
-        return True
-    finally:
-        querier.undeclare()
+    return _wait_matching(session.declare_querier(key), timeout_s)
 
 
 def wait_subscribed(session: zenoh.Session, key: str, *, timeout_s: float = 5.0) -> bool:
@@ -225,17 +216,22 @@ def wait_subscribed(session: zenoh.Session, key: str, *, timeout_s: float = 5.0)
     (its liveliness token is no proof). A client that must not lose a put waits here, or
     sends the command as a query (:func:`command`), whose answer proves it arrived.
     """
-    publisher = session.declare_publisher(key)
+    return _wait_matching(session.declare_publisher(key), timeout_s)
+
+
+def _wait_matching(entity: zenoh.Publisher | zenoh.Querier, timeout_s: float) -> bool:
+    """Poll ``entity``'s matching status until it matches (True) or ``timeout_s`` (False);
+    undeclare it either way."""
     try:
         deadline = time.monotonic() + timeout_s
         # a MatchingStatus object at run time (zenoh's stubs say bool)
-        while not getattr(publisher.matching_status, "matching", False):
+        while not getattr(entity.matching_status, "matching", False):
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.01)
         return True
     finally:
-        publisher.undeclare()
+        entity.undeclare()
 
 
 def command(session: zenoh.Session, key: str, message: Message, *, timeout_s: float = 2.0) -> Ack:

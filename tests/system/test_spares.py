@@ -40,6 +40,12 @@ def _waiting(proc: subprocess.Popen[bytes]) -> bool:
         return False
 
 
+def _sleeper(tmp_path: Path, name: str) -> Child:
+    """A child that sleeps a minute: a service that never says anything."""
+    argv = [sys.executable, "-c", "import time; time.sleep(60)"]
+    return Child(name, argv, tmp_path / f"{name}.log")
+
+
 def _modelgen(router: object, tmp_path: Path) -> Child:
     argv = [sys.executable, "-m", "moirs", "modelgen", "--connect", router.endpoint]  # type: ignore[attr-defined]
     return Child("modelgen", argv, tmp_path / "modelgen.log")
@@ -126,9 +132,7 @@ def test_a_spare_that_is_not_needed_ends_quietly(
 
 
 def test_no_spares_means_cold_restarts(tmp_path: Path) -> None:
-    child = Child(
-        "sleeper", [sys.executable, "-c", "import time; time.sleep(60)"], tmp_path / "s.log"
-    )
+    child = _sleeper(tmp_path, "sleeper")
     supervisor = Supervisor([child], spares=False)
     supervisor.SPARE_AFTER_S = 0.0  # type: ignore[misc]
     try:
@@ -190,9 +194,7 @@ def test_a_service_killed_after_it_was_ready_is_restarted_at_once(tmp_path: Path
     """Readiness tells a SIGKILL from outside from a crash loop: no back-off for the first,
     the back-off (1 s, 2 s) for the second, and for a child that says ready but exits again
     and again (:attr:`Supervisor.LOOP_EXITS` times within a minute)."""
-    child = Child(
-        "sleeper", [sys.executable, "-c", "import time; time.sleep(60)"], tmp_path / "s.log"
-    )
+    child = _sleeper(tmp_path, "sleeper")
     supervisor = Supervisor([child], spares=False)
     supervisor.LOOP_EXITS = 4  # type: ignore[misc]
     try:
@@ -204,9 +206,7 @@ def test_a_service_killed_after_it_was_ready_is_restarted_at_once(tmp_path: Path
         assert child.ready_since_start is False  # restarted; nothing said ready since
     finally:
         supervisor.stop()
-    child = Child(
-        "crasher", [sys.executable, "-c", "import time; time.sleep(60)"], tmp_path / "c.log"
-    )
+    child = _sleeper(tmp_path, "crasher")
     supervisor = Supervisor([child], spares=False)
     try:
         supervisor.start()
