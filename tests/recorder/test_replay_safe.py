@@ -25,7 +25,9 @@ from services.recorder.replay import COMMAND, OTHER, STATE, key_class
 from tests.conftest import run_moirs, wait_for
 
 pytestmark = pytest.mark.slow
-STILL_RAD = 1e-3
+#: the held arm sags a little under gravity on a busy machine (5 mrad seen with both cores
+#: busy); the replayed plan would move it 0.4 rad and more
+STILL_RAD = 0.02
 
 
 def test_key_classes() -> None:
@@ -59,13 +61,20 @@ class Arm:
     def __init__(self, up: UpProcess) -> None:
         self.positions: list[np.ndarray] = []
         self.replayed: list[str] = []
+        #: every state the live bus has said (bus/status), in order
+        self.bus_states: list[str] = []
         self._lock = threading.Lock()
         up.session.declare_subscriber(keys.bus_joint_states(), self._on_state)
+        up.session.declare_subscriber(keys.bus_status(), self._on_bus_status)
         up.session.declare_subscriber(keys.robot_all("replay"), self._on_replay)
 
     def _on_state(self, sample) -> None:  # type: ignore[no-untyped-def]
         with self._lock:
             self.positions.append(np.array(json.loads(sample.payload.to_bytes())["position"]))
+
+    def _on_bus_status(self, sample) -> None:  # type: ignore[no-untyped-def]
+        with self._lock:
+            self.bus_states.append(json.loads(sample.payload.to_bytes())["state"])
 
     def _on_replay(self, sample) -> None:  # type: ignore[no-untyped-def]
         with self._lock:
@@ -133,7 +142,7 @@ def test_a_replay_does_not_move_the_live_arm(tmp_path: Path, subprocess_env) -> 
         recording = tmp_path / "rec.mcap"
         _recording(recording, up, trajectory)
         wait_for(lambda: bool(arm.positions), timeout_s=30, what="joint states")
-        start = arm.now()
+        start, said = arm.now(), len(arm.bus_states)
         connect = ["--connect", up.endpoint]
 
         def replay(*flags: str):  # type: ignore[no-untyped-def]
@@ -155,7 +164,10 @@ def test_a_replay_does_not_move_the_live_arm(tmp_path: Path, subprocess_env) -> 
         wait_for(lambda: keys.bus_trajectory("replay") in arm.replayed, 20, "the replayed plan")
         assert keys.sim_unplug("replay") in arm.replayed
 
-        time.sleep(1.5)  # a trajectory that got through would be moving the arm by now
+        # An observation window, not a wait for a race: a trajectory that got through would
+        # have the live bus executing (or refusing it, which is a status too) by now.
+        time.sleep(1.5)
+        assert "executing" not in arm.bus_states[said:], arm.bus_states
         assert arm.travel_since(start) < STILL_RAD, "the live arm moved during a replay"
         now = json.loads(get_bytes(up.session, keys.model_info()) or b"{}")
         assert now.get("model_id") == info["model_id"], "the replayed unplug reached the sim"
