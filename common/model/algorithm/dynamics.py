@@ -60,6 +60,10 @@ _F64 = np.dtype(np.float64)
 #: copy is made here (a copy was 0.4-0.5 µs, a third of a gravity call).
 #: ``tests/model/test_dynamics.py`` holds pinocchio to that.
 _FRESH = ("computeGeneralizedGravity", "rnea", "crba")
+# Bound once: two module attribute reads less per gravity_torque call (about 5 % of a 3-DoF
+# arm's call).
+_NDARRAY = np.ndarray
+_GENERALIZED_GRAVITY = pin.computeGeneralizedGravity
 
 
 def _check_payload(payload_kg: float) -> None:
@@ -150,8 +154,8 @@ def arm_dynamics(robot: Robot, gravity_m_s2: ArrayLike = GRAVITY_M_S2) -> ArmDyn
 
 # Robot -> {(thread, gravity): ArmDynamics}, dropped with the robot.
 _CACHE: dict[int, dict[tuple[int, _Gravity], ArmDynamics]] = {}
-# Per thread: (weak reference to the Robot gravity_torque was called with last, its
-# upright ArmDynamics): one lookup instead of two dictionaries and a thread id.
+# Per thread: (weak reference to the Robot gravity_torque was called with last, the model
+# and data of its upright ArmDynamics): one lookup instead of two dictionaries and a thread id.
 _LAST = threading.local()
 
 
@@ -226,25 +230,24 @@ def gravity_torque(
 ) -> _Array:
     """Holding torque g(q) per joint, N m (what the actuators must supply at rest)."""
     # The hot paths (a built ArmDynamics, or the Robot this thread asked for last; no gravity
-    # override; a float64 q) are inlined: a call here is meant to cost the pinocchio
-    # algorithm plus a few hundred nanoseconds, with what build_robot gave as with an
-    # ArmDynamics (issue 23).
-    if gravity_m_s2 is not None:
-        dyn = dynamics_of(arm, gravity_m_s2)
-    elif type(arm) is ArmDynamics:
-        dyn = arm
-    else:
-        last = _LAST.__dict__.get("robot")
-        if last is not None and last[0]() is arm:
-            dyn = last[1]
+    # override, no payload; a float64 q) are inlined, and the Robot's model and data are
+    # kept beside its weak reference: a call here is meant to cost the pinocchio algorithm
+    # plus a few hundred nanoseconds, with what build_robot gave as with an ArmDynamics
+    # (issue 23: each attribute read or call saved is 2-5 % of a 3-DoF arm's 0.45 us).
+    if gravity_m_s2 is None and payload_kg == 0.0 and type(q) is _NDARRAY:
+        if type(arm) is ArmDynamics:
+            model, data = arm.model, arm.data
         else:
-            dyn = dynamics_of(arm, None)
-            _LAST.robot = (weakref.ref(arm), dyn)
-    if payload_kg == 0.0 and type(q) is np.ndarray:
+            last = _LAST.__dict__.get("robot")
+            if last is None or last[0]() is not arm:
+                dyn = dynamics_of(arm, None)  # also refuses what is not a Robot
+                last = _LAST.robot = (weakref.ref(arm), dyn.model, dyn.data)
+            model, data = last[1], last[2]
         try:  # pinocchio checks the size itself; a bad q takes the checked path below
-            return pin.computeGeneralizedGravity(dyn.model, dyn.data, q)  # fresh: see _FRESH
+            return _GENERALIZED_GRAVITY(model, data, q)  # fresh: see _FRESH
         except (TypeError, ValueError, RuntimeError):
             pass
+    dyn = dynamics_of(arm, gravity_m_s2)
     model, data = dyn.with_payload(payload_kg)
     return pin.computeGeneralizedGravity(model, data, _vector(dyn, q))
 
