@@ -26,7 +26,6 @@ from typing import Any
 
 import jsonschema
 import jsonschema_rs
-import numpy as np
 import orjson
 from jsonschema.exceptions import best_match
 
@@ -46,6 +45,9 @@ __all__ = [
 
 #: arrays and objects nest at most this deep (a trajectory needs 4, a model info 3)
 MAX_DEPTH = 32
+# Enough passes of _max_depth to tell a payload over MAX_DEPTH, which needs more than
+# 2 * MAX_DEPTH bytes (counting the brackets first was a third of the check's time).
+_CAP = MAX_DEPTH + 1
 #: an error message (and so a log line) is cut to this many characters
 MAX_ERROR_CHARS = 300
 
@@ -168,15 +170,18 @@ def _find(obj: Any, *, depth_limit: int | None) -> tuple[list[Any], str] | None:
 
 _STRUCTURE = b'[]{}"'
 _NOT_STRUCTURE = bytes(c for c in range(256) if c not in _STRUCTURE)
+# Objects nest as arrays do: both become square brackets, so one pattern strips a level.
+_AS_BRACKETS = bytes.maketrans(b"{}", b"[]")
 _ESCAPE = re.compile(rb"\\.")
 _STRING = re.compile(rb'"[^"]*"')
 
 
-def _max_depth(data: bytes) -> int:
-    """How deep arrays and objects nest in valid JSON ``data``: C-speed, no Python walk."""
+def _max_depth(data: bytes, cap: int | None = None) -> int:
+    """How deep arrays and objects nest in valid JSON ``data`` (at most ``cap``, if given):
+    C-speed passes, no Python walk."""
     if b"\\" in data:
         data = _ESCAPE.sub(b"", data)  # an escaped quote must not end a string
-    structure = data.translate(None, _NOT_STRUCTURE)
+    structure = data.translate(_AS_BRACKETS, _NOT_STRUCTURE)
     # A string without a bracket in it is a pair of adjacent quotes now: dropping those pairs
     # is a C-speed pass (the regex took 0.3 of the 0.4 ms of a plan reply's check). A quote
     # left over means some string holds a bracket (in a left-to-right pass, the first such
@@ -184,11 +189,14 @@ def _max_depth(data: bytes) -> int:
     brackets = structure.replace(b'""', b"")
     if b'"' in brackets:
         brackets = _STRING.sub(b"", structure)
-    if not brackets:
-        return 0
-    codes = np.frombuffer(brackets, np.uint8)
-    steps = np.where((codes == ord("[")) | (codes == ord("{")), 1, -1)
-    return int(np.cumsum(steps, dtype=np.int64).max())
+    # The brackets of valid JSON are balanced and nested: each pass of replace (which does
+    # not rescan what it produced) removes the innermost level. A plan reply nests 4 deep,
+    # so this is 4 short passes; ``cap`` bounds a hostile payload's passes.
+    depth = 0
+    while brackets and (cap is None or depth < cap):
+        brackets = brackets.replace(b"[]", b"")
+        depth += 1
+    return depth
 
 
 def decode_json(payload: bytes | bytearray | memoryview | str, title: str) -> Any:
@@ -204,7 +212,7 @@ def decode_json(payload: bytes | bytearray | memoryview | str, title: str) -> An
         obj = orjson.loads(data)
     except orjson.JSONDecodeError:
         return _decode_exactly(payload, data, title)  # says what is wrong, and where
-    if data.count(b"[") + data.count(b"{") > MAX_DEPTH and _max_depth(data) > MAX_DEPTH:
+    if len(data) > 2 * MAX_DEPTH and _max_depth(data, _CAP) > MAX_DEPTH:
         found = _find(obj, depth_limit=MAX_DEPTH)
         if found is not None:
             path, reason = found
@@ -229,7 +237,7 @@ def _decode_exactly(payload: bytes | bytearray | memoryview | str, data: bytes, 
         ) from None
     # Cheap gates first (C-speed scans); the exact walk runs only when one of them fires.
     suspect = _SUSPECT_NUMBER.search(text) is not None
-    deep = data.count(b"[") + data.count(b"{") > MAX_DEPTH and _max_depth(data) > MAX_DEPTH
+    deep = len(data) > 2 * MAX_DEPTH and _max_depth(data, _CAP) > MAX_DEPTH
     if suspect or deep:
         if suspect:
             obj = json.loads(

@@ -153,6 +153,15 @@ def test_good_payloads_round_trip_with_unknown_fields(cls) -> None:
             "t=0.5 s, before the previous",
         ),
         (
+            Trajectory,
+            {
+                **GOOD[Trajectory],
+                "points": [{"t": 0.1 * i, "q": [0], "v": [0], "a": [0]} for i in range(40)]
+                + [{"t": 4.0, "q": [0], "v": [0, 1], "a": [0]}],
+            },
+            "point 40: v has 2 values, expected 1 (one per joint name)",
+        ),
+        (
             Sequence,
             {**GOOD[Sequence], "modules": [{**GOOD[Sequence]["modules"][0], "kind": "X"}]},
             "'X' is not one of ['H', 'L']",
@@ -331,6 +340,23 @@ def test_the_depth_check_counts_the_brackets_of_the_structure_only(value: object
     # strings full of brackets, quotes and escapes: only the arrays and objects count
     data = json.dumps(value, ensure_ascii=False).encode()
     assert _max_depth(data) == _depth(value)
+
+
+def test_the_depth_check_stops_at_its_cap() -> None:
+    data = json.dumps({"a": [[[[[[[[1]]]]]]]], "b": {"c": [2]}}).encode()
+    assert [_max_depth(data, cap) for cap in (None, 3, 9, 10)] == [9, 3, 9, 9]
+    with pytest.raises(MessageError, match="deeper than 32"):
+        JointState.from_json(b'{"x": ' + b"[" * 33 + b"]" * 33 + b"}")
+
+
+def test_a_point_with_fields_of_its_own_keeps_them_beside_plain_points() -> None:
+    points = [{"t": 0.1 * i, "q": [i], "v": [0], "a": [0]} for i in range(3)]
+    points[1] = {**points[1], "note": {"why": "via"}}
+    decoded = Trajectory.from_json(json.dumps({**GOOD[Trajectory], "points": points}))
+    assert [p.extra for p in decoded.points] == [{}, {"note": {"why": "via"}}, {}]
+    assert [p.q for p in decoded.points] == [(0,), (1,), (2,)]
+    assert decoded.points[0] == TrajectoryPoint(0.0, (0,), (0,), (0,))
+    assert decoded.to_dict()["points"] == points
 
 
 def test_a_large_message_is_decoded_with_the_collector_paused(
