@@ -10,7 +10,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.fabric import messages
 from common.fabric.exceptions import MessageError
 from common.fabric.messages import (
     ErrorReply,
@@ -26,6 +25,7 @@ from common.fabric.messages import (
     TrajectoryPoint,
     Unplug,
     message_type_for_key,
+    record,
 )
 from common.fabric.validation import _max_depth, schema_names, schema_of
 
@@ -390,7 +390,7 @@ def test_a_large_message_is_decoded_with_the_collector_paused(
         gc.set_threshold(100)  # a young collection every 100 allocations, while it is on
         paused = decode()
         assert gc.isenabled()
-        monkeypatch.setattr(messages, "_GC_PAUSE_BYTES", len(data) + 1)  # as before
+        monkeypatch.setattr(record, "_GC_PAUSE_BYTES", len(data) + 1)  # as before
         running = decode()
         assert paused <= 2 < 20 < running, (paused, running)
         monkeypatch.undo()
