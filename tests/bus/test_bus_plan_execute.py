@@ -20,7 +20,7 @@ from common.fabric.service import Service, request
 from moirs.cli import main as moirs_main
 from services.modelgen.service import Modelgen
 from services.planner.service import Planner
-from tests.bus_rig import Rig, make_rig, wait_ready
+from tests.bus_rig import Rig, first_after, make_rig, wait_ready
 
 ROBOT = "abplan"
 SEQUENCE = "H1-L3(pivot=90)-L3"
@@ -78,11 +78,16 @@ def test_moirs_plan_execute_exits_non_zero_with_the_reason(rig, zenoh_router, ca
     r, _ = rig
     r.wait_status(lambda s: s.state == "idle", 20.0)
     common = ["--robot", ROBOT, "--connect", zenoh_router.endpoint]
+    t_sent = time.monotonic()
     code = moirs_main(["plan", "--joints", "0.1,0.1,0.1", "--start", "1,0,0", "--execute", *common])
     err = capsys.readouterr().err
     assert code == 3  # refused by the system (moirs/exits.py)
     line = [x for x in err.splitlines() if x.startswith("moirs plan: error: the actuator bus")]
     assert len(line) == 1 and "from the measured position" in line[0]
-    time.sleep(0.5)
+    # The next plan starts where the arm is, on a bus done with the refusal: the refusal said
+    # (idle, holding), and a position measured after it, which the planner starts from.
+    t_refused, status = r.wait_status(lambda s: s.reason.startswith("refused"), 10.0, t_sent)
+    assert status.state == "idle"
+    assert first_after(r.lock, r.states, lambda _: True, t_refused, 5.0), "no joint state"
     code = moirs_main(["plan", "--joints", "0,0,0", "--execute", *common])
     assert code == 0 and "the actuator bus accepted it" in capsys.readouterr().out

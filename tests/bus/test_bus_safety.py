@@ -7,9 +7,13 @@ one rig.
 
 from __future__ import annotations
 
+import contextlib
+import itertools
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -22,13 +26,16 @@ from services.actuator_bus.check import TrajectoryRefused
 from services.actuator_bus.client import execute_on_bus
 from services.actuator_bus.executor import ActuatorBus, BusOptions
 from services.actuator_bus.limits import bus_model
-from tests.bus_rig import CYCLE_HZ, Rig, make_rig, ruckig_trajectory, wait_ready
+from tests.bus_rig import CYCLE_HZ, Rig, first_after, make_rig, ruckig_trajectory, wait_ready
+from tests.conftest import wait_for
 
 ROBOT = "absafety"
 SEQUENCE = "H1-L3(pivot=90)-L3"
 NAMES = ("joint_1", "joint_2", "joint_3")
 #: a refused trajectory leaves every joint within this of where it was
 STILL_RAD = 0.005
+#: how long the arm is watched for holding still: bus cycles (one joint state each; 0.3 s)
+STILL_CYCLES = round(0.3 * CYCLE_HZ)
 H_VELOCITY = bus_model("x", SEQUENCE).limits[0].velocity_rad_s
 
 
@@ -69,10 +76,29 @@ def _row(name: str, q: list[float], model: str) -> Trajectory:
     return Trajectory(model, NAMES, _points(*rows[name]))
 
 
+def _states_after(rig: Rig, after: float, n: int, timeout_s: float = 10.0) -> list[dict]:
+    """The joint states received after ``after`` (monotonic), once there are ``n`` of them.
+
+    A window counted in the bus's cycles (it puts a joint state every cycle), not in wall
+    time, which a loaded box stretches: what the arm did over ``n`` cycles is in them.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with rig.lock:
+            states = [
+                s for t, s in itertools.takewhile(lambda x: x[0] > after, reversed(rig.states))
+            ]
+        if len(states) >= n:
+            return states[::-1]
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{len(states)} joint states of {n} within {timeout_s:g} s")
+        time.sleep(0.005)  # the poll interval of this wait
+
+
 def _assert_refused_and_still(rig: Rig, t_sent: float, q0: list[float]) -> Status:
-    _, status = rig.wait_status(lambda s: s.reason.startswith("refused"), 5.0, t_sent)
+    t_refused, status = rig.wait_status(lambda s: s.reason.startswith("refused"), 5.0, t_sent)
     assert status.state == "idle"
-    time.sleep(0.3)
+    _states_after(rig, t_refused, STILL_CYCLES)  # a motion started anyway would show by then
     moved = np.abs(rig.positions_since(t_sent) - np.array(q0)).max()
     assert moved < STILL_RAD, f"the arm moved {moved:.4f} rad"
     assert rig.status().state == "idle"
@@ -126,9 +152,16 @@ def test_a_stranger_cannot_widen_the_limits(rig: Rig) -> None:
         {"model_id": model, "sequence": SEQUENCE, "dof": 3, "joint_names": list(NAMES),
          "limits": wide * 3}
     )  # fmt: skip
+    bus = rig.service.bus
+    models_seen = bus._model_gen  # +1 for every model message the bus takes in
     rig.put(keys.model_info(ROBOT), info)
-    time.sleep(0.3)
-    assert rig.service.bus.model.limits[0].velocity_rad_s == pytest.approx(H_VELOCITY)
+    wait_for(
+        lambda: rig.service._info == info and bus._model_gen > models_seen,
+        10.0,
+        "the bus to take the wide model/info in",
+    )
+    with bus._lock:  # held while it takes a model message in: that one is done
+        assert bus.model.limits[0].velocity_rad_s == pytest.approx(H_VELOCITY)
     q0 = _q(rig)
     trajectory, path = ruckig_trajectory(
         model, q0, [q0[0] + 1.0, *q0[1:]], v_max=4.0, a_max=20.0, j_max=400.0, dt=0.01
@@ -184,6 +217,29 @@ def test_the_client_reports_a_refusal_with_its_reason(rig: Rig) -> None:
     assert again.reason == answer.reason
 
 
+@contextlib.contextmanager
+def _bringup_worker_idle(bus: ActuatorBus) -> Iterator[threading.Event]:
+    """Set once the bus's bring-up worker next waits for a model with no time-out: it has
+    decided on every model queued before, after its settle time (bringup.bring_up_worker).
+
+    A spy on ``bus._models.get``, which the worker looks up at every call.
+    """
+    models = bus._models
+    real_get = models.get
+    idle = threading.Event()
+
+    def get(block: bool = True, timeout: float | None = None) -> Any:
+        if timeout is None:
+            idle.set()
+        return real_get(block, timeout)
+
+    models.get = get  # type: ignore[method-assign]
+    try:
+        yield idle
+    finally:
+        del models.get
+
+
 def test_the_same_model_named_again_brings_nothing_up_and_stops_nothing(rig: Rig) -> None:
     """Discovery's sequence and modelgen's info name one model one after the other; the
     second, queued while the first came up, must not bring the drives up again nor stop a
@@ -196,11 +252,20 @@ def test_the_same_model_named_again_brings_nothing_up_and_stops_nothing(rig: Rig
     )
     assert execute_on_bus(rig.client, ROBOT, trajectory).accepted
     t0 = time.monotonic()
-    bus._models.put(bus_model(model, SEQUENCE, None))  # as if queued during the bring-up
-    rig.put(keys.discovery_sequence(ROBOT), Sequence(SEQUENCE, model, ()))
-    _, done = rig.wait_status(lambda s: "done" in s.reason, path.duration + 5.0, t0)
-    assert done.state == "idle"
-    time.sleep(BusOptions().settle_s + 0.3)  # past the worker's settle time
+    with _bringup_worker_idle(bus) as worker_idle:
+        bus._models.put(bus_model(model, SEQUENCE, None))  # as if queued during the bring-up
+        rig.put(keys.discovery_sequence(ROBOT), Sequence(SEQUENCE, model, ()))
+        _, done = rig.wait_status(lambda s: "done" in s.reason, path.duration + 5.0, t0)
+        assert done.state == "idle"
+        # past the worker's settle time: it has decided on the queued model
+        assert worker_idle.wait(10.0), "the bring-up worker did not take the queued model"
+    t_idle = time.monotonic()
+    published = bus._published  # what the bus said last, put before the worker went idle
+    assert published is not None and (published.state, published.reason) == (
+        done.state,
+        done.reason,
+    )
+    _states_after(rig, t_idle, 5)  # and what it said before those states has come here
     with rig.lock:
         reasons = [s.reason for t, s in rig.statuses if t >= t0]
     assert not [r for r in reasons if "bringing up" in r or "new model" in r], reasons
@@ -213,14 +278,15 @@ def test_45000_points_without_a_false_loss(rig: Rig) -> None:
     trajectory, _ = ruckig_trajectory(model, q0, [q0[0] + 0.05, *q0[1:]], v_max=1.1e-4, dt=0.01)
     assert len(trajectory.points) >= 45_000
     t_sent = rig.send(trajectory)
-    _, status = rig.wait_status(
+    t_executing, status = rig.wait_status(
         lambda s: s.state == "executing" or s.reason.startswith("refused"), 30.0, t_sent
     )
     assert status.state == "executing", status.reason
-    time.sleep(1.0)
+    _states_after(rig, t_executing, round(CYCLE_HZ))  # a second of streaming, in cycles
     with rig.lock:
         faults = [s for t, s in rig.statuses if t > t_sent and s.state == "fault"]
     assert not faults, faults
+    assert rig.service.bus.state == "executing"  # it streams on
     t_stop = rig.put(keys.bus_stop(ROBOT), Stop("test"))
     _, status = rig.wait_status(lambda s: s.state == "idle", 5.0, t_stop)
     assert status.reason.startswith("stopped")
@@ -239,8 +305,7 @@ def test_executing_leaves_a_marker_and_a_restarted_bus_says_it_aborted(
     assert state_file.exists()  # what a SIGKILL would leave behind
     marker = state_file.read_text()
     rig.wait_status(lambda s: s.reason == "trajectory done", 5.0, t_sent)
-    time.sleep(0.05)
-    assert not state_file.exists()
+    assert not state_file.exists()  # cleared before that status was put
     # A new bus process finds the marker of one killed mid-trajectory: its first word.
     killed = state_file.with_name("killed")
     killed.write_text(marker)
@@ -275,15 +340,18 @@ def test_an_exception_in_the_cycle_faults_stops_and_stop_clears_it(rig: Rig) -> 
         return real(*args, **kwargs)
 
     t_sent = rig.send(trajectory)
-    rig.wait_status(lambda s: s.state == "executing", 5.0, t_sent)
-    time.sleep(0.3)
+    t_executing, _ = rig.wait_status(lambda s: s.state == "executing", 5.0, t_sent)
+    # under way: joint_1 measured at 80 % of the trajectory's top speed (0.5 rad/s)
+    moving = first_after(rig.lock, rig.states, lambda s: s["velocity"][0] > 0.4, t_executing, 5.0)
+    assert moving is not None, "the arm did not get going"
     drives.send_targets = failing  # type: ignore[method-assign]
     try:
-        _, fault = rig.wait_status(lambda s: s.state == "fault", 2.0, t_sent)
+        t_fault, fault = rig.wait_status(lambda s: s.state == "fault", 2.0, t_sent)
         assert "internal error in the cycle" in fault.reason and "NaN" in fault.reason
-        time.sleep(1.0)
-        assert np.abs(rig.joint_state()["velocity"]).max() < 0.02  # at rest
-        assert rig.status().state == "fault"  # it says so, and holds
+        # a second of the fault, counted in cycles: at rest, and it says so and holds
+        states = _states_after(rig, t_fault, round(CYCLE_HZ))
+        assert np.abs([s["velocity"] for s in states[-10:]]).max() < 0.02  # at rest
+        assert rig.status().state == "fault" and rig.service.bus.state == "fault"
     finally:
         drives.send_targets = real  # type: ignore[method-assign]
     t_stop = rig.put(keys.bus_stop(ROBOT), Stop("clear"))
@@ -294,14 +362,18 @@ def test_stop_clears_a_false_loss(rig: Rig) -> None:
     q0 = _q(rig)
     t0 = time.monotonic()
     rig.service.bus.drives._fault(2, "lost: injected (a false loss)", lost=True)
-    _, fault = rig.wait_status(lambda s: s.state == "fault", 2.0, t0)
+    t_fault, fault = rig.wait_status(lambda s: s.state == "fault", 2.0, t0)
     assert "module 3 (node 3, L): lost: injected" in fault.reason
-    time.sleep(0.3)
+    # the loss in effect, what the stop is to clear: joint_3 is gone from the joint states
+    lost = first_after(rig.lock, rig.states, lambda s: s["name"] == list(NAMES[:2]), t_fault, 5.0)
+    assert lost is not None, "joint_3 is still in the joint states"
     t_stop = rig.put(keys.bus_stop(ROBOT), Stop("it is there"))
+    t_ready, _ = rig.wait_status(lambda s: s.reason.startswith("ready"), 10.0, t_stop)
     wait_ready(rig, 10.0, t_stop)
-    time.sleep(0.2)
-    assert rig.joint_state()["name"] == list(NAMES)
-    assert np.abs(np.array(_q(rig)) - q0).max() < 0.02
+    # measured since the drives are up again: every joint, where the arm was
+    states = _states_after(rig, t_ready, 5)
+    assert [s["name"] for s in states] == [list(NAMES)] * len(states)
+    assert np.abs(np.array([s["position"] for s in states]) - q0).max() < 0.02
 
 
 def test_a_cycle_that_keeps_failing_asks_to_exit(rig: Rig) -> None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -66,20 +66,87 @@ def sdk(zenoh_router: Any, monkeypatch: pytest.MonkeyPatch) -> Iterator[ZenohSes
 
 
 class Collector:
-    """Messages a callback got, with a wait."""
+    """Messages a callback got, with a wait.
 
-    def __init__(self) -> None:
+    ``probe``: which messages are probes (:func:`until_heard`); those are counted in
+    ``probes``, not kept in ``items``.
+    """
+
+    def __init__(self, probe: Callable[[Any], bool] | None = None) -> None:
         self.items: list[Any] = []
+        self.probes = 0
         self.lock = threading.Lock()
+        self._probe = probe
 
     def __call__(self, message: Any, *_: Any) -> None:
         with self.lock:
-            self.items.append(message)
+            if self._probe is not None and self._probe(message):
+                self.probes += 1
+            else:
+                self.items.append(message)
 
     def wait(self, n: int, timeout_s: float = 10.0, what: str = "") -> list[Any]:
         wait_for(lambda: len(self.items) >= n, timeout_s, what or f"{n} messages")
         with self.lock:
             return list(self.items)
+
+    def wait_until(
+        self, pred: Callable[[Any], bool], timeout_s: float = 10.0, what: str = ""
+    ) -> list[Any]:
+        """The messages, once one of them is ``pred``'s."""
+
+        def heard() -> bool:
+            with self.lock:
+                return any(pred(m) for m in self.items)
+
+        wait_for(heard, timeout_s, what or f"a message of {pred}")
+        with self.lock:
+            return list(self.items)
+
+
+#: the stamp of a probe joint state (:func:`until_heard`), none of the tests' own
+PROBE_NS = 987_654_321
+
+
+def _ns(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def is_probe_state(message: Any) -> bool:
+    """A /joint_states message made of a probe joint state."""
+    return _ns(message.header.stamp) == PROBE_NS
+
+
+def is_probe_tf(message: Any) -> bool:
+    """A /tf message made of a probe joint state."""
+    return bool(message.transforms) and _ns(message.transforms[0].header.stamp) == PROBE_NS
+
+
+def until_heard(
+    send: Callable[[], None], *collectors: Collector, what: str, timeout_s: float = 10.0
+) -> None:
+    """Send a probe until each of ``collectors`` has heard one: the routes from the bridge to
+    the sdk subscribers are up. A new subscription takes a moment to reach the router and, from
+    there, the bridge's session; what is published before is lost, not queued. The probes
+    arrive in order, before anything published after them, and the collectors leave them out.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not all(c.probes for c in collectors):
+        assert time.monotonic() < deadline, f"no probe heard within {timeout_s:g} s: {what}"
+        send()
+        heard = time.monotonic() + 0.1
+        while not all(c.probes for c in collectors) and time.monotonic() < heard:
+            time.sleep(0.005)  # the poll interval of a wait for the probe just sent
+
+
+def probe_joint_state(session: zenoh.Session, names: tuple[str, ...] = JOINTS) -> None:
+    put(session, keys.bus_joint_states(), JointState(PROBE_NS, names, (0.0,) * len(names), (), ()))
+
+
+def wait_matched(publisher: ROS2Publisher, what: str, timeout_s: float = 10.0) -> None:
+    """Until the sdk publisher's session knows a matching subscriber (the bridge's): until then
+    a sample has nowhere to go."""
+    wait_for(lambda: publisher.pub.matching_status.matching, timeout_s, what)
 
 
 @pytest.fixture
@@ -145,9 +212,9 @@ def test_sdk_subscriber_decodes_joint_states_and_a_late_joiner_gets_the_descript
     session, ros = bridge
     urdf, _ = publish_model(session)
     wait_for(lambda: ros._tree is not None, 10, "the bridge to read the URDF")
-    got = Collector()
+    got = Collector(probe=is_probe_state)
     sub = ROS2Subscriber("/joint_states", interfaces.JOINT_STATE, got)
-    time.sleep(0.5)  # the subscription reaches the router
+    until_heard(lambda: probe_joint_state(session), got, what="/joint_states")
     rng = np.random.default_rng(15)
     sent = []
     for i in range(50):
@@ -186,12 +253,13 @@ def test_tf_composes_to_pinocchio_forward_kinematics(
     session, ros = bridge
     publish_model(session)
     wait_for(lambda: ros._tree is not None, 10, "the bridge to read the URDF")
-    tf, tf_static = Collector(), Collector()
+    tf, tf_static = Collector(probe=is_probe_tf), Collector()
     subs = [
         ROS2Subscriber("/tf", interfaces.TF_MESSAGE, tf),
         ROS2Subscriber("/tf_static", interfaces.TF_MESSAGE, tf_static, qos=LATCHED),
     ]
-    time.sleep(0.5)
+    # /tf_static is latched: the subscriber's query at its declaration brings it
+    until_heard(lambda: probe_joint_state(session), tf, what="/tf")
     robot = build_robot(parse_sequence(SEQUENCE), geometry=False)
     rng = np.random.default_rng(7)
     configurations = [rng.uniform(-2.5, 2.5, 3) for _ in range(20)]
@@ -284,7 +352,7 @@ def test_sdk_joint_trajectory_reaches_bus_trajectory_in_model_order_and_bad_ones
         keys.bus_trajectory(), lambda s: got(Trajectory.from_json(s.payload.to_bytes()))
     )
     publisher = ROS2Publisher("/moirs/joint_trajectory", interfaces.JOINT_TRAJECTORY)
-    time.sleep(0.5)
+    wait_matched(publisher, "the sdk publisher to see the bridge's subscriber")
     # joint names in another order than the model's: the bridge reorders them
     rows = [(0.0, [0.3, 0.1, 0.2]), (0.5, [0.4, 0.2, 0.3]), (1.25, [0.5, 0.3, 0.4])]
     _ros_trajectory(publisher, ["joint_3", "joint_1", "joint_2"], rows)
@@ -312,12 +380,18 @@ def test_status_is_forwarded_as_json_and_bad_bus_input_is_refused(
     bridge: tuple[zenoh.Session, Ros2Bridge], sdk: ZenohSession
 ) -> None:
     session, ros = bridge
-    got, states = Collector(), Collector()
+    got = Collector(probe=lambda m: json.loads(m.data).get("reason") == "probe")
+    states = Collector(probe=is_probe_state)
     subs = [
         ROS2Subscriber("/moirs/status", interfaces.STRING, got, qos=LATCHED),
         ROS2Subscriber("/joint_states", interfaces.JOINT_STATE, states),
     ]
-    time.sleep(0.5)
+
+    def probe() -> None:  # no model here (no /tf), and no goal for the status to move
+        put(session, keys.bus_status(), Status(state="idle", reason="probe", model_id="m0"))
+        probe_joint_state(session, ("a",))
+
+    until_heard(probe, got, states, what="/moirs/status and /joint_states")
     before = ros.service.rejected
     put(session, keys.bus_status(), Status(state="idle", reason="ready", model_id="m1"))
     session.put(keys.bus_status(), b"{not json")  # rejected, not forwarded
@@ -326,10 +400,10 @@ def test_status_is_forwarded_as_json_and_bad_bus_input_is_refused(
     session.put(keys.bus_joint_states(), b'{"stamp_ns": 1, "name": ["a"], "position": []}')
     session.put(keys.model_urdf(), b"<robot", encoding=zenoh.Encoding("application/xml"))
     put(session, keys.bus_joint_states(), JointState(5, ("a",), (0.5,), (), ()))
-    got.wait(2, what="two statuses")
-    (state,) = states.wait(1, what="the good joint state")
+    # a topic's samples come in order: once its last one is here, every one before it is
+    got.wait_until(lambda m: json.loads(m.data)["state"] == "executing", what="the last status")
+    (state,) = states.wait_until(lambda m: _ns(m.header.stamp) == 5, what="the good joint state")
     wait_for(lambda: ros.service.rejected >= before + 4, 10, "four rejections")
-    time.sleep(0.3)
     for sub in subs:
         sub.close()
     assert [json.loads(m.data)["state"] for m in got.items] == ["idle", "executing"]
