@@ -23,7 +23,7 @@ from typing import Any
 
 import can
 
-from common.canbus.frames import FrameBatch, messages_of, send_frames
+from common.canbus.frames import FrameBatch, messages_of, records_of, send_frames
 from common.canbus.objects import COB_RPDO1, COB_SYNC, DEFAULT_HEARTBEAT_MS
 from common.fabric.closing import Closing
 from common.model.sequence import Sequence, Unit, parse_sequence, parse_unit
@@ -315,6 +315,25 @@ class SimChain(Closing):
         """Put a module's frame on the bus, if the module is reachable; faults apply."""
         if module in self._reachable():
             self._through_faults(self._send, msg)
+
+    def transmit_all(self, frames: list[tuple[SimModule, can.Message]]) -> None:
+        """Several modules' frames at once (a tick of their heartbeats): those of reachable
+        modules in one send (one sample on the zenoh interface); with faults injected, frame
+        by frame through them, as :meth:`transmit`."""
+        reachable = self._reachable()
+        msgs = [msg for module, msg in frames if module in reachable]
+        if not msgs:
+            return
+        if self.faults.drop_rate > 0 or self.faults.delay_s > 0:
+            for msg in msgs:
+                self._through_faults(self._send, msg)
+            return
+        try:
+            with self._send_lock:
+                send_frames(self.bus, records_of(msgs))
+            self.frames_out += len(msgs)
+        except can.CanError as exc:
+            log.warning("bus send failed: %s", exc)
 
     def _send(self, msg: can.Message) -> None:
         try:

@@ -35,6 +35,7 @@ from common.canbus.objects import (
 from common.model.sequence import Unit
 from simulator.drive402 import ideal_drive
 from simulator.lss import LssSlave
+from simulator.periodic import PeriodicFrame
 
 if TYPE_CHECKING:
     from simulator.chain import SimChain
@@ -45,30 +46,6 @@ log = logging.getLogger("moirs.sim.module")
 
 DriveFactory = Callable[[canopen.LocalNode], Any]
 _NMT_RESET_NODE, _NMT_RESET_COMMUNICATION = 0x81, 0x82
-
-
-class _PeriodicTask:
-    """A periodic frame sent through the chain, so that faults and unplugging apply to it."""
-
-    def __init__(self, send: Callable[[can.Message], None], msg: can.Message, period: float):
-        self.msg = msg
-        self._send = send
-        self._period = period
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True, name="sim-periodic")
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.wait(self._period):
-            self._send(self.msg)
-
-    def update(self, data: bytes) -> None:
-        self.msg = can.Message(
-            arbitration_id=self.msg.arbitration_id, data=bytes(data), is_extended_id=False
-        )
-
-    def stop(self) -> None:
-        self._stop.set()
 
 
 class _ModuleNetwork(canopen.Network):
@@ -91,9 +68,10 @@ class _ModuleNetwork(canopen.Network):
 
     def send_periodic(  # type: ignore[override]
         self, can_id: int, data: bytes, period: float, remote: bool = False
-    ) -> _PeriodicTask:
+    ) -> PeriodicFrame:
+        # Through the chain (faults and unplugging apply), on a clock shared by the period.
         msg = can.Message(arbitration_id=can_id, data=bytes(data or b""), is_extended_id=False)
-        return _PeriodicTask(self._module.transmit, msg, period)
+        return PeriodicFrame(self._module, msg, period)
 
 
 class SimModule:

@@ -406,3 +406,58 @@ def test_the_bus_unpacks_a_cycle_of_tpdos_whole_or_in_parts(zenoh_router) -> Non
             assert master.feedback.effort[1] < 0  # torque -20 ‰ of the L's rated torque
         finally:
             master.close()
+
+
+def test_the_sim_sends_a_tick_of_heartbeats_in_one_sample(zenoh_router, zenoh_session) -> None:  # type: ignore[no-untyped-def]
+    """The simulated modules' heartbeats share a clock: one sample per tick on ``nmt`` with
+    every configured module's frame; a module that stops its heartbeat leaves the sample;
+    with a fault injected, the frames go one by one through it (simulator/periodic.py)."""
+    from simulator.chain import Faults, SimChain
+
+    channel = "moirs/test/can-heartbeats"
+    ticks: list[list[int]] = []
+    cv = threading.Condition()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        _, frame = decode_payload(sample.payload.to_bytes())
+        ids = [frame.arbitration_id] if isinstance(frame, can.Message) else frame["id"].tolist()
+        with cv:
+            ticks.append(sorted(ids))
+            cv.notify_all()
+
+    def wait_for_ticks(n: int, ids: list[int], one_each: bool = False) -> None:
+        """Until the last ``n`` samples hold exactly ``ids`` each (``one_each``: one frame
+        each, together ``ids``)."""
+
+        def seen() -> bool:
+            last = ticks[-n:]
+            if len(last) < n:
+                return False
+            if one_each:
+                return all(len(t) == 1 for t in last) and sorted({t[0] for t in last}) == ids
+            return all(t == ids for t in last)
+
+        with cv:
+            assert cv.wait_for(seen, timeout=10.0), f"expected {ids}, got {ticks[-8:]}"
+
+    sub = zenoh_session().declare_subscriber(f"{channel}/nmt", on_sample)
+    with SimChain.open(
+        "zenoh", channel, "H1-L3-L1", heartbeat_ms=50,
+        bus_kwargs={"zenoh_connect": zenoh_router.endpoint},
+    ) as chain:  # fmt: skip
+        network = canopen.Network()
+        network.connect(interface="zenoh", channel=channel, zenoh_connect=zenoh_router.endpoint)
+        try:
+            network.lss.RESPONSE_TIMEOUT = 0.5
+            for node_id in (1, 2, 3):
+                network.lss.send_switch_state_global(network.lss.CONFIGURATION_STATE)
+                network.lss.configure_node_id(node_id)
+                network.lss.send_switch_state_global(network.lss.WAITING_STATE)
+            wait_for_ticks(5, [0x701, 0x702, 0x703])  # one sample a tick, all three in it
+            chain.modules[1].stop_heartbeat()
+            wait_for_ticks(5, [0x701, 0x703])
+            chain.faults = Faults(delay_s=0.001)  # through the delay line, frame by frame
+            wait_for_ticks(6, [0x701, 0x703], one_each=True)
+        finally:
+            network.disconnect()
+    sub.undeclare()
