@@ -154,9 +154,9 @@ class ZenohBus(can.BusABC):
         self.overruns = 0
         self.malformed = 0
         self._can_protocol = can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20
-        self._rx: queue.Queue[can.Message | tuple[Tap, FrameBatch]] = queue.Queue(
-            self.RX_QUEUE_SIZE
-        )
+        # A SimpleQueue (C), not a Queue (a Python Condition): each of the 300-400 samples a
+        # second of a cell's bus crosses it, and the hand-off is a quarter cheaper.
+        self._rx: queue.SimpleQueue[can.Message | tuple[Tap, FrameBatch]] = queue.SimpleQueue()
         self._own_session = zenoh_session is None
         self._lock = threading.Lock()
         self._taps: list[Tap] = []
@@ -286,15 +286,11 @@ class ZenohBus(can.BusABC):
             self._queue(msg)
 
     def _queue(self, msg: can.Message | tuple[Tap, FrameBatch]) -> None:
-        try:
-            self._rx.put_nowait(msg)
-        except queue.Full:
+        if self._rx.qsize() >= self.RX_QUEUE_SIZE:  # full: drop the oldest, as an rx overrun
             self.overruns += 1
-            try:
+            with contextlib.suppress(queue.Empty):
                 self._rx.get_nowait()
-                self._rx.put_nowait(msg)
-            except (queue.Empty, queue.Full):
-                pass
+        self._rx.put_nowait(msg)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout

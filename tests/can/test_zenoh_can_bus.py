@@ -461,3 +461,21 @@ def test_the_sim_sends_a_tick_of_heartbeats_in_one_sample(zenoh_router, zenoh_se
         finally:
             network.disconnect()
     sub.undeclare()
+
+
+def test_a_full_receive_queue_drops_the_oldest_and_counts_it(zenoh_router) -> None:  # type: ignore[no-untyped-def]
+    """An rx overrun, as on a controller whose reader falls behind: the newest frames kept,
+    in order, and each drop counted."""
+    channel = "moirs/test/can-overrun"
+    with _bus(zenoh_router, channel) as sender, _bus(zenoh_router, channel) as receiver:
+        _link(sender, receiver, 0x123)
+        receiver.RX_QUEUE_SIZE = 4  # type: ignore[attr-defined]
+        for i in range(10):
+            sender.send(can.Message(arbitration_id=0x123, data=bytes([i]), is_extended_id=False))
+        deadline = time.monotonic() + 10
+        while receiver.overruns < 6 and time.monotonic() < deadline:  # type: ignore[attr-defined]
+            time.sleep(0.005)  # the poll interval of this wait
+        assert receiver.overruns == 6  # type: ignore[attr-defined]
+        got = [receiver.recv(1.0) for _ in range(4)]
+        assert [m.data[0] for m in got if m is not None] == [6, 7, 8, 9]
+        assert receiver.recv(0.05) is None
