@@ -37,10 +37,12 @@ __all__ = [
     "decode_payload",
     "encode_batch",
     "encode_frame",
+    "encode_packed",
     "messages_of",
     "records",
     "records_of",
     "send_frames",
+    "send_rows",
     "sender_of",
 ]
 
@@ -140,9 +142,12 @@ def encode_batch(frames: np.ndarray, sender_id: int) -> bytes:
     """The format-1 wire form of :data:`RECORD` rows."""
     if frames.dtype != RECORD:
         frames = frames.astype(RECORD)
-    return _BATCH_HEADER.pack(BATCH_FORMAT << _FORMAT_SHIFT, sender_id, len(frames)) + (
-        frames.tobytes()
-    )
+    return encode_packed(frames.tobytes(), len(frames), sender_id)
+
+
+def encode_packed(rows: bytes, count: int, sender_id: int) -> bytes:
+    """The format-1 wire form of ``count`` :data:`RECORD` rows already packed as bytes."""
+    return _BATCH_HEADER.pack(BATCH_FORMAT << _FORMAT_SHIFT, sender_id, count) + rows
 
 
 def decode_frame(payload: bytes) -> tuple[int, can.Message]:
@@ -221,6 +226,18 @@ def decode_payload(payload: bytes) -> tuple[int, can.Message | np.ndarray]:
     if (frames["id"] >= limit).any():
         raise CanProtocolError("a CAN-over-Zenoh batch holds an id too long for its format")
     return sender, frames
+
+
+def send_rows(bus: can.BusABC, rows: bytes, count: int, function: str) -> None:
+    """Put ``count`` :data:`RECORD` rows packed as bytes (``struct`` ``"<IBB8s"`` each), all of
+    CAN ``function``: one sample on the zenoh interface with no numpy on the way (the bus's
+    cycle: numpy's per-call cost, small when warm, was most of a cycle's 0.5 ms of CPU in a
+    process that wakes every 10 ms); on other interfaces as :func:`send_frames`."""
+    send_packed = getattr(bus, "send_packed", None)
+    if send_packed is not None:
+        send_packed(function, rows, count)
+        return
+    send_frames(bus, np.frombuffer(rows, dtype=RECORD, count=count))
 
 
 def send_frames(bus: can.BusABC, frames: np.ndarray) -> None:

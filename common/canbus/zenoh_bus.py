@@ -47,11 +47,13 @@ import zenoh
 from common.canbus.frames import (
     ERR,
     EXT,
+    RECORD,
     FrameBatch,
     decode_frame,
     decode_payload,
     encode_batch,
     encode_frame,
+    encode_packed,
     messages_of,
     records_of,
     sender_of,
@@ -337,6 +339,15 @@ class ZenohBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         function = function_of(msg.arbitration_id, msg.is_extended_id, msg.is_error_frame)
         self._put(function, encode_frame(msg, self.sender_id))
+
+    def send_packed(self, function: str, rows: bytes, count: int) -> None:
+        """Send ``count`` :data:`~common.canbus.frames.RECORD` rows packed as bytes, all of
+        CAN ``function`` (the caller knows it), as one sample (one per frame with
+        ``single_key``)."""
+        if self.single_key:
+            self.send_records(np.frombuffer(rows, dtype=RECORD, count=count))
+            return
+        self._put(function, encode_packed(rows, count, self.sender_id))
 
     def send_records(self, frames: np.ndarray) -> None:
         """Send :data:`~common.canbus.frames.RECORD` rows, in order: one sample per CAN

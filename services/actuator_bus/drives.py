@@ -34,7 +34,8 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from common.canbus import cia402
 from common.canbus.cia402 import State, Statusword
-from common.canbus.frames import FrameBatch, records, send_frames
+from common.canbus.frames import FrameBatch, send_rows
+from common.canbus.functions import function_of
 from common.canbus.objects import (
     COB_EMCY,
     COB_HEARTBEAT,
@@ -88,7 +89,11 @@ _SDO_TRIES = 6
 _SDO_RETRY_S = 0.05
 _STATE_MACHINE_STEPS = 8
 _INT32_MAX = 2**31 - 1
-_SYNC_FRAME = records([COB_SYNC], np.zeros((1, 0), dtype=np.uint8), 0)
+# A cycle's frames packed as RECORD rows with struct, not numpy (see send_rows): RPDO1
+# (id, flags 0, DLC 4, 0x607A INTEGER32, 4 pad bytes) per enabled joint, then the SYNC.
+_RPDO1_ROW, _SYNC_ROW = "IBBi4x", "IBB8x"
+_SYNC_ONLY = struct.pack("<" + _SYNC_ROW, COB_SYNC, 0, 0)
+_CYCLE_FUNCTION = function_of(COB_SYNC, False, False)  # "pdo": SYNC and RPDOs share a key
 #: DLC of TPDO1 (position, velocity) and TPDO2 (torque, statusword)
 _TPDO_DLC = np.array([8, 4])
 _POS_VEL = struct.Struct("<ii")
@@ -152,13 +157,15 @@ class DriveBus:
         #: joints whose TPDOs complete a cycle (a lost module's are not waited for)
         self.expected = np.zeros(0, dtype=bool)
         self._reported: set[int] = set()
-        self._rpdo_ids = np.zeros(0, dtype=np.uint32)
+        self._rpdo_ids: tuple[int, ...] = ()
         #: COB-ID -> 2 * joint + (0 for TPDO1, 1 for TPDO2), -1 for the others
         self._tpdo_slot = np.full(0x800, -1, dtype=np.int64)
         self._tap: object | None = None
         #: a whole cycle as the drives send it (per node TPDO1, TPDO2): ids, DLCs, its struct
         self._cycle_layout: tuple[tuple[int, ...], tuple[int, ...], struct.Struct] | None = None
-        self._cycle_frames: np.ndarray | None = None  # the RPDOs that go with the next SYNC
+        #: the RPDOs that go with the next SYNC, and the SYNC: (packed rows, their count)
+        self._cycle_rows: tuple[bytes, int] | None = None
+        self._cycle_structs: dict[int, struct.Struct] = {}
 
     def close(self) -> None:
         self._unsubscribe()
@@ -191,7 +198,7 @@ class DriveBus:
             self.watch.reset(n, DEFAULT_HEARTBEAT_MS * 1_000_000)
             self._seen = np.zeros((n, 2), dtype=bool)
             self.expected = np.ones(n, dtype=bool)
-            self._rpdo_ids = np.array([COB_RPDO1 + i for i in model.node_ids], dtype=np.uint32)
+            self._rpdo_ids = tuple(COB_RPDO1 + i for i in model.node_ids)
             slot = np.full(0x800, -1, dtype=np.int64)
             for j, node_id in enumerate(model.node_ids):
                 slot[COB_TPDO1 + node_id], slot[COB_TPDO2 + node_id] = 2 * j, 2 * j + 1
@@ -358,26 +365,40 @@ class DriveBus:
     # -- the cycle ----------------------------------------------------------------------------
     def send_sync(self) -> None:
         """The SYNC, after the RPDOs of :meth:`send_targets`, in one send."""
-        frames, self._cycle_frames = self._cycle_frames, None
-        frames = _SYNC_FRAME if frames is None else np.concatenate((frames, _SYNC_FRAME))
+        rows, self._cycle_rows = self._cycle_rows or (_SYNC_ONLY, 1), None
         bus = self.network.bus
         assert bus is not None  # connected in __init__
         with self.network.send_lock:
-            send_frames(bus, frames)
+            send_rows(bus, rows[0], rows[1], _CYCLE_FUNCTION)
         self.watch.on_sync()
 
     def send_targets(self, targets_rad: np.ndarray, enabled: np.ndarray | None = None) -> None:
         """RPDO1 (0x607A) per enabled joint, packed now and sent with the next
         :meth:`send_sync`: the drives latch them at that SYNC. ValueError for a target that
         is not finite or does not fit 0x607A's INTEGER32."""
-        units = np.round(np.asarray(targets_rad, dtype=float) * POSITION_UNITS_PER_RAD)
+        # Plain Python over six joints: a numpy call costs little warm, but this runs once
+        # per cycle in a process that sleeps between, cold (0.15 ms here with numpy).
+        q = targets_rad.tolist() if isinstance(targets_rad, np.ndarray) else list(targets_rad)
         ids = self._rpdo_ids
         if enabled is not None:
-            units, ids = units[enabled], ids[enabled]
-        if not (np.isfinite(units).all() and (np.abs(units) <= _INT32_MAX).all()):
-            raise ValueError(f"targets {targets_rad!r} rad do not fit 0x607A (INTEGER32 µrad)")
-        payload = units.astype("<i4").view(np.uint8).reshape(-1, 4)
-        self._cycle_frames = records(ids, payload, 4)
+            keep = enabled.tolist() if isinstance(enabled, np.ndarray) else list(enabled)
+            pairs = [(i, x) for i, x, e in zip(ids, q, keep, strict=True) if e]
+        else:
+            pairs = list(zip(ids, q, strict=True))
+        fields: list[int] = []
+        for cob_id, x in pairs:
+            try:
+                units = round(float(x) * POSITION_UNITS_PER_RAD)  # half to even, as np.round
+            except (ValueError, OverflowError):  # NaN, infinity
+                units = _INT32_MAX + 1
+            if abs(units) > _INT32_MAX:
+                raise ValueError(f"targets {targets_rad!r} rad do not fit 0x607A (INTEGER32 µrad)")
+            fields += (cob_id, 0, 4, units)
+        n = len(pairs)
+        packer = self._cycle_structs.get(n)
+        if packer is None:
+            packer = self._cycle_structs[n] = struct.Struct("<" + _RPDO1_ROW * n + _SYNC_ROW)
+        self._cycle_rows = (packer.pack(*fields, COB_SYNC, 0, 0), n + 1)
 
     def _on_tpdo_frame(self, can_id: int, data: bytearray, timestamp: float) -> None:
         """One TPDO from canopen (an interface without taps: socketcan, virtual)."""
