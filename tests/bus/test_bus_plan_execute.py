@@ -21,6 +21,7 @@ from moirs.cli import main as moirs_main
 from services.modelgen.service import Modelgen
 from services.planner.service import Planner
 from tests.bus_rig import Rig, first_after, make_rig, wait_ready
+from tests.conftest import wait_for
 
 ROBOT = "abplan"
 SEQUENCE = "H1-L3(pivot=90)-L3"
@@ -76,7 +77,8 @@ def test_an_accepted_plan_is_reported_as_accepted(rig) -> None:
 
 def test_moirs_plan_execute_exits_non_zero_with_the_reason(rig, zenoh_router, capsys) -> None:
     r, _ = rig
-    r.wait_status(lambda s: s.state == "idle", 20.0)
+    # idle now (the bus's latest status), not an idle status some time before
+    wait_for(lambda: r.status().state == "idle", 20.0, "the bus to be idle")
     common = ["--robot", ROBOT, "--connect", zenoh_router.endpoint]
     t_sent = time.monotonic()
     code = moirs_main(["plan", "--joints", "0.1,0.1,0.1", "--start", "1,0,0", "--execute", *common])

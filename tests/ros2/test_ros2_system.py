@@ -24,6 +24,7 @@ from tests.ros2.test_ros2_bridge import (
     _ros_trajectory,
     sdk_session,
     use_shipped_definitions,
+    wait_matched,
 )
 
 
@@ -74,7 +75,7 @@ def test_moirs_up_ros2_the_simulated_arm_executes_an_sdk_joint_trajectory(
             start = np.array(states.wait(1, what="/joint_states")[-1].position)
             goal = start + np.array([0.3, -0.2, 0.25])
             publisher = ROS2Publisher("/moirs/joint_trajectory", interfaces.JOINT_TRAJECTORY)
-            time.sleep(0.5)
+            wait_matched(publisher, "moirs up's bridge subscribed to /moirs/joint_trajectory", 30)
             # Too fast for the joints' velocity limits: the bus refuses it, as it would on
             # bus/trajectory, and says so on /moirs/status.
             _ros_trajectory(publisher, list(JOINTS), _cosine(start, goal, 0.2))
