@@ -112,20 +112,18 @@ class SimControl(Closing):
         # that a plug put right before an unplug is applied first (each key has its own ring)
         ahead: list[tuple[int, Any] | None] = [None] * len(self._inputs)
         while not self._stop.is_set() and not self.service.stop_event.is_set():
-            for k, (source, _handler) in enumerate(self._inputs):
-                if ahead[k] is not None:
+            try:
+                if not self._look(ahead):
+                    self._stop.wait(self.POLL_S)
                     continue
-                try:
-                    item = source.try_recv()
-                except (zenoh.ZError, RuntimeError):  # undeclared as the service exits
-                    return
-                if item is not None:
-                    stamp = order_of(getattr(item, "timestamp", None))  # a query has none
-                    ahead[k] = (ntp64_now() if stamp is None else stamp, item)
+                # A ring looked at before its item arrived is empty yet, though that item may
+                # be older than one found in a later ring: both came in on one receiving
+                # thread, the older first. Now that one is found, every older one is in its
+                # ring: look once more, or an unplug could overtake the plug before it.
+                self._look(ahead)
+            except (zenoh.ZError, RuntimeError):  # undeclared as the service exits
+                return
             waiting = [(entry[0], k) for k, entry in enumerate(ahead) if entry is not None]
-            if not waiting:
-                self._stop.wait(self.POLL_S)
-                continue
             _, k = min(waiting)
             entry, ahead[k] = ahead[k], None
             assert entry is not None
@@ -133,6 +131,16 @@ class SimControl(Closing):
             self._inputs[k][1](entry[1])
             del entry  # holds no sample or query until the next one
             time.sleep(gap_s)  # bounds the work a flood can cause, and yields the GIL
+
+    def _look(self, ahead: list[tuple[int, Any] | None]) -> bool:
+        """Fill each empty place of ``ahead`` from its ring; whether any place is full."""
+        for k, (source, _handler) in enumerate(self._inputs):
+            if ahead[k] is None:
+                item = source.try_recv()
+                if item is not None:
+                    stamp = order_of(getattr(item, "timestamp", None))  # a query has none
+                    ahead[k] = (ntp64_now() if stamp is None else stamp, item)
+        return any(entry is not None for entry in ahead)
 
     def close(self) -> None:
         self._stop.set()

@@ -9,8 +9,10 @@ The bus's stop and trajectory are tested in tests/bus/test_bus_issue20.py.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
+from typing import Any
 
 import can
 import zenoh
@@ -67,3 +69,58 @@ def test_a_plug_put_right_before_an_unplug_is_applied_first(
             wait_for(lambda h=handled: control.handled >= h + 2, 10.0, f"round {k}")
             assert str(chain.sequence) == SEQUENCE, f"round {k}: {chain.sequence}"
         assert svc.rejected == 0  # no unplug came first and was refused as off the chain
+
+
+class _LookedAtTooEarly:
+    """The plug ring, looked at once just before the plug and the unplug arrive.
+
+    Its ``try_recv`` finds the ring empty, then has the client put a plug and an unplug and
+    returns once the server's session has taken the unplug in (``heard``): by then the plug
+    is in its ring too, and the unplug in its own, which the worker looks at next. That is
+    the rare interleaving that failed in CI (round 13 of 25), made certain.
+    """
+
+    def __init__(self, ring: Any, arm: Callable[[], None]) -> None:
+        self.ring, self.arm = ring, arm
+        self.armed = threading.Event()
+
+    def try_recv(self) -> Any:
+        item = self.ring.try_recv()
+        if item is None and self.armed.is_set():
+            self.armed.clear()
+            self.arm()
+        return item
+
+
+def test_an_unplug_found_first_still_waits_for_the_plug_before_it(
+    zenoh_session: Callable[[], zenoh.Session],
+) -> None:
+    server, client = zenoh_session(), zenoh_session()
+    channel = f"order-{time.monotonic_ns()}"
+    heard = threading.Event()
+    with (
+        SimChain(can.Bus(interface="virtual", channel=channel), SEQUENCE) as chain,
+        Service(server, ROBOT, "sim", handle_signals=False) as svc,
+        SimControl(svc, chain) as control,
+    ):
+        assert wait_subscribed(client, keys.sim_plug(ROBOT))
+        assert wait_subscribed(client, keys.sim_unplug(ROBOT))
+        # the same session as the rings: its receiving thread fills them, then calls this
+        server.declare_subscriber(keys.sim_unplug(ROBOT), lambda _s: heard.set())
+
+        def arm() -> None:
+            put(client, keys.sim_plug(ROBOT), Plug("L1"))
+            put(client, keys.sim_unplug(ROBOT), Unplug(4))
+            assert heard.wait(5.0), "the unplug reached the server"
+
+        ring, handler = control._inputs[0]  # the plug key's subscriber comes first
+        early = _LookedAtTooEarly(ring, arm)
+        control._inputs[0] = (early, handler)
+        for k in range(5):
+            heard.clear()
+            handled = control.handled
+            early.armed.set()
+            wait_for(lambda h=handled: control.handled >= h + 2, 10.0, f"round {k}")
+            assert not early.armed.is_set(), "the plug ring was looked at while armed"
+            assert str(chain.sequence) == SEQUENCE, f"round {k}: {chain.sequence}"
+        assert svc.rejected == 0
