@@ -542,7 +542,7 @@ class DriveBus:
 
     def check_watchdogs(self, now_ns: int, tpdo_timeout_ns: int, cycle_ns: int) -> None:
         """Queue a lost-module fault for every node :class:`LossWatch` finds gone."""
-        for j, reason in self.watch.lost(now_ns, self.expected, tpdo_timeout_ns, cycle_ns):
+        for j, reason in self.watch.lost(now_ns, self.expected.tolist(), tpdo_timeout_ns, cycle_ns):
             self._fault(j, f"{reason}: unplugged?", lost=True)
 
     def take_faults(self) -> list[DriveFault]:

@@ -19,8 +19,7 @@ timestamps (python-can's ``Message.timestamp``: the kernel's for SocketCAN):
 from __future__ import annotations
 
 import time
-
-import numpy as np
+from collections.abc import Sequence
 
 __all__ = [
     "ALL_SILENT_S",
@@ -41,7 +40,12 @@ MISSED_SYNCS = 10
 
 
 class LossWatch:
-    """Receive timestamps and SYNC answers per node; :meth:`lost` says who is gone and why."""
+    """Receive timestamps and SYNC answers per node; :meth:`lost` says who is gone and why.
+
+    Plain lists, not numpy: an arm has at most a few dozen nodes, and this runs on every
+    TPDO and every cycle, where a numpy call on six elements costs more than the loop (issue
+    22). ``tests/bus/test_loss_watch.py`` holds it to the numpy rule it replaced.
+    """
 
     def __init__(self, n: int = 0, heartbeat_period_ns: int = 100_000_000) -> None:
         self.reset(n, heartbeat_period_ns)
@@ -49,12 +53,12 @@ class LossWatch:
     def reset(self, n: int, heartbeat_period_ns: int) -> None:
         """Every one of ``n`` nodes just heard from (at attach and once the drives stream)."""
         now = time.time()
-        self.heartbeat_period_ns = np.full(n, heartbeat_period_ns, dtype=np.int64)
-        self._heartbeat_ts = np.full(n, now)
-        self._tpdo_ts = np.full(n, now)
+        self.heartbeat_period_ns = [heartbeat_period_ns] * n
+        self._heartbeat_ts = [now] * n
+        self._tpdo_ts = [now] * n
         self._newest_heartbeat_ts = self._newest_tpdo_ts = now
-        self._answers = np.zeros(n, dtype=np.int64)  # TPDO1s (one per SYNC) per node
-        self._answers_at = np.zeros((n, n), dtype=np.int64)  # row j: _answers at j's last
+        self._answers = [0] * n  # TPDO1s (one per SYNC) per node
+        self._answers_at = [[0] * n for _ in range(n)]  # row j: _answers at j's last
         self._any_rx_ns = time.monotonic_ns()
         self._syncs_since_rx = 0
 
@@ -73,8 +77,9 @@ class LossWatch:
         if timestamp > self._newest_tpdo_ts:
             self._newest_tpdo_ts = timestamp
         if answers_sync:
-            self._answers[j] += 1
-            self._answers_at[j] = self._answers
+            answers = self._answers
+            answers[j] += 1
+            self._answers_at[j] = answers[:]
         self._any_rx_ns = time.monotonic_ns()
         self._syncs_since_rx = 0
 
@@ -87,24 +92,13 @@ class LossWatch:
 
     # -- the check (the timing thread) ---------------------------------------------------------
     def lost(
-        self, now_ns: int, expected: np.ndarray, tpdo_timeout_ns: int, cycle_ns: int
+        self, now_ns: int, expected: Sequence[bool], tpdo_timeout_ns: int, cycle_ns: int
     ) -> list[tuple[int, str]]:
         """``(joint, reason)`` of every expected node that is gone (see the module docstring).
         Unplugging a module takes those behind it off the bus in the same instant, so when one
         node is lost, every node half as quiet goes with it."""
-        if not len(expected):
+        if not expected:
             return []
-        silent_hb = np.round((self._newest_heartbeat_ts - self._heartbeat_ts) * 1e9)
-        silent_pdo = np.round((self._newest_tpdo_ts - self._tpdo_ts) * 1e9)
-        # SYNCs the most diligent other node answered since each node's last TPDO1
-        behind = (self._answers[None, :] - self._answers_at).max(axis=1)
-        limit = self.heartbeat_period_ns * HEARTBEAT_TIMEOUT_FACTOR
-        pdo_quiet = (silent_pdo > max(2.5 * cycle_ns, tpdo_timeout_ns / 2)) & (
-            behind >= MISSED_SYNCS // 2
-        )
-        pdo_gone = (silent_pdo > tpdo_timeout_ns) & (behind >= MISSED_SYNCS)
-        # A late heartbeat from a node whose TPDOs still arrive is a starved heartbeat timer.
-        lost = ((silent_hb > limit) & pdo_quiet | pdo_gone) & expected
         all_silent_ns = now_ns - self._any_rx_ns
         syncs = self._syncs_since_rx
         if (
@@ -113,20 +107,48 @@ class LossWatch:
         ):
             return [
                 (
-                    int(j),
+                    j,
                     f"lost: no frame from any module for {all_silent_ns / 1e6:.0f} ms and "
                     f"{syncs} SYNCs",
                 )
-                for j in np.flatnonzero(expected)
+                for j, e in enumerate(expected)
+                if e
             ]
-        if lost.any():
-            lost |= pdo_quiet & expected
-        return [
-            (
-                int(j),
-                f"lost: no TPDO for {silent_pdo[j] / 1e6:.0f} ms and {behind[j]} SYNCs, no "
-                f"heartbeat for {silent_hb[j] / 1e6:.0f} ms (period "
-                f"{self.heartbeat_period_ns[j] / 1e6:.0f} ms), while the other modules' came",
-            )
-            for j in np.flatnonzero(lost)
-        ]
+        newest_pdo, answers = self._newest_tpdo_ts, self._answers
+        quiet_ns = max(2.5 * cycle_ns, tpdo_timeout_ns / 2)
+        calm_ns = min(quiet_ns, tpdo_timeout_ns)
+        taken: list[int] = []  # expected nodes whose TPDOs are quiet, or that are gone
+        gone = False
+        for j, (e, pdo_ts) in enumerate(zip(expected, self._tpdo_ts, strict=True)):
+            # rounded to the nanosecond, as the receive times are floats in seconds
+            silent_pdo = round((newest_pdo - pdo_ts) * 1e9)
+            if not e or silent_pdo <= calm_ns:
+                continue  # the common case: this cycle's TPDO is in
+            behind = self._behind(j, answers)
+            quiet = silent_pdo > quiet_ns and behind >= MISSED_SYNCS // 2
+            timed_out = silent_pdo > tpdo_timeout_ns and behind >= MISSED_SYNCS
+            if timed_out or (quiet and self._hb_late(j)):
+                gone = True
+            elif not quiet:
+                continue
+            taken.append(j)
+        # one is gone: every expected node with quiet TPDOs goes with it
+        return [(j, self._reason(j)) for j in taken] if gone else []
+
+    def _behind(self, j: int, answers: list[int]) -> int:
+        """SYNCs the most diligent other node answered since node ``j``'s last TPDO1."""
+        return max(a - at for a, at in zip(answers, self._answers_at[j], strict=True))
+
+    def _hb_late(self, j: int) -> bool:
+        """Node ``j``'s heartbeat is over its timeout behind the newest of the others'."""
+        silent_hb = round((self._newest_heartbeat_ts - self._heartbeat_ts[j]) * 1e9)
+        return silent_hb > self.heartbeat_period_ns[j] * HEARTBEAT_TIMEOUT_FACTOR
+
+    def _reason(self, j: int) -> str:
+        silent_pdo = round((self._newest_tpdo_ts - self._tpdo_ts[j]) * 1e9)
+        silent_hb = round((self._newest_heartbeat_ts - self._heartbeat_ts[j]) * 1e9)
+        return (
+            f"lost: no TPDO for {silent_pdo / 1e6:.0f} ms and {self._behind(j, self._answers)} "
+            f"SYNCs, no heartbeat for {silent_hb / 1e6:.0f} ms (period "
+            f"{self.heartbeat_period_ns[j] / 1e6:.0f} ms), while the other modules' came"
+        )
