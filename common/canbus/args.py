@@ -65,7 +65,8 @@ def open_can_bus(
     if functions is not None:
         kwargs["can_filters"] = filters_for(*functions)
     if interface == "zenoh" and session is not None:
-        kwargs["zenoh_session"] = session
+        # a service has one bus on its session: nothing local to hear on the channel
+        kwargs.update(zenoh_session=session, local_buses=False)
     try:
         return can.Bus(interface=interface, channel=channel, **kwargs)
     except (can.CanError, ValueError, ImportError, OSError) as exc:

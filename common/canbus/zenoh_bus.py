@@ -25,7 +25,8 @@ Zenoh session, first that applies: ``zenoh_session`` (an open session to share; 
 :func:`common.fabric.zenoh_conf.make_config` from ``zenoh_mode``/``zenoh_connect``/
 ``zenoh_listen``, which fall back to ``$MOIRS_ZENOH_MODE``/``$MOIRS_ZENOH_CONNECT``
 (comma-separated) and ``$ZENOH_CONFIG``. Multicast scouting is forced off unless a config file
-turns it on.
+turns it on. ``local_buses=False`` says no other bus shares the session on this channel: its
+local samples are then not delivered at all (docs/can-protocol.md, own and foreign frames).
 """
 
 from __future__ import annotations
@@ -83,14 +84,16 @@ TapCallback = Callable[[FrameBatch], None]
 
 
 class Tap:
-    """Frames of ``ids`` (standard identifiers) go to ``callback`` as numpy rows."""
+    """Frames of ``ids`` (standard identifiers) go to ``callback`` as numpy rows; ``on_arrival``:
+    called where the sample arrives (see :meth:`ZenohBus.tap`)."""
 
-    def __init__(self, ids: Iterable[int], callback: TapCallback) -> None:
+    def __init__(self, ids: Iterable[int], callback: TapCallback, on_arrival: bool = False) -> None:
         self.ids = frozenset(int(i) for i in ids)
         bad = [i for i in self.ids if not 0 <= i < 0x800]
         if bad:
             raise ValueError(f"tap ids {sorted(bad)} are not 11-bit CAN identifiers")
         self.callback = callback
+        self.on_arrival = bool(on_arrival)
 
 
 def _session_config(
@@ -135,6 +138,7 @@ class ZenohBus(can.BusABC):
         zenoh_listen: str | list[str] | None = None,
         fd: bool = False,
         single_key: bool = False,
+        local_buses: bool = True,
         **kwargs: object,
     ) -> None:
         channel = DEFAULT_CHANNEL if channel in (None, "") else str(channel)
@@ -176,8 +180,11 @@ class ZenohBus(can.BusABC):
         self.session = zenoh_session
         # With a session of its own, a bus that does not want its own frames asks Zenoh not
         # to deliver them at all. A shared session may hold other buses on the channel, so
-        # it takes local frames too and the sender id tells them apart.
-        skip_own = self._own_session and not self.receive_own_messages
+        # it takes local frames too and the sender id tells them apart, unless the caller
+        # says there are none (``local_buses=False``, every moirs service): then its own
+        # cycle, 100-250 samples a second, does not wake it to be dropped (issue 22).
+        alone = self._own_session or not local_buses
+        skip_own = alone and not self.receive_own_messages
         self._origin = zenoh.Locality.REMOTE if skip_own else zenoh.Locality.ANY
         self._subscribe("")  # the bare channel: senders of the single-key contract
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
@@ -219,11 +226,18 @@ class ZenohBus(can.BusABC):
         """The CAN functions this bus subscribes to."""
         return tuple(sorted(f for f in self._subscribers if f))
 
-    def tap(self, ids: Iterable[int], callback: TapCallback) -> Tap:
+    def tap(self, ids: Iterable[int], callback: TapCallback, *, on_arrival: bool = False) -> Tap:
         """Hand the frames of ``ids`` to ``callback`` (one call per sample, numpy rows of
         :data:`common.canbus.frames.RECORD`), made by the thread in :meth:`recv`, in order with
-        the frames it returns; those frames are not returned."""
-        tap = Tap(ids, callback)
+        the frames it returns; those frames are not returned.
+
+        ``on_arrival=True``: the call is made as the sample arrives instead, by zenoh-python's
+        callback thread of the frames' key (never Zenoh's own receiving thread): one thread
+        wake-up and queue hand-off less per sample, 100-250 a second for a cycle's PDOs
+        (issue 22). Then it is in order with the other samples of that key only, and runs
+        beside :meth:`recv`'s thread: for a handler that needs no order with other frames
+        (the actuator bus's TPDOs)."""
+        tap = Tap(ids, callback, on_arrival)
         with self._lock:
             clash = [i for i in tap.ids if self._tap_of[i] >= 0]
             if clash:
@@ -277,9 +291,13 @@ class ZenohBus(can.BusABC):
             for index in np.unique(which[which >= 0]).tolist():
                 mine = which == index
                 rows = frames if mine.all() else frames[mine]
-                self._queue(
-                    (taps[index], FrameBatch(rows, batch.sender, batch.timestamp, batch.stamp))
-                )
+                tap = taps[index]
+                part = FrameBatch(rows, batch.sender, batch.timestamp, batch.stamp)
+                if tap.on_arrival:
+                    if tap in self._taps:  # not once untapped (a sample may be in flight)
+                        self._call(tap, part)
+                else:
+                    self._queue((tap, part))
             if (which >= 0).all():
                 return
             frames = frames[which < 0]
@@ -304,11 +322,14 @@ class ZenohBus(can.BusABC):
                 return None, False
             if isinstance(item, can.Message):
                 return item, False
-            tap, batch = item
-            try:
-                tap.callback(batch)
-            except Exception:  # a bad handler must not stop the bus
-                log.exception("CAN tap failed on %d frame(s)", len(batch.frames))
+            self._call(*item)
+
+    @staticmethod
+    def _call(tap: Tap, batch: FrameBatch) -> None:
+        try:
+            tap.callback(batch)
+        except Exception:  # a bad handler must not stop the bus
+            log.exception("CAN tap failed on %d frame(s)", len(batch.frames))
 
     # -- send -----------------------------------------------------------------------------
     def _publisher(self, function: str) -> zenoh.Publisher:

@@ -212,7 +212,9 @@ class DriveBus:
         tpdo_ids = np.flatnonzero(self._tpdo_slot >= 0).tolist()
         tap = getattr(self.network.bus, "tap", None)
         if tap is not None:  # a cycle's TPDOs in one call, not through canopen frame by frame
-            self._tap = tap(tpdo_ids, self._on_tpdo_batch)
+            # as they arrive: they need no order with the heartbeats and EMCYs canopen's
+            # notifier handles, and each sample then wakes one thread of ours, not two
+            self._tap = tap(tpdo_ids, self._on_tpdo_batch, on_arrival=True)
         else:
             for cob_id in tpdo_ids:
                 self._subscribe(cob_id, self._on_tpdo_frame)

@@ -246,6 +246,40 @@ def test_a_tap_gets_its_frames_in_one_call_and_recv_the_rest(zenoh_router) -> No
         assert calls[3].frames["id"].tolist() == [0x182]
 
 
+def test_a_tap_on_arrival_is_called_without_a_reader(zenoh_router) -> None:  # type: ignore[no-untyped-def]
+    """``on_arrival=True`` (the actuator bus's TPDOs): the call is made as each sample
+    arrives, by a thread that is not the reader's, with nobody calling ``recv``; in the
+    order of the key's samples. The other frames still wait for ``recv``. Once untapped,
+    no more calls."""
+    channel = "moirs/test/can-arrival"
+    with _bus(zenoh_router, channel) as drives, _bus(zenoh_router, channel) as master:
+        calls: list[tuple[list[int], int, str]] = []
+        heard = threading.Event()
+
+        def on_tpdos(batch: FrameBatch) -> None:
+            first = int(batch.frames["data"][0][0])
+            calls.append((batch.frames["id"].tolist(), first, threading.current_thread().name))
+            heard.set()
+
+        tap = master.tap([0x181, 0x182], on_tpdos, on_arrival=True)
+        _link(drives, master, 0x701)
+        for k in range(20):
+            data = np.full((2, 8), k, dtype=np.uint8)
+            drives.send_records(records([0x181, 0x182], data, 8))
+        drives.send(can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False))
+        deadline = time.monotonic() + 5
+        while len(calls) < 20 and time.monotonic() < deadline:
+            heard.wait(0.05)  # nobody reads the bus meanwhile
+        assert [c[:2] for c in calls] == [([0x181, 0x182], k) for k in range(20)]
+        assert threading.current_thread().name not in {c[2] for c in calls}
+        other = master.recv(5.0)  # the heartbeat waited for a reader
+        assert other is not None and other.arbitration_id == 0x701
+        master.untap(tap)
+        drives.send_records(records([0x181], np.zeros((1, 8), dtype=np.uint8), 8))
+        got = master.recv(5.0)  # untapped: the frame is an ordinary one now, and no call
+        assert got is not None and got.arbitration_id == 0x181 and len(calls) == 20
+
+
 def test_own_frames_are_told_from_another_masters(zenoh_router, zenoh_session) -> None:  # type: ignore[no-untyped-def]
     """A bus sharing its service's session drops its own cycle by sender id, and still gets
     another master's RPDOs and SYNC (the bus's intruder check needs them)."""
@@ -264,6 +298,33 @@ def test_own_frames_are_told_from_another_masters(zenoh_router, zenoh_session) -
             (0x201, True),
             (0x80, True),
         ]
+
+
+def test_a_bus_alone_on_a_shared_session_is_not_given_local_frames(
+    zenoh_router, zenoh_session
+) -> None:  # type: ignore[no-untyped-def]
+    """``local_buses=False`` (every moirs service): the session's local samples on the
+    channel are not delivered, so its own cycle never wakes it; remote frames still are. By
+    default a bus on a shared session hears another local bus there."""
+    channel = "moirs/test/can-alone"
+    session = zenoh_session()
+    with (
+        can.Bus(interface="zenoh", channel=channel, zenoh_session=session) as local_peer,
+        can.Bus(
+            interface="zenoh", channel=channel, zenoh_session=session, local_buses=False
+        ) as alone,
+        can.Bus(interface="zenoh", channel=channel, zenoh_session=session) as default,
+        _bus(zenoh_router, channel) as remote,
+    ):
+        _link(remote, alone, 0x7FF)
+        _drain(default)
+        local_peer.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        heard = default.recv(2.0)
+        assert heard is not None and heard.arbitration_id == 0x123  # local delivery is on
+        assert alone.recv(0.3) is None, "a local frame reached the bus that is alone"
+        remote.send(can.Message(arbitration_id=0x124, data=b"\x02", is_extended_id=False))
+        got = alone.recv(2.0)
+        assert got is not None and (got.arbitration_id, bytes(got.data)) == (0x124, b"\x02")
 
 
 def test_the_single_key_contract_still_works(zenoh_router) -> None:  # type: ignore[no-untyped-def]
