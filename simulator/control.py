@@ -53,6 +53,11 @@ class SimControl(Closing):
     MAX_RATE_HZ = 500.0
     #: seconds the worker sleeps when every ring is empty
     POLL_S = 0.01
+    #: ... and once no command came for :attr:`IDLE_S`: a first plug waits up to 50 ms
+    #: (discovery's probe takes up to 100 ms more), and an idle simulator wakes 20 times a
+    #: second for it, not 100 (issue 22)
+    IDLE_POLL_S = 0.05
+    IDLE_S = 1.0
 
     def __init__(
         self, service: Service, chain: SimChain, status: StatusReporter | None = None
@@ -111,11 +116,14 @@ class SimControl(Closing):
         # One item looked at per ring; the oldest of them by the router's stamp goes first, so
         # that a plug put right before an unplug is applied first (each key has its own ring)
         ahead: list[tuple[int, Any] | None] = [None] * len(self._inputs)
+        last_s = time.monotonic()
         while not self._stop.is_set() and not self.service.stop_event.is_set():
             try:
                 if not self._look(ahead):
-                    self._stop.wait(self.POLL_S)
+                    idle = time.monotonic() - last_s >= self.IDLE_S
+                    self._stop.wait(self.IDLE_POLL_S if idle else self.POLL_S)
                     continue
+                last_s = time.monotonic()
                 # A ring looked at before its item arrived is empty yet, though that item may
                 # be older than one found in a later ring: both came in on one receiving
                 # thread, the older first. Now that one is found, every older one is in its

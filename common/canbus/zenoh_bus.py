@@ -236,7 +236,12 @@ class ZenohBus(can.BusABC):
         wake-up and queue hand-off less per sample, 100-250 a second for a cycle's PDOs
         (issue 22). Then it is in order with the other samples of that key only, and runs
         beside :meth:`recv`'s thread: for a handler that needs no order with other frames
-        (the actuator bus's TPDOs)."""
+        (the actuator bus's TPDOs). Such a handler must never wait on a put that congestion
+        control may block (this bus's own sends are BLOCK): Zenoh feeds that thread through a
+        bounded channel, so it would stop Zenoh's receiving, and the router waiting on us would
+        never drain our queue (a 250 Hz simulator hung so, issue 22). The actuator bus's joint
+        states are put with DROP; the simulator, which answers each cycle with a blocking send,
+        keeps its tap in :meth:`recv`'s thread."""
         tap = Tap(ids, callback, on_arrival)
         with self._lock:
             clash = [i for i in tap.ids if self._tap_of[i] >= 0]
@@ -284,23 +289,38 @@ class ZenohBus(can.BusABC):
         self._dispatch(FrameBatch(frame, sender, time.time(), sample.timestamp), own)
 
     def _dispatch(self, batch: FrameBatch, own: bool) -> None:
+        """A sample's frames to their taps and to :meth:`recv`, in wire order: a run of one
+        tap's frames is one call; a sample that mixes tapped and other frames keeps its
+        order between the runs (a controlword before a SYNC counts at that SYNC)."""
         frames, taps = batch.frames, self._taps
-        if taps:
-            std = (frames["flags"] & (EXT | ERR)) == 0
-            which = np.where(std, self._tap_of[frames["id"] & 0x7FF], -1)
-            for index in np.unique(which[which >= 0]).tolist():
-                mine = which == index
-                rows = frames if mine.all() else frames[mine]
-                tap = taps[index]
-                part = FrameBatch(rows, batch.sender, batch.timestamp, batch.stamp)
-                if tap.on_arrival:
-                    if tap in self._taps:  # not once untapped (a sample may be in flight)
-                        self._call(tap, part)
-                else:
-                    self._queue((tap, part))
-            if (which >= 0).all():
-                return
-            frames = frames[which < 0]
+        if not taps or not len(frames):
+            self._queue_messages(frames, batch, own)
+            return
+        std = (frames["flags"] & (EXT | ERR)) == 0
+        which = np.where(std, self._tap_of[frames["id"] & 0x7FF], -1)
+        first = int(which[0])
+        if (which == first).all():  # the common case: one tap's cycle, or no tap's frames
+            if first < 0:
+                self._queue_messages(frames, batch, own)
+            else:
+                self._to_tap(taps[first], batch)
+            return
+        for run in np.split(np.arange(len(which)), np.flatnonzero(np.diff(which)) + 1):
+            index, rows = int(which[run[0]]), frames[run]
+            if index < 0:
+                self._queue_messages(rows, batch, own)
+            else:
+                self._to_tap(
+                    taps[index], FrameBatch(rows, batch.sender, batch.timestamp, batch.stamp)
+                )
+
+    def _to_tap(self, tap: Tap, batch: FrameBatch) -> None:
+        if not tap.on_arrival:
+            self._queue((tap, batch))
+        elif tap in self._taps:  # not once untapped (a sample may be in flight)
+            self._call(tap, batch)
+
+    def _queue_messages(self, frames: np.ndarray, batch: FrameBatch, own: bool) -> None:
         for msg in messages_of(FrameBatch(frames, batch.sender, batch.timestamp), self.channel):
             msg.is_rx = not own
             self._queue(msg)

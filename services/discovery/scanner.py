@@ -373,6 +373,20 @@ class ChainScanner:
             last_ts = self._heard_ts.get(node_id)
             return last_ts is None or (self._newest_ts - last_ts) * 1e9 > period_ns
 
+    def quiet_deadline_ns(self) -> int | None:
+        """The first moment (monotonic ns) a module's heartbeat can have gone quiet: before
+        it, :meth:`lost_position` finds nothing. None without modules."""
+        with self._heard_lock:
+            return min(
+                (
+                    max(self._heard.get(m.node_id, 0), self._since.get(m.node_id, 0))
+                    + int(self.SILENCE_FACTOR * m.heartbeat_ms * 1_000_000)
+                    + 1
+                    for m in self.modules
+                ),
+                default=None,
+            )
+
     def silence_s(self, node_id: int) -> float:
         """Seconds since ``node_id``'s last heartbeat (or its detection, if none came)."""
         with self._heard_lock:

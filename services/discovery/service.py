@@ -1,8 +1,8 @@
 """The discovery service: keep the detected chain current and publish it (design.md §3).
 
-One worker thread owns the bus: every ``TICK`` it checks heartbeats (an unplug cuts the chain
-there), every ``PROBE_PERIOD`` it probes for a module after the last one (a plug at the end;
-``SETTLED_PROBE_PERIOD`` once the chain has not changed for ``SETTLED_S``),
+One worker thread owns the bus: it checks heartbeats (an unplug cuts the chain there) from the
+first moment one can be late, every ``PROBE_PERIOD`` it probes for a module after the last one
+(a plug at the end; ``SETTLED_PROBE_PERIOD`` once the chain has not changed for ``SETTLED_S``),
 and on any change it publishes. Publishing: a put of the
 :class:`~common.fabric.messages.Sequence` on
 ``moirs/{robot}/discovery/sequence`` (a delete when the chain becomes empty), a queryable for
@@ -73,7 +73,11 @@ def sequence_message(
 class Discovery(Closing):
     """Discovery on ``bus``; publishes through ``service`` when given, and to ``listeners``."""
 
+    #: the loop's shortest sleep; it sleeps until the next probe, bus check or moment a
+    #: heartbeat can be late (issue 22: not 100 wake-ups a second on a settled chain)
     TICK = 0.01
+    #: ... and its longest
+    MAX_SLEEP = 0.1
     #: probe period while the chain is empty or changed within :attr:`SETTLED_S`: a chain
     #: that powers up or takes a burst of plugs is chased at once
     PROBE_PERIOD = 0.02
@@ -161,7 +165,7 @@ class Discovery(Closing):
                 if now >= next_bus_check:
                     self._check_bus_state()
                     next_bus_check = now + self.BUS_STATE_PERIOD
-                self._stop.wait(self.TICK)
+                self._stop.wait(self._sleep_s(min(next_probe, next_bus_check)))
             except CanProtocolError as exc:
                 self.errors += 1
                 log.error("chain: %s; retrying", exc)
@@ -170,6 +174,15 @@ class Discovery(Closing):
                 self.errors += 1
                 log.exception("discovery loop failed; retrying")
                 self._stop.wait(self.ERROR_BACKOFF)
+
+    def _sleep_s(self, due_s: float) -> float:
+        """Seconds until ``due_s`` (monotonic) or the first moment a heartbeat can be late,
+        whichever is first; within ``TICK`` and ``MAX_SLEEP``. An unplug is seen as soon as
+        with a ``TICK`` poll: nothing can be lost before that moment."""
+        quiet_ns = self.scanner.quiet_deadline_ns()
+        if quiet_ns is not None:
+            due_s = min(due_s, quiet_ns / 1e9)
+        return min(max(due_s - time.monotonic(), self.TICK), self.MAX_SLEEP)
 
     def _check_heartbeats(self) -> bool:
         position = self.scanner.lost_position()

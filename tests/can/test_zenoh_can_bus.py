@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from common.canbus import cia402
 from common.canbus import objects as od
 from common.canbus.frames import RECORD, FrameBatch, decode_payload, encode_frame, records
 from common.canbus.functions import filters_for, function_of, functions_for_filters
@@ -414,6 +415,18 @@ def test_the_sim_answers_a_cycle_with_one_sample_of_tpdos(zenoh_router) -> None:
             status = np.ascontiguousarray(reached["data"][[1, 3], 2:4]).view("<u2")[:, 0]
             assert ((status & 0x6F) == 0x27).all()  # Operation enabled
             assert all(len(b.frames) == 4 for b in batches), "TPDOs came in more than one sample"
+            # A controlword in the cycle's sample counts at that sample's SYNC: node 1's quick
+            # stop shows in its answer to that very SYNC (they are handled on one thread)
+            seen = len(batches)
+            quick_stop = records([0x301], np.array([[0x02, 0x00]], dtype=np.uint8), 2)
+            master.send_records(np.concatenate((quick_stop, records([0x80], np.zeros((1, 0)), 0))))
+            deadline = time.monotonic() + 5
+            while len(batches) == seen and time.monotonic() < deadline:
+                time.sleep(0.005)
+            answer = batches[seen].frames
+            status = np.ascontiguousarray(answer["data"][[1, 3], 2:4]).view("<u2")[:, 0]
+            stopped = cia402.statusword_of(cia402.State.QUICK_STOP_ACTIVE) & 0x6F
+            assert (status & 0x6F).tolist() == [stopped, 0x27], status
         finally:
             network.disconnect()
         assert chain.frames_out >= 4
