@@ -16,7 +16,8 @@ Run: ``python bench/bench_cpu.py [--hz 100 250] [--seconds 20] [--idle-seconds S
 [--port 21100] [--no-sim] [--profile DIR]`` (``--spinners``: busy loops beside the cell, e.g. 1 for
 issue 22's "the other core busy"; ``--hz 250 --seconds 585 --idle-seconds 5 --spinners 1`` is
 its 10-minute 250 Hz run: the bus caps a trajectory at 600 s) (``--profile``: py-spy ``record --format raw`` of the bus, discovery, the
-simulator and the router during the moving phase, and the top lines of each).
+simulator and the router during the moving phase, and the top lines of each) (``--threads``:
+the idle phase's CPU and wake-ups per thread, ``bench/thread_cpu.py``).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ import zenoh
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from bench import thread_cpu  # noqa: E402
 from common.fabric import keys  # noqa: E402
 from common.fabric.messages import Trajectory, TrajectoryPoint  # noqa: E402
 from common.fabric.service import put  # noqa: E402
@@ -330,6 +332,7 @@ def main() -> int:
     parser.add_argument(
         "--spinners", type=int, default=0, help="busy-loop processes beside the cell (load)"
     )
+    parser.add_argument("--threads", action="store_true", help="idle CPU per thread too")
     args = parser.parse_args()
     idle_s = args.seconds if args.idle_seconds is None else args.idle_seconds
     spin = "import time\nend = time.monotonic() + 7200\nwhile time.monotonic() < end: pass"
@@ -353,9 +356,13 @@ def _run(args: argparse.Namespace, idle_s: float) -> int:
                         cell.wait_ready(90)
                     time.sleep(args.settle)
                     procs = cell.processes()
+                    before = {n: thread_cpu.snapshot(p) for n, p in procs.items()}
                     shares, load = measure(procs, idle_s)
+                    after = {n: thread_cpu.snapshot(p) for n, p in procs.items()}
                     timing = cell.timing()
                     report(f"{SEQUENCE} idle at {hz:g} Hz{what}", shares, load, timing)
+                    if args.threads:
+                        thread_cpu.print_threads(procs, before, after, idle_s)
                     bd = bus_and_discovery(shares)
                     results.append((f"idle {hz:g} Hz{what}", bd, sim))
                     if sim:
