@@ -9,9 +9,10 @@ The bus's stop and trajectory are tested in tests/bus/test_bus_issue20.py.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import can
@@ -28,6 +29,22 @@ from tests.conftest import wait_for
 ROBOT = "order1"
 SEQUENCE = "H1-L3(pivot=90)-L3"
 ROUNDS = 25
+
+
+@contextlib.contextmanager
+def _simulator(
+    server: zenoh.Session, client: zenoh.Session
+) -> Iterator[tuple[SimChain, Service, SimControl]]:
+    """A simulated chain served on ``server``, its command keys matched for ``client``."""
+    channel = f"order-{time.monotonic_ns()}"
+    with (
+        SimChain(can.Bus(interface="virtual", channel=channel), SEQUENCE) as chain,
+        Service(server, ROBOT, "sim", handle_signals=False) as svc,
+        SimControl(svc, chain) as control,
+    ):
+        assert wait_subscribed(client, keys.sim_plug(ROBOT))
+        assert wait_subscribed(client, keys.sim_unplug(ROBOT))
+        yield chain, svc, control
 
 
 def test_a_router_stamp_is_on_the_scale_of_the_local_clock(
@@ -53,14 +70,7 @@ def test_a_plug_put_right_before_an_unplug_is_applied_first(
     zenoh_session: Callable[[], zenoh.Session],
 ) -> None:
     server, client = zenoh_session(), zenoh_session()
-    channel = f"order-{time.monotonic_ns()}"
-    with (
-        SimChain(can.Bus(interface="virtual", channel=channel), SEQUENCE) as chain,
-        Service(server, ROBOT, "sim", handle_signals=False) as svc,
-        SimControl(svc, chain) as control,
-    ):
-        assert wait_subscribed(client, keys.sim_plug(ROBOT))
-        assert wait_subscribed(client, keys.sim_unplug(ROBOT))
+    with _simulator(server, client) as (chain, svc, control):
         for k in range(ROUNDS):
             handled = control.handled
             put(client, keys.sim_plug(ROBOT), Plug("L1"))
@@ -96,15 +106,8 @@ def test_an_unplug_found_first_still_waits_for_the_plug_before_it(
     zenoh_session: Callable[[], zenoh.Session],
 ) -> None:
     server, client = zenoh_session(), zenoh_session()
-    channel = f"order-{time.monotonic_ns()}"
     heard = threading.Event()
-    with (
-        SimChain(can.Bus(interface="virtual", channel=channel), SEQUENCE) as chain,
-        Service(server, ROBOT, "sim", handle_signals=False) as svc,
-        SimControl(svc, chain) as control,
-    ):
-        assert wait_subscribed(client, keys.sim_plug(ROBOT))
-        assert wait_subscribed(client, keys.sim_unplug(ROBOT))
+    with _simulator(server, client) as (chain, svc, control):
         # the same session as the rings: its receiving thread fills them, then calls this
         server.declare_subscriber(keys.sim_unplug(ROBOT), lambda _s: heard.set())
 
