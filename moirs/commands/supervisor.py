@@ -247,6 +247,10 @@ class Supervisor:
     SPARE_AGAIN_S = 2.0
     #: a spare that exited by itself (it could not start) is tried again this much later
     SPARE_RETRY_S = 30.0
+    #: spares that are not replacing a promoted one start this far apart: four importing at
+    #: once hold both cores for seconds, and a 250 Hz bus beside them missed 30-40 cycles in
+    #: that burst, its timing thread waiting for a GIL whose holder was preempted (issue 22)
+    SPARE_STAGGER_S = 3.0
 
     def __init__(self, children: list[Child], *, spares: bool = True) -> None:
         self.children = children
@@ -255,6 +259,7 @@ class Supervisor:
         self.stopping = threading.Event()
         #: kill whatever is still stopping (a second Ctrl-C)
         self.force = threading.Event()
+        self._last_spare_s = -float("inf")  # monotonic time the last spare was started
 
     def start(self) -> None:
         for child in self.children:
@@ -279,8 +284,10 @@ class Supervisor:
                 and child.spare is None
                 and not self.stopping.is_set()
                 and now >= max(child.started_s + self._spare_after(child), child.spare_due_s)
+                and (child.promoted or now >= self._last_spare_s + self.SPARE_STAGGER_S)
             ):
                 child.start_spare()
+                self._last_spare_s = now
             if proc is None or proc.poll() is None or self.stopping.is_set():
                 continue
             if child.next_start_s == 0.0:

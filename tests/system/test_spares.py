@@ -8,6 +8,7 @@ Real processes (``python -m moirs modelgen``), a real router in this process, re
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import signal
 import subprocess
@@ -145,6 +146,41 @@ def test_no_spares_means_cold_restarts(tmp_path: Path) -> None:
         child.process.wait()
         wait_for(lambda: (supervisor.poll() or True) and child.restarts == 1, 10, "a restart")
         assert child.promotions == 0
+    finally:
+        supervisor.stop()
+
+
+def test_spares_start_one_at_a_time(tmp_path: Path) -> None:
+    """The first spares of a cell start :attr:`Supervisor.SPARE_STAGGER_S` apart, not four
+    importing at once beside a 250 Hz bus; a promoted child's next spare does not wait."""
+    children = [_sleeper(tmp_path, f"sleeper{i}") for i in range(3)]
+    supervisor = Supervisor(children)
+    supervisor.SPARE_AFTER_S, supervisor.SPARE_STAGGER_S = 0.0, 0.6  # type: ignore[misc]
+    supervisor.SPARE_AGAIN_S = 0.0  # type: ignore[misc]
+    started: dict[str, float] = {}
+    try:
+        supervisor.start()
+
+        def note_spares() -> bool:
+            supervisor.poll()
+            for child in children:
+                if child.spare is not None:
+                    started.setdefault(child.label, time.monotonic())
+            return len(started) == len(children)
+
+        wait_for(note_spares, 20, "a spare of each child")
+        times = sorted(started.values())
+        gaps = [b - a for a, b in itertools.pairwise(times)]
+        assert all(gap >= 0.55 for gap in gaps), gaps  # one poll's rounding below 0.6 s
+        # a take-over: the promoted child's next spare does not wait for the stagger, here
+        # an hour, so that only the exemption can bring it
+        supervisor.SPARE_STAGGER_S = 3600.0  # type: ignore[misc]
+        first = children[0]
+        assert first.process is not None
+        first.process.kill()
+        first.process.wait()
+        wait_for(lambda: (supervisor.poll() or True) and first.promotions == 1, 10, "promotion")
+        wait_for(lambda: (supervisor.poll() or True) and first.spare is not None, 10, "a spare")
     finally:
         supervisor.stop()
 
